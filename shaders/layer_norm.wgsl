@@ -1,0 +1,99 @@
+// Layer norm over the last axis: y = (x − μ) · rstd · γ + β, rstd = 1/√(σ² + eps), σ² the
+// biased variance (as torch). Forward keeps (μ, rstd) per row for the backward.
+
+struct Ln {
+    rows: u32,
+    cols: u32,
+    off_x: u32,
+    off_y: u32,
+    off_g: u32,
+    off_gamma: u32,
+    off_beta: u32,
+    eps: f32,
+}
+
+fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * 64u;
+}
+
+@group(0) @binding(0) var<uniform> p: Ln;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> gamma: array<f32>;
+@group(0) @binding(3) var<storage, read> beta: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+// (rows, 2): mean, rstd.
+@group(0) @binding(5) var<storage, read_write> stats: array<f32>;
+
+@compute @workgroup_size(64)
+fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let xb = p.off_x + r * p.cols;
+    var s = 0.0;
+    for (var c = 0u; c < p.cols; c = c + 1u) { s = s + x[xb + c]; }
+    let mean = s / f32(p.cols);
+    var v = 0.0;
+    for (var c = 0u; c < p.cols; c = c + 1u) { let d = x[xb + c] - mean; v = v + d * d; }
+    let rstd = inverseSqrt(v / f32(p.cols) + p.eps);
+    let yb = p.off_y + r * p.cols;
+    for (var c = 0u; c < p.cols; c = c + 1u) {
+        y[yb + c] = (x[xb + c] - mean) * rstd * gamma[p.off_gamma + c] + beta[p.off_beta + c];
+    }
+    stats[2u * r] = mean;
+    stats[2u * r + 1u] = rstd;
+}
+
+// dx = rstd · (ĝ − mean(ĝ) − x̂ · mean(ĝ·x̂)), ĝ = g·γ, x̂ = (x − μ)·rstd.
+@group(0) @binding(0) var<uniform> pd: Ln;
+@group(0) @binding(1) var<storage, read> dx_x: array<f32>;
+@group(0) @binding(2) var<storage, read> dx_gamma: array<f32>;
+@group(0) @binding(3) var<storage, read> dx_stats: array<f32>;
+@group(0) @binding(4) var<storage, read> dx_g: array<f32>;
+@group(0) @binding(5) var<storage, read_write> dx_out: array<f32>;
+
+@compute @workgroup_size(64)
+fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= pd.rows) { return; }
+    let mean = dx_stats[2u * r];
+    let rstd = dx_stats[2u * r + 1u];
+    let xb = pd.off_x + r * pd.cols;
+    let gb = pd.off_g + r * pd.cols;
+    var s1 = 0.0;
+    var s2 = 0.0;
+    for (var c = 0u; c < pd.cols; c = c + 1u) {
+        let gh = dx_g[gb + c] * dx_gamma[pd.off_gamma + c];
+        s1 = s1 + gh;
+        s2 = s2 + gh * (dx_x[xb + c] - mean) * rstd;
+    }
+    let m1 = s1 / f32(pd.cols);
+    let m2 = s2 / f32(pd.cols);
+    for (var c = 0u; c < pd.cols; c = c + 1u) {
+        let gh = dx_g[gb + c] * dx_gamma[pd.off_gamma + c];
+        let xh = (dx_x[xb + c] - mean) * rstd;
+        dx_out[r * pd.cols + c] = rstd * (gh - m1 - xh * m2);
+    }
+}
+
+// dγ_c = Σ_rows g·x̂, dβ_c = Σ_rows g; out = [dγ (cols) | dβ (cols)]. One invocation per column.
+@group(0) @binding(0) var<uniform> pp: Ln;
+@group(0) @binding(1) var<storage, read> dp_x: array<f32>;
+@group(0) @binding(2) var<storage, read> dp_stats: array<f32>;
+@group(0) @binding(3) var<storage, read> dp_g: array<f32>;
+@group(0) @binding(4) var<storage, read_write> dp_out: array<f32>;
+
+@compute @workgroup_size(64)
+fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let c = lin(gid, nwg);
+    if (c >= pp.cols) { return; }
+    var dg = 0.0;
+    var db = 0.0;
+    for (var r = 0u; r < pp.rows; r = r + 1u) {
+        let g = dp_g[pp.off_g + r * pp.cols + c];
+        let xh = (dp_x[pp.off_x + r * pp.cols + c] - dp_stats[2u * r]) * dp_stats[2u * r + 1u];
+        dg = dg + g * xh;
+        db = db + g;
+    }
+    dp_out[c] = dg;
+    dp_out[pp.cols + c] = db;
+}

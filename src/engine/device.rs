@@ -1,0 +1,139 @@
+//! Adapter choice and device creation. Headless: no surface is ever asked for.
+
+use crate::error::{Error, Result};
+use wgpu::{Adapter, DeviceType};
+
+/// Environment variable read when no `--adapter` is given.
+pub const ADAPTER_ENV: &str = "EMERALD_ADAPTER";
+
+/// Which adapter to open.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum AdapterChoice {
+    /// Best available: discrete > integrated > virtual > CPU > other; Vulkan/Metal/DX12 before GL.
+    Auto,
+    /// First adapter of this type (in the order above among equals).
+    Type(DeviceType),
+    /// First adapter whose name contains this text (case-insensitive).
+    Name(String),
+}
+
+impl AdapterChoice {
+    /// `discrete`, `integrated`, `virtual`, `cpu`, `auto`, or any other text as a name filter.
+    pub fn parse(s: &str) -> AdapterChoice {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "" | "auto" => AdapterChoice::Auto,
+            "discrete" | "discrete-gpu" => AdapterChoice::Type(DeviceType::DiscreteGpu),
+            "integrated" | "integrated-gpu" => AdapterChoice::Type(DeviceType::IntegratedGpu),
+            "virtual" | "virtual-gpu" => AdapterChoice::Type(DeviceType::VirtualGpu),
+            "cpu" => AdapterChoice::Type(DeviceType::Cpu),
+            _ => AdapterChoice::Name(s.trim().to_string()),
+        }
+    }
+
+    /// `--adapter` wins; else `EMERALD_ADAPTER`; else automatic.
+    pub fn from_arg_or_env(arg: Option<&str>) -> AdapterChoice {
+        match arg {
+            Some(a) => AdapterChoice::parse(a),
+            None => match std::env::var(ADAPTER_ENV) {
+                Ok(v) => AdapterChoice::parse(&v),
+                Err(_) => AdapterChoice::Auto,
+            },
+        }
+    }
+}
+
+fn type_rank(t: DeviceType) -> u32 {
+    match t {
+        DeviceType::DiscreteGpu => 0,
+        DeviceType::IntegratedGpu => 1,
+        DeviceType::VirtualGpu => 2,
+        DeviceType::Cpu => 3,
+        DeviceType::Other => 4,
+    }
+}
+
+fn backend_rank(b: wgpu::Backend) -> u32 {
+    match b {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
+        _ => 1,
+    }
+}
+
+pub(crate) const NO_ADAPTER_HELP: &str = "wgpu found no Vulkan, Metal, DX12 or GL adapter. \
+On Debian/Ubuntu without a GPU install the CPU Vulkan driver lavapipe: \
+`sudo apt-get install mesa-vulkan-drivers libvulkan1` (or run `tools/install-lavapipe.sh`); \
+with a GPU, install its vendor's Vulkan driver. `WGPU_BACKEND` (vulkan, metal, dx12, gl) \
+restricts which APIs are searched.";
+
+/// All adapters of the instance, best first.
+pub(crate) fn ranked_adapters(instance: &wgpu::Instance) -> Vec<Adapter> {
+    let mut all = pollster::block_on(instance.enumerate_adapters(instance_backends()));
+    // Compute needs storage buffers in the compute stage; WebGL-class adapters without them are useless.
+    all.retain(|a| a.limits().max_storage_buffers_per_shader_stage >= 4);
+    all.sort_by_key(|a| {
+        let i = a.get_info();
+        (type_rank(i.device_type), backend_rank(i.backend))
+    });
+    all
+}
+
+fn instance_backends() -> wgpu::Backends {
+    wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all())
+}
+
+pub(crate) fn make_instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    desc.backends = instance_backends();
+    wgpu::Instance::new(desc)
+}
+
+pub(crate) fn describe(a: &Adapter) -> String {
+    let i = a.get_info();
+    format!("{} ({:?}, {:?})", i.name, i.device_type, i.backend)
+}
+
+/// Picks the adapter for `choice`, or says which exist and how to get one.
+pub(crate) fn select_adapter(instance: &wgpu::Instance, choice: &AdapterChoice) -> Result<Adapter> {
+    let all = ranked_adapters(instance);
+    if all.is_empty() {
+        return Err(Error::NoAdapter(NO_ADAPTER_HELP.to_string()));
+    }
+    let listing = || {
+        all.iter()
+            .map(describe)
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    let found = match choice {
+        AdapterChoice::Auto => all.first().cloned(),
+        AdapterChoice::Type(t) => all.iter().find(|a| a.get_info().device_type == *t).cloned(),
+        AdapterChoice::Name(n) => {
+            let n = n.to_lowercase();
+            all.iter()
+                .find(|a| a.get_info().name.to_lowercase().contains(&n))
+                .cloned()
+        }
+    };
+    found.ok_or_else(|| {
+        Error::NoAdapter(format!(
+            "none matches {choice:?} (from --adapter or {ADAPTER_ENV}); available: {}. \
+             Pass a part of one of these names, or one of discrete, integrated, virtual, cpu, auto",
+            listing()
+        ))
+    })
+}
+
+/// Opens the device with the adapter's own limits (not wgpu's conservative defaults).
+pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queue)> {
+    let wanted = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16;
+    let desc = wgpu::DeviceDescriptor {
+        label: Some("emerald-wgpu"),
+        required_features: adapter.features() & wanted,
+        required_limits: adapter.limits(),
+        experimental_features: wgpu::ExperimentalFeatures::disabled(),
+        memory_hints: wgpu::MemoryHints::Performance,
+        trace: wgpu::Trace::Off,
+    };
+    pollster::block_on(adapter.request_device(&desc))
+        .map_err(|e| Error::Device(format!("{e} (adapter {})", describe(adapter))))
+}

@@ -1,0 +1,33 @@
+//! The WGSL sources, compiled once per (file, entry point, override constants) and cached.
+//!
+//! Shapes never enter a pipeline key: they travel in each dispatch's uniform block, so one
+//! pipeline serves every shape (on lavapipe each pipeline is an LLVM compile).
+
+/// Every WGSL file of `shaders/`, by name. The naga test validates each without a device.
+pub const SHADERS: &[(&str, &str)] = &[
+    ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
+    ("reduce", include_str!("../../shaders/reduce.wgsl")),
+    ("softmax", include_str!("../../shaders/softmax.wgsl")),
+    ("layer_norm", include_str!("../../shaders/layer_norm.wgsl")),
+    ("matmul", include_str!("../../shaders/matmul.wgsl")),
+    ("strided_copy", include_str!("../../shaders/strided_copy.wgsl")),
+    ("index", include_str!("../../shaders/index.wgsl")),
+    ("random", include_str!("../../shaders/random.wgsl")),
+    ("adam", include_str!("../../shaders/adam.wgsl")),
+];
+
+pub(crate) fn source(name: &str) -> Option<&'static str> {
+    SHADERS.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+}
+
+/// Parses and validates one WGSL source with naga, as wgpu would; no device needed.
+pub fn validate_wgsl(name: &str, src: &str) -> Result<(), String> {
+    let module = naga::front::wgsl::parse_str(src).map_err(|e| e.emit_to_string(src))?;
+    let mut v = naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    );
+    v.validate(&module)
+        .map_err(|e| format!("{name}: {}", e.emit_to_string(src)))?;
+    Ok(())
+}

@@ -1,0 +1,18 @@
+//! The compute engine: device, pooled tensors, recorded dispatches, tape, ops, optimizer.
+
+pub mod device;
+pub mod gpu;
+pub mod kernels;
+pub mod ops;
+pub mod optim;
+pub mod params;
+pub mod pool;
+pub mod rng;
+pub mod tape;
+pub mod tensor;
+
+pub use device::AdapterChoice;
+pub use gpu::{ExecStats, Gpu};
+pub use pool::PoolStats;
+pub use tape::Tape;
+pub use tensor::Tensor;

@@ -1,0 +1,93 @@
+//! Embedding gather, one-hot and argmax (`shaders/index.wgsl`). Index tensors are f32
+//! holding exact integers; an out-of-range index gives NaN (embedding) or a zero row (one-hot).
+
+use super::{output, same_gpu};
+use crate::engine::gpu::groups_1d;
+use crate::engine::params::Params;
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+
+/// table (V, D), idx (…) → (…, D). Gradient flows to the table only.
+pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
+    same_gpu("embedding", table, idx)?;
+    if table.rank() != 2 {
+        return Err(Error::Shape(format!(
+            "embedding: table `{}` must be (V, D), got {:?}",
+            table.name(),
+            table.shape()
+        )));
+    }
+    let (v, d) = (table.shape()[0], table.shape()[1]);
+    let n = idx.numel();
+    let mut out = idx.shape().to_vec();
+    out.push(d);
+    let gpu = table.gpu();
+    let y = output(gpu, "embedding", &out, &[table])?;
+    let p = Params::new().u(n).u(d).u(v).u(table.off()).u(idx.off()).u(y.off());
+    gpu.dispatch(
+        "index",
+        "embedding_forward",
+        &[],
+        &[table.buf(), idx.buf(), y.buf()],
+        &p,
+        groups_1d(n * d, 64),
+    )?;
+    if y.requires_grad() {
+        let ids = idx.detach();
+        gpu.record(
+            &y,
+            vec![table.clone()],
+            Box::new(move |g, _| {
+                let gpu = g.gpu();
+                let dt = gpu.empty("embedding grad", &[v, d], false)?;
+                let p = Params::new().u(n).u(d).u(v).u(g.off()).u(ids.off()).u(0);
+                gpu.dispatch(
+                    "index",
+                    "embedding_backward",
+                    &[],
+                    &[ids.buf(), g.buf(), dt.buf()],
+                    &p,
+                    groups_1d(v * d, 64),
+                )?;
+                Ok(vec![Some(dt)])
+            }),
+        );
+    }
+    Ok(y)
+}
+
+/// idx (…) → (…, classes); no gradient.
+pub fn one_hot(idx: &Tensor, classes: usize) -> Result<Tensor> {
+    if classes == 0 {
+        return Err(Error::Invalid("one_hot with 0 classes".into()));
+    }
+    let n = idx.numel();
+    let mut out = idx.shape().to_vec();
+    out.push(classes);
+    let gpu = idx.gpu();
+    let y = gpu.empty("one_hot", &out, false)?;
+    let p = Params::new().u(n).u(classes).u(classes).u(0).u(idx.off()).u(y.off());
+    gpu.dispatch("index", "one_hot", &[], &[idx.buf(), y.buf()], &p, groups_1d(n * classes, 64))?;
+    Ok(y)
+}
+
+/// x (…, D) → (…): index of the first maximum along the last axis; no gradient.
+pub fn argmax(x: &Tensor) -> Result<Tensor> {
+    let d = match x.shape().last() {
+        Some(&d) if d > 0 => d,
+        _ => {
+            return Err(Error::Shape(format!(
+                "argmax of `{}` {:?}: needs a non-empty last axis",
+                x.name(),
+                x.shape()
+            )));
+        }
+    };
+    let rows = x.numel() / d;
+    let out = &x.shape()[..x.rank() - 1];
+    let gpu = x.gpu();
+    let y = gpu.empty("argmax", out, false)?;
+    let p = Params::new().u(rows).u(d).u(0).u(x.off()).u(0).u(y.off());
+    gpu.dispatch("index", "argmax", &[], &[x.buf(), y.buf()], &p, groups_1d(rows, 64))?;
+    Ok(y)
+}

@@ -1,0 +1,91 @@
+//! Affine layer norm over the last axis (`shaders/layer_norm.wgsl`).
+
+use super::output;
+use crate::engine::gpu::groups_1d;
+use crate::engine::params::Params;
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+
+/// x (…, C), gamma (C), beta (C) → (…, C). The model uses eps 1e-3 and 1e-6.
+pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
+    let cols = x.shape().last().copied().unwrap_or(0);
+    if cols == 0 || gamma.shape() != [cols] || beta.shape() != [cols] {
+        return Err(Error::Shape(format!(
+            "layer_norm: x {:?} needs gamma and beta of shape [{cols}] (its last axis), got {:?} and {:?}",
+            x.shape(),
+            gamma.shape(),
+            beta.shape()
+        )));
+    }
+    if !(eps > 0.0) {
+        return Err(Error::Invalid(format!("layer_norm: eps must be positive, got {eps}")));
+    }
+    let rows = x.numel() / cols;
+    let gpu = x.gpu();
+    let y = output(gpu, "layer_norm", x.shape(), &[x, gamma, beta])?;
+    let stats = gpu.empty("layer_norm stats", &[rows, 2], false)?;
+    let p = Params::new()
+        .u(rows)
+        .u(cols)
+        .u(x.off())
+        .u(y.off())
+        .u(0)
+        .u(gamma.off())
+        .u(beta.off())
+        .f(eps);
+    gpu.dispatch(
+        "layer_norm",
+        "layer_norm_forward",
+        &[],
+        &[x.buf(), gamma.buf(), beta.buf(), y.buf(), stats.buf()],
+        &p,
+        groups_1d(rows, 64),
+    )?;
+    if y.requires_grad() {
+        let (xs, gs) = (x.detach(), gamma.detach());
+        gpu.record(
+            &y,
+            vec![x.clone(), gamma.clone(), beta.clone()],
+            Box::new(move |g, needs| {
+                let gpu = g.gpu();
+                let p = Params::new()
+                    .u(rows)
+                    .u(cols)
+                    .u(xs.off())
+                    .u(0)
+                    .u(g.off())
+                    .u(gs.off())
+                    .u(0)
+                    .f(eps);
+                let mut r = vec![None, None, None];
+                if needs[0] {
+                    let dx = gpu.empty("layer_norm dx", xs.shape(), false)?;
+                    gpu.dispatch(
+                        "layer_norm",
+                        "layer_norm_backward_x",
+                        &[],
+                        &[xs.buf(), gs.buf(), stats.buf(), g.buf(), dx.buf()],
+                        &p,
+                        groups_1d(rows, 64),
+                    )?;
+                    r[0] = Some(dx);
+                }
+                if needs[1] || needs[2] {
+                    let both = gpu.empty("layer_norm dgamma dbeta", &[2, cols], false)?;
+                    gpu.dispatch(
+                        "layer_norm",
+                        "layer_norm_backward_params",
+                        &[],
+                        &[xs.buf(), stats.buf(), g.buf(), both.buf()],
+                        &p,
+                        groups_1d(cols, 64),
+                    )?;
+                    r[1] = needs[1].then(|| both.view("dgamma", 0, &[cols]));
+                    r[2] = needs[2].then(|| both.view("dbeta", cols, &[cols]));
+                }
+                Ok(r)
+            }),
+        );
+    }
+    Ok(y)
+}

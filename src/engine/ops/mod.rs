@@ -1,0 +1,189 @@
+//! Ops: each validates its arguments on the host, records its dispatches, and, when a tape
+//! is recording and an input needs a gradient, records its backward.
+//!
+//! Family per file, each with its kernel in `shaders/` of the same name and its CPU
+//! reference in `src/cpu/`.
+
+mod elementwise;
+mod index;
+mod layer_norm;
+mod matmul;
+mod random;
+mod reduce;
+mod shape;
+mod softmax;
+
+pub use elementwise::{
+    BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to,
+    unary, where_select,
+};
+pub use index::{argmax, embedding, one_hot};
+pub use layer_norm::layer_norm;
+pub use matmul::matmul;
+pub use random::{dropout, gumbel, uniform};
+pub use reduce::{ReduceOp, reduce, sum_all, mean_all};
+pub use shape::{broadcast_to, concat, permute, reshape, slice, split};
+pub use softmax::{log_softmax, softmax};
+
+use super::gpu::Gpu;
+use super::tensor::Tensor;
+use crate::error::{Error, Result};
+
+/// Contiguous row-major strides of `shape`.
+pub(crate) fn strides(shape: &[usize]) -> Vec<usize> {
+    let mut s = vec![1; shape.len()];
+    for d in (0..shape.len().saturating_sub(1)).rev() {
+        s[d] = s[d + 1] * shape[d + 1];
+    }
+    s
+}
+
+/// NumPy broadcasting of two shapes.
+pub(crate) fn broadcast_shapes(op: &str, a: &[usize], b: &[usize]) -> Result<Vec<usize>> {
+    let r = a.len().max(b.len());
+    let mut out = vec![0; r];
+    for i in 0..r {
+        let da = if i < r - a.len() { 1 } else { a[i - (r - a.len())] };
+        let db = if i < r - b.len() { 1 } else { b[i - (r - b.len())] };
+        out[i] = match (da, db) {
+            (x, y) if x == y => x,
+            (1, y) => y,
+            (x, 1) => x,
+            _ => {
+                return Err(Error::Shape(format!(
+                    "{op}: shapes {a:?} and {b:?} do not broadcast (dimension {i}: {da} vs {db}); \
+                     each pair of trailing dimensions must be equal or one of them 1"
+                )));
+            }
+        };
+    }
+    Ok(out)
+}
+
+/// Strides that read an operand of `shape` broadcast to `out` (0 along broadcast dimensions).
+pub(crate) fn broadcast_strides(shape: &[usize], out: &[usize]) -> Vec<usize> {
+    let st = strides(shape);
+    let lead = out.len() - shape.len();
+    (0..out.len())
+        .map(|d| {
+            if d < lead || shape[d - lead] == 1 {
+                0
+            } else {
+                st[d - lead]
+            }
+        })
+        .collect()
+}
+
+pub(crate) fn check_rank(op: &str, shape: &[usize]) -> Result<()> {
+    if shape.len() > super::params::MAX_RANK {
+        return Err(Error::Shape(format!(
+            "{op}: rank {} of shape {shape:?} is above the engine's maximum of {}; reshape first",
+            shape.len(),
+            super::params::MAX_RANK
+        )));
+    }
+    Ok(())
+}
+
+pub(crate) fn same_gpu(op: &str, a: &Tensor, b: &Tensor) -> Result<()> {
+    if !std::rc::Rc::ptr_eq(&a.gpu().0, &b.gpu().0) {
+        return Err(Error::Invalid(format!(
+            "{op}: `{}` and `{}` live on different devices",
+            a.name(),
+            b.name()
+        )));
+    }
+    Ok(())
+}
+
+pub(crate) fn check_axis(op: &str, t: &Tensor, axis: usize) -> Result<()> {
+    if axis >= t.rank() {
+        return Err(Error::Invalid(format!(
+            "{op}: axis {axis} is out of range for `{}` with shape {:?}",
+            t.name(),
+            t.shape()
+        )));
+    }
+    Ok(())
+}
+
+/// Methods for the common ops, so model code reads `x.matmul(&w)?.add(&b)?.silu()?`.
+impl Tensor {
+    pub fn add(&self, o: &Tensor) -> Result<Tensor> {
+        add(self, o)
+    }
+    pub fn sub(&self, o: &Tensor) -> Result<Tensor> {
+        sub(self, o)
+    }
+    pub fn mul(&self, o: &Tensor) -> Result<Tensor> {
+        mul(self, o)
+    }
+    pub fn div(&self, o: &Tensor) -> Result<Tensor> {
+        div(self, o)
+    }
+    pub fn matmul(&self, o: &Tensor) -> Result<Tensor> {
+        matmul(self, o, false, false)
+    }
+    pub fn exp(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Exp)
+    }
+    pub fn log(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Log)
+    }
+    pub fn tanh(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Tanh)
+    }
+    pub fn sigmoid(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Sigmoid)
+    }
+    pub fn relu(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Relu)
+    }
+    pub fn silu(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Silu)
+    }
+    pub fn square(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Square)
+    }
+    pub fn sqrt(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Sqrt)
+    }
+    pub fn abs(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Abs)
+    }
+    pub fn sign(&self) -> Result<Tensor> {
+        unary(self, UnaryOp::Sign)
+    }
+    /// `a·x + b` (covers adding, subtracting and multiplying by scalars, and negation).
+    pub fn affine(&self, a: f32, b: f32) -> Result<Tensor> {
+        unary(self, UnaryOp::Affine(a, b))
+    }
+    pub fn add_scalar(&self, s: f32) -> Result<Tensor> {
+        self.affine(1.0, s)
+    }
+    pub fn mul_scalar(&self, s: f32) -> Result<Tensor> {
+        self.affine(s, 0.0)
+    }
+    pub fn sum(&self, axis: usize, keepdim: bool) -> Result<Tensor> {
+        reduce(self, axis, ReduceOp::Sum, keepdim)
+    }
+    pub fn mean(&self, axis: usize, keepdim: bool) -> Result<Tensor> {
+        reduce(self, axis, ReduceOp::Mean, keepdim)
+    }
+    pub fn max(&self, axis: usize, keepdim: bool) -> Result<Tensor> {
+        reduce(self, axis, ReduceOp::Max, keepdim)
+    }
+    pub fn reshape(&self, shape: &[usize]) -> Result<Tensor> {
+        reshape(self, shape)
+    }
+    pub fn permute(&self, perm: &[usize]) -> Result<Tensor> {
+        permute(self, perm)
+    }
+}
+
+/// Output tensor for an op over `inputs`, marked for the tape when it records.
+pub(crate) fn output(gpu: &Gpu, name: &str, shape: &[usize], inputs: &[&Tensor]) -> Result<Tensor> {
+    let wants = gpu.wants_grad(inputs);
+    gpu.empty(name, shape, wants)
+}

@@ -1,0 +1,71 @@
+//! The one error type of the crate. Every message names the problem and, where there is one,
+//! the fix: these reach users of `emerald-wgpu` directly.
+
+use std::fmt;
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Error {
+    /// No adapter at all, or none matching the user's choice.
+    NoAdapter(String),
+    /// The adapter refused to create a device.
+    Device(String),
+    /// Shapes that an op cannot take; the string says which op, which shapes, and why.
+    Shape(String),
+    /// A tensor larger than one binding or buffer of this adapter allows.
+    TooLarge {
+        tensor: String,
+        bytes: u64,
+        limit_name: &'static str,
+        limit: u64,
+        adapter: String,
+    },
+    /// A wgpu validation or out-of-memory error, caught at a sync point.
+    Gpu(String),
+    /// Anything about arguments that is not a shape (an axis out of range, a bad probability, …).
+    Invalid(String),
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::NoAdapter(s) => write!(f, "no usable GPU adapter: {s}"),
+            Error::Device(s) => write!(f, "could not open the GPU device: {s}"),
+            Error::Shape(s) => write!(f, "shape error: {s}"),
+            Error::TooLarge {
+                tensor,
+                bytes,
+                limit_name,
+                limit,
+                adapter,
+            } => write!(
+                f,
+                "tensor `{tensor}` needs {} but `{limit_name}` of adapter `{adapter}` is {}; \
+                 use a smaller batch or split the tensor into pieces under the limit",
+                human_bytes(*bytes),
+                human_bytes(*limit)
+            ),
+            Error::Gpu(s) => write!(f, "GPU error: {s}"),
+            Error::Invalid(s) => write!(f, "invalid argument: {s}"),
+        }
+    }
+}
+
+impl std::error::Error for Error {}
+
+/// `1536` → `1.5 KiB`; exact byte counts are kept in parentheses for large values.
+pub fn human_bytes(b: u64) -> String {
+    const U: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut v = b as f64;
+    let mut i = 0;
+    while v >= 1024.0 && i + 1 < U.len() {
+        v /= 1024.0;
+        i += 1;
+    }
+    if i == 0 {
+        format!("{b} B")
+    } else {
+        format!("{v:.1} {} ({b} bytes)", U[i])
+    }
+}

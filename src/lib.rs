@@ -1,0 +1,11 @@
+//! emerald-wgpu: EMERALD on a small WGSL compute engine.
+//!
+//! Layers: [`engine`] (device, tensors, tape, ops, optimizer) and [`cpu`] (the plain reference
+//! every kernel is tested against).
+
+pub mod cpu;
+pub mod engine;
+pub mod error;
+
+pub use engine::{AdapterChoice, Gpu, Tape, Tensor};
+pub use error::{Error, Result};
