@@ -1,0 +1,587 @@
+//! Forward and backward of every op, in f64.
+
+use super::{CpuTensor, broadcast_index, broadcast_shape, ravel, unravel};
+use crate::engine::ops::{BinaryOp, ReduceOp, UnaryOp};
+use crate::engine::rng;
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+pub fn unary(x: &CpuTensor, op: UnaryOp) -> CpuTensor {
+    let f = |v: f64| -> f64 {
+        match op {
+            UnaryOp::Exp => v.exp(),
+            UnaryOp::Log => v.ln(),
+            UnaryOp::Tanh => v.tanh(),
+            UnaryOp::Sigmoid => sigmoid(v),
+            UnaryOp::Relu => v.max(0.0),
+            UnaryOp::Silu => v * sigmoid(v),
+            UnaryOp::Square => v * v,
+            UnaryOp::Sqrt => v.sqrt(),
+            UnaryOp::Abs => v.abs(),
+            UnaryOp::Sign => {
+                if v > 0.0 {
+                    1.0
+                } else if v < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                }
+            }
+            UnaryOp::Affine(a, b) => a as f64 * v + b as f64,
+            UnaryOp::Clamp(a, b) => v.max(a as f64).min(b as f64),
+            UnaryOp::Powf(a) => v.powf(a as f64),
+            UnaryOp::Recip => 1.0 / v,
+        }
+    };
+    CpuTensor::new(&x.shape, x.data.iter().map(|&v| f(v)).collect())
+}
+
+pub fn unary_backward(x: &CpuTensor, g: &CpuTensor, op: UnaryOp) -> CpuTensor {
+    let df = |v: f64| -> f64 {
+        match op {
+            UnaryOp::Exp => v.exp(),
+            UnaryOp::Log => 1.0 / v,
+            UnaryOp::Tanh => 1.0 - v.tanh().powi(2),
+            UnaryOp::Sigmoid => sigmoid(v) * (1.0 - sigmoid(v)),
+            UnaryOp::Relu => {
+                if v > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            UnaryOp::Silu => sigmoid(v) + v * sigmoid(v) * (1.0 - sigmoid(v)),
+            UnaryOp::Square => 2.0 * v,
+            UnaryOp::Sqrt => 0.5 / v.sqrt(),
+            UnaryOp::Abs => v.signum() * if v == 0.0 { 0.0 } else { 1.0 },
+            UnaryOp::Sign => 0.0,
+            UnaryOp::Affine(a, _) => a as f64,
+            UnaryOp::Clamp(a, b) => {
+                if v >= a as f64 && v <= b as f64 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            UnaryOp::Powf(a) => a as f64 * v.powf(a as f64 - 1.0),
+            UnaryOp::Recip => -1.0 / (v * v),
+        }
+    };
+    CpuTensor::new(
+        &x.shape,
+        x.data.iter().zip(&g.data).map(|(&v, &gv)| gv * df(v)).collect(),
+    )
+}
+
+fn bin(a: f64, b: f64, op: BinaryOp) -> f64 {
+    match op {
+        BinaryOp::Add => a + b,
+        BinaryOp::Sub => a - b,
+        BinaryOp::Mul => a * b,
+        BinaryOp::Div => a / b,
+        BinaryOp::Maximum => a.max(b),
+        BinaryOp::Minimum => a.min(b),
+    }
+}
+
+pub fn binary(a: &CpuTensor, b: &CpuTensor, op: BinaryOp) -> CpuTensor {
+    let out = broadcast_shape(&a.shape, &b.shape);
+    let n: usize = out.iter().product();
+    let data = (0..n)
+        .map(|i| {
+            let idx = unravel(i, &out);
+            bin(
+                a.data[broadcast_index(&idx, &a.shape)],
+                b.data[broadcast_index(&idx, &b.shape)],
+                op,
+            )
+        })
+        .collect();
+    CpuTensor::new(&out, data)
+}
+
+/// (d a, d b), each summed over its broadcast dimensions.
+pub fn binary_backward(
+    a: &CpuTensor,
+    b: &CpuTensor,
+    g: &CpuTensor,
+    op: BinaryOp,
+) -> (CpuTensor, CpuTensor) {
+    let out = &g.shape;
+    let mut da = CpuTensor::zeros(&a.shape);
+    let mut db = CpuTensor::zeros(&b.shape);
+    for i in 0..g.numel() {
+        let idx = unravel(i, out);
+        let (ia, ib) = (broadcast_index(&idx, &a.shape), broadcast_index(&idx, &b.shape));
+        let (x, y, gv) = (a.data[ia], b.data[ib], g.data[i]);
+        let (ga, gb) = match op {
+            BinaryOp::Add => (1.0, 1.0),
+            BinaryOp::Sub => (1.0, -1.0),
+            BinaryOp::Mul => (y, x),
+            BinaryOp::Div => (1.0 / y, -x / (y * y)),
+            BinaryOp::Maximum => {
+                if x >= y {
+                    (1.0, 0.0)
+                } else {
+                    (0.0, 1.0)
+                }
+            }
+            BinaryOp::Minimum => {
+                if x <= y {
+                    (1.0, 0.0)
+                } else {
+                    (0.0, 1.0)
+                }
+            }
+        };
+        da.data[ia] += gv * ga;
+        db.data[ib] += gv * gb;
+    }
+    (da, db)
+}
+
+pub fn where_select(c: &CpuTensor, a: &CpuTensor, b: &CpuTensor) -> CpuTensor {
+    let out = broadcast_shape(&c.shape, &broadcast_shape(&a.shape, &b.shape));
+    let n: usize = out.iter().product();
+    let data = (0..n)
+        .map(|i| {
+            let idx = unravel(i, &out);
+            if c.data[broadcast_index(&idx, &c.shape)] != 0.0 {
+                a.data[broadcast_index(&idx, &a.shape)]
+            } else {
+                b.data[broadcast_index(&idx, &b.shape)]
+            }
+        })
+        .collect();
+    CpuTensor::new(&out, data)
+}
+
+pub fn where_backward(
+    c: &CpuTensor,
+    a_shape: &[usize],
+    b_shape: &[usize],
+    g: &CpuTensor,
+) -> (CpuTensor, CpuTensor) {
+    let mut da = CpuTensor::zeros(a_shape);
+    let mut db = CpuTensor::zeros(b_shape);
+    for i in 0..g.numel() {
+        let idx = unravel(i, &g.shape);
+        if c.data[broadcast_index(&idx, &c.shape)] != 0.0 {
+            da.data[broadcast_index(&idx, a_shape)] += g.data[i];
+        } else {
+            db.data[broadcast_index(&idx, b_shape)] += g.data[i];
+        }
+    }
+    (da, db)
+}
+
+/// Element (bi, r, c) of the logical matrix op(x), where x is (batch…, R, C) or unbatched.
+fn mat_at(x: &CpuTensor, t: bool, bi: usize, r: usize, c: usize) -> f64 {
+    let n = x.shape.len();
+    let (rows, cols) = (x.shape[n - 2], x.shape[n - 1]);
+    let batched = n > 2;
+    let base = if batched { bi * rows * cols } else { 0 };
+    let (i, j) = if t { (c, r) } else { (r, c) };
+    x.data[base + i * cols + j]
+}
+
+fn mm_dims(a: &CpuTensor, b: &CpuTensor, ta: bool, tb: bool) -> (Vec<usize>, usize, usize, usize) {
+    let (na, nb) = (a.shape.len(), b.shape.len());
+    let (m, k) = if ta {
+        (a.shape[na - 1], a.shape[na - 2])
+    } else {
+        (a.shape[na - 2], a.shape[na - 1])
+    };
+    let n = if tb { b.shape[nb - 2] } else { b.shape[nb - 1] };
+    let batch = if na > 2 {
+        a.shape[..na - 2].to_vec()
+    } else {
+        b.shape[..nb - 2].to_vec()
+    };
+    (batch, m, k, n)
+}
+
+pub fn matmul(a: &CpuTensor, b: &CpuTensor, ta: bool, tb: bool) -> CpuTensor {
+    let (batch, m, k, n) = mm_dims(a, b, ta, tb);
+    let nb: usize = batch.iter().product();
+    let mut out = batch.clone();
+    out.extend([m, n]);
+    let mut c = CpuTensor::zeros(&out);
+    for bi in 0..nb {
+        for i in 0..m {
+            for j in 0..n {
+                let mut s = 0.0;
+                for kk in 0..k {
+                    s += mat_at(a, ta, bi, i, kk) * mat_at(b, tb, bi, kk, j);
+                }
+                c.data[(bi * m + i) * n + j] = s;
+            }
+        }
+    }
+    c
+}
+
+/// (d a, d b) of C = op(a)·op(b), in the stored layouts of a and b.
+pub fn matmul_backward(
+    a: &CpuTensor,
+    b: &CpuTensor,
+    ta: bool,
+    tb: bool,
+    g: &CpuTensor,
+) -> (CpuTensor, CpuTensor) {
+    let (batch, m, k, n) = mm_dims(a, b, ta, tb);
+    let nb: usize = batch.iter().product();
+    let mut da = CpuTensor::zeros(&a.shape);
+    let mut db = CpuTensor::zeros(&b.shape);
+    let (ra, rb) = (a.shape.len(), b.shape.len());
+    let (a_cols, b_cols) = (a.shape[ra - 1], b.shape[rb - 1]);
+    for bi in 0..nb {
+        let abase = if ra > 2 { bi * a.shape[ra - 2] * a_cols } else { 0 };
+        let bbase = if rb > 2 { bi * b.shape[rb - 2] * b_cols } else { 0 };
+        for i in 0..m {
+            for j in 0..n {
+                let gv = g.data[(bi * m + i) * n + j];
+                for kk in 0..k {
+                    // d/d op(a)[i,kk] += g·op(b)[kk,j]; map back to a's stored position.
+                    let (ai, aj) = if ta { (kk, i) } else { (i, kk) };
+                    da.data[abase + ai * a_cols + aj] += gv * mat_at(b, tb, bi, kk, j);
+                    let (bi_, bj) = if tb { (j, kk) } else { (kk, j) };
+                    db.data[bbase + bi_ * b_cols + bj] += gv * mat_at(a, ta, bi, i, kk);
+                }
+            }
+        }
+    }
+    (da, db)
+}
+
+pub fn reduce(x: &CpuTensor, axis: usize, op: ReduceOp, keepdim: bool) -> CpuTensor {
+    let mut out = x.shape.clone();
+    out[axis] = 1;
+    let mut y = CpuTensor::new(&out, vec![f64::NAN; out.iter().product()]);
+    for o in 0..y.numel() {
+        let mut idx = unravel(o, &out);
+        let mut acc = if op == ReduceOp::Max { f64::NEG_INFINITY } else { 0.0 };
+        for k in 0..x.shape[axis] {
+            idx[axis] = k;
+            let v = x.data[ravel(&idx, &x.shape)];
+            acc = if op == ReduceOp::Max { acc.max(v) } else { acc + v };
+        }
+        if op == ReduceOp::Mean {
+            acc /= x.shape[axis] as f64;
+        }
+        y.data[o] = acc;
+    }
+    if !keepdim {
+        y.shape.remove(axis);
+    }
+    y
+}
+
+pub fn reduce_backward(x: &CpuTensor, axis: usize, op: ReduceOp, g: &CpuTensor) -> CpuTensor {
+    let mut kept = x.shape.clone();
+    kept[axis] = 1;
+    let mut dx = CpuTensor::zeros(&x.shape);
+    let len = x.shape[axis];
+    for o in 0..g.numel() {
+        let mut idx = unravel(o, &kept);
+        match op {
+            ReduceOp::Sum | ReduceOp::Mean => {
+                let s = if op == ReduceOp::Mean { 1.0 / len as f64 } else { 1.0 };
+                for k in 0..len {
+                    idx[axis] = k;
+                    dx.data[ravel(&idx, &x.shape)] = g.data[o] * s;
+                }
+            }
+            ReduceOp::Max => {
+                let mut best = 0;
+                for k in 0..len {
+                    idx[axis] = k;
+                    let v = x.data[ravel(&idx, &x.shape)];
+                    idx[axis] = best;
+                    if v > x.data[ravel(&idx, &x.shape)] {
+                        best = k;
+                    }
+                }
+                idx[axis] = best;
+                dx.data[ravel(&idx, &x.shape)] = g.data[o];
+            }
+        }
+    }
+    dx
+}
+
+fn rows(x: &CpuTensor) -> (usize, usize) {
+    let c = *x.shape.last().expect("rank ≥ 1");
+    (x.numel() / c, c)
+}
+
+pub fn softmax(x: &CpuTensor, log: bool) -> CpuTensor {
+    let (r, c) = rows(x);
+    let mut y = x.clone();
+    for i in 0..r {
+        let row = &x.data[i * c..(i + 1) * c];
+        let m = row.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let s: f64 = row.iter().map(|v| (v - m).exp()).sum();
+        for j in 0..c {
+            y.data[i * c + j] = if log {
+                row[j] - m - s.ln()
+            } else {
+                (row[j] - m).exp() / s
+            };
+        }
+    }
+    y
+}
+
+pub fn softmax_backward(x: &CpuTensor, g: &CpuTensor, log: bool) -> CpuTensor {
+    let (r, c) = rows(x);
+    let p = softmax(x, false);
+    let mut dx = x.clone();
+    for i in 0..r {
+        for j in 0..c {
+            // Jacobian row by row: d y_k / d x_j.
+            let mut s = 0.0;
+            for k in 0..c {
+                let pk = p.data[i * c + k];
+                let pj = p.data[i * c + j];
+                let d = if log {
+                    (if j == k { 1.0 } else { 0.0 }) - pj
+                } else {
+                    pk * ((if j == k { 1.0 } else { 0.0 }) - pj)
+                };
+                s += g.data[i * c + k] * d;
+            }
+            dx.data[i * c + j] = s;
+        }
+    }
+    dx
+}
+
+pub fn layer_norm(x: &CpuTensor, gamma: &CpuTensor, beta: &CpuTensor, eps: f64) -> CpuTensor {
+    let (r, c) = rows(x);
+    let mut y = x.clone();
+    for i in 0..r {
+        let row = &x.data[i * c..(i + 1) * c];
+        let mean = row.iter().sum::<f64>() / c as f64;
+        let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / c as f64;
+        for j in 0..c {
+            y.data[i * c + j] = (row[j] - mean) / (var + eps).sqrt() * gamma.data[j] + beta.data[j];
+        }
+    }
+    y
+}
+
+/// (dx, dgamma, dbeta), dx through the full Jacobian of each row.
+pub fn layer_norm_backward(
+    x: &CpuTensor,
+    gamma: &CpuTensor,
+    g: &CpuTensor,
+    eps: f64,
+) -> (CpuTensor, CpuTensor, CpuTensor) {
+    let (r, c) = rows(x);
+    let mut dx = CpuTensor::zeros(&x.shape);
+    let mut dgamma = CpuTensor::zeros(&[c]);
+    let mut dbeta = CpuTensor::zeros(&[c]);
+    let n = c as f64;
+    for i in 0..r {
+        let row = &x.data[i * c..(i + 1) * c];
+        let mean = row.iter().sum::<f64>() / n;
+        let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+        let sd = (var + eps).sqrt();
+        for k in 0..c {
+            let gk = g.data[i * c + k];
+            dgamma.data[k] += gk * (row[k] - mean) / sd;
+            dbeta.data[k] += gk;
+            // d xhat_k / d x_j = (δ_kj − 1/n)/sd − (x_k − μ)(x_j − μ)/(n·sd³)
+            for j in 0..c {
+                let delta = if j == k { 1.0 } else { 0.0 };
+                let d = (delta - 1.0 / n) / sd - (row[k] - mean) * (row[j] - mean) / (n * sd.powi(3));
+                dx.data[i * c + j] += gk * gamma.data[k] * d;
+            }
+        }
+    }
+    (dx, dgamma, dbeta)
+}
+
+fn index_of(v: f64, n: usize) -> Option<usize> {
+    (v >= 0.0 && v < n as f64 && v.fract() == 0.0).then_some(v as usize)
+}
+
+pub fn embedding(table: &CpuTensor, idx: &CpuTensor) -> CpuTensor {
+    let (v, d) = (table.shape[0], table.shape[1]);
+    let mut out = idx.shape.clone();
+    out.push(d);
+    let mut data = Vec::with_capacity(idx.numel() * d);
+    for &i in &idx.data {
+        match index_of(i, v) {
+            Some(row) => data.extend_from_slice(&table.data[row * d..(row + 1) * d]),
+            None => data.extend(std::iter::repeat_n(f64::NAN, d)),
+        }
+    }
+    CpuTensor::new(&out, data)
+}
+
+pub fn embedding_backward(table_shape: &[usize], idx: &CpuTensor, g: &CpuTensor) -> CpuTensor {
+    let (v, d) = (table_shape[0], table_shape[1]);
+    let mut dt = CpuTensor::zeros(table_shape);
+    for (n, &i) in idx.data.iter().enumerate() {
+        if let Some(row) = index_of(i, v) {
+            for c in 0..d {
+                dt.data[row * d + c] += g.data[n * d + c];
+            }
+        }
+    }
+    dt
+}
+
+pub fn one_hot(idx: &CpuTensor, classes: usize) -> CpuTensor {
+    let mut out = idx.shape.clone();
+    out.push(classes);
+    let mut y = CpuTensor::zeros(&out);
+    for (n, &i) in idx.data.iter().enumerate() {
+        if let Some(k) = index_of(i, classes) {
+            y.data[n * classes + k] = 1.0;
+        }
+    }
+    y
+}
+
+pub fn argmax(x: &CpuTensor) -> CpuTensor {
+    let (r, c) = rows(x);
+    let data = (0..r)
+        .map(|i| {
+            let row = &x.data[i * c..(i + 1) * c];
+            let mut best = 0;
+            for j in 1..c {
+                if row[j] > row[best] {
+                    best = j;
+                }
+            }
+            best as f64
+        })
+        .collect();
+    CpuTensor::new(&x.shape[..x.shape.len() - 1], data)
+}
+
+pub fn permute(x: &CpuTensor, perm: &[usize]) -> CpuTensor {
+    let out: Vec<usize> = perm.iter().map(|&p| x.shape[p]).collect();
+    let mut y = CpuTensor::zeros(&out);
+    for i in 0..x.numel() {
+        let idx = unravel(i, &x.shape);
+        let oidx: Vec<usize> = perm.iter().map(|&p| idx[p]).collect();
+        y.data[ravel(&oidx, &out)] = x.data[i];
+    }
+    y
+}
+
+pub fn slice(x: &CpuTensor, axis: usize, start: usize, len: usize) -> CpuTensor {
+    let mut out = x.shape.clone();
+    out[axis] = len;
+    let mut y = CpuTensor::zeros(&out);
+    for o in 0..y.numel() {
+        let mut idx = unravel(o, &out);
+        idx[axis] += start;
+        y.data[o] = x.data[ravel(&idx, &x.shape)];
+    }
+    y
+}
+
+pub fn slice_backward(x_shape: &[usize], axis: usize, start: usize, g: &CpuTensor) -> CpuTensor {
+    let mut dx = CpuTensor::zeros(x_shape);
+    for o in 0..g.numel() {
+        let mut idx = unravel(o, &g.shape);
+        idx[axis] += start;
+        dx.data[ravel(&idx, x_shape)] += g.data[o];
+    }
+    dx
+}
+
+pub fn concat(xs: &[&CpuTensor], axis: usize) -> CpuTensor {
+    let mut out = xs[0].shape.clone();
+    out[axis] = xs.iter().map(|t| t.shape[axis]).sum();
+    let mut y = CpuTensor::zeros(&out);
+    let mut start = 0;
+    for t in xs {
+        for i in 0..t.numel() {
+            let mut idx = unravel(i, &t.shape);
+            idx[axis] += start;
+            y.data[ravel(&idx, &out)] = t.data[i];
+        }
+        start += t.shape[axis];
+    }
+    y
+}
+
+pub fn uniform(shape: &[usize], seed: u64, stream: u64) -> CpuTensor {
+    let k = rng::stream_key(seed, stream);
+    let n: usize = shape.iter().product();
+    CpuTensor::new(shape, (0..n).map(|i| rng::uniform(k, i as u64) as f64).collect())
+}
+
+pub fn gumbel(shape: &[usize], seed: u64, stream: u64) -> CpuTensor {
+    let k = rng::stream_key(seed, stream);
+    let n: usize = shape.iter().product();
+    CpuTensor::new(shape, (0..n).map(|i| rng::gumbel(k, i as u64) as f64).collect())
+}
+
+/// Dropout mask from the same stream as the GPU: dropped where u < prob.
+pub fn dropout(x: &CpuTensor, prob: f64, seed: u64, stream: u64) -> CpuTensor {
+    let u = uniform(&x.shape, seed, stream);
+    CpuTensor::new(
+        &x.shape,
+        x.data
+            .iter()
+            .zip(&u.data)
+            .map(|(&v, &r)| if r >= prob { v / (1.0 - prob) } else { 0.0 })
+            .collect(),
+    )
+}
+
+/// Adam state of one flat parameter vector.
+#[derive(Debug, Clone)]
+pub struct CpuAdam {
+    pub m: Vec<f64>,
+    pub v: Vec<f64>,
+    pub t: i32,
+}
+
+impl CpuAdam {
+    pub fn new(n: usize) -> CpuAdam {
+        CpuAdam {
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// One torch-style Adam step after clipping `grads` (all of a group) to `clip` global norm.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(
+        &mut self,
+        params: &mut [f64],
+        grads: &[f64],
+        lr: f64,
+        beta1: f64,
+        beta2: f64,
+        eps: f64,
+        clip: Option<f64>,
+    ) -> f64 {
+        let norm = grads.iter().map(|g| g * g).sum::<f64>().sqrt();
+        let scale = match clip {
+            Some(c) if c > 0.0 => (c / (norm + 1e-6)).min(1.0),
+            _ => 1.0,
+        };
+        self.t += 1;
+        let bc1 = 1.0 - beta1.powi(self.t);
+        let bc2 = 1.0 - beta2.powi(self.t);
+        for i in 0..params.len() {
+            let g = grads[i] * scale;
+            self.m[i] = beta1 * self.m[i] + (1.0 - beta1) * g;
+            self.v[i] = beta2 * self.v[i] + (1.0 - beta2) * g * g;
+            params[i] -= lr * (self.m[i] / bc1) / ((self.v[i] / bc2).sqrt() + eps);
+        }
+        norm
+    }
+}
