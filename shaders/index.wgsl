@@ -9,7 +9,14 @@ struct Idx {
     off_t: u32,
     off_i: u32,
     off_o: u32,
+    chunk: u32,
 }
+
+// llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
+// loop limiter counts all loops of the invocation together), so no invocation here loops
+// over more than `CHUNK` (16384, `engine::ops::LOOP_CHUNK`) elements: the embedding backward writes
+// one partial table per chunk of indices, summed afterwards.
+
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 64u;
@@ -37,8 +44,8 @@ fn embedding_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
     eo[pe.off_o + o] = val;
 }
 
-// dtable (V, D): for each (v, d), Σ over n with idx[n] = v of g[n, d]. One invocation per
-// table element, looping over all N (no float atomics in WGSL); V is small in this model.
+// Partial dtable (⌈N/chunk⌉, V, D): for each (chunk, v, d), Σ over n in the chunk with
+// idx[n] = v of g[n, d]. One invocation per partial-table element (no float atomics in WGSL).
 @group(0) @binding(0) var<uniform> pb: Idx;
 @group(0) @binding(1) var<storage, read> bi: array<f32>;
 @group(0) @binding(2) var<storage, read> bg: array<f32>;
@@ -47,11 +54,13 @@ fn embedding_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
 @compute @workgroup_size(64)
 fn embedding_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
-    if (o >= pb.v * pb.d) { return; }
-    let v = i32(o / pb.d);
+    let nch = (pb.n + pb.chunk - 1u) / pb.chunk;
+    if (o >= nch * pb.v * pb.d) { return; }
+    let v = i32((o / pb.d) % pb.v);
     let c = o % pb.d;
+    let i0 = (o / (pb.d * pb.v)) * pb.chunk;
     var acc = 0.0;
-    for (var i = 0u; i < pb.n; i = i + 1u) {
+    for (var i = i0; i < min(pb.n, i0 + pb.chunk); i = i + 1u) {
         if (index_of(bi[pb.off_i + i], pb.v) == v) {
             acc = acc + bg[pb.off_t + i * pb.d + c];
         }

@@ -10,7 +10,14 @@ struct Ln {
     off_gamma: u32,
     off_beta: u32,
     eps: f32,
+    chunk: u32,
 }
+
+// llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
+// loop limiter counts all loops of the invocation together), so no invocation here loops
+// over more than `CHUNK` (16384, `engine::ops::LOOP_CHUNK`) elements: rows are at most `CHUNK` long
+// (checked on the host) and the parameter gradient is summed over chunks of rows.
+
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 64u;
@@ -75,7 +82,8 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     }
 }
 
-// dγ_c = Σ_rows g·x̂, dβ_c = Σ_rows g; out = [dγ (cols) | dβ (cols)]. One invocation per column.
+// Partial sums over chunks of rows: out (⌈rows/chunk⌉, 2, cols) with dγ_c = Σ g·x̂ and
+// dβ_c = Σ g over the chunk's rows. One invocation per (chunk, column).
 @group(0) @binding(0) var<uniform> pp: Ln;
 @group(0) @binding(1) var<storage, read> dp_x: array<f32>;
 @group(0) @binding(2) var<storage, read> dp_stats: array<f32>;
@@ -84,16 +92,19 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
 
 @compute @workgroup_size(64)
 fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let c = lin(gid, nwg);
-    if (c >= pp.cols) { return; }
+    let o = lin(gid, nwg);
+    let nch = (pp.rows + pp.chunk - 1u) / pp.chunk;
+    if (o >= nch * pp.cols) { return; }
+    let c = o % pp.cols;
+    let ch = o / pp.cols;
     var dg = 0.0;
     var db = 0.0;
-    for (var r = 0u; r < pp.rows; r = r + 1u) {
+    for (var r = ch * pp.chunk; r < min(pp.rows, ch * pp.chunk + pp.chunk); r = r + 1u) {
         let g = dp_g[pp.off_g + r * pp.cols + c];
         let xh = (dp_x[pp.off_x + r * pp.cols + c] - dp_stats[2u * r]) * dp_stats[2u * r + 1u];
         dg = dg + g * xh;
         db = db + g;
     }
-    dp_out[c] = dg;
-    dp_out[pp.cols + c] = db;
+    dp_out[ch * 2u * pp.cols + c] = dg;
+    dp_out[ch * 2u * pp.cols + pp.cols + c] = db;
 }

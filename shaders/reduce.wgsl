@@ -1,6 +1,11 @@
-// Reductions. `reduce_axis` views x as (outer, len, inner) and reduces the middle axis, one
-// invocation per (outer, inner) output; `max_backward` routes the gradient to the first
-// maximum; `sum_to` sums a broadcast gradient back to its operand's shape.
+// Reductions. `reduce_axis` views x as (outer, len, inner) and reduces chunks of `chunk`
+// elements of the middle axis, one invocation per (outer, chunk, inner) output, so an
+// output has shape (outer, ⌈len/chunk⌉, inner); the host repeats it until one chunk is
+// left. Mean sums and divides by `div` in the last stage. `max_backward` routes the
+// gradient to the first maximum (len ≤ `CHUNK`, checked on the host).
+// llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
+// loop limiter counts all loops of the invocation together), so no invocation here loops
+// over more than `CHUNK` (16384, `engine::ops::LOOP_CHUNK`) elements: longer axes are reduced in stages (see ops/reduce.rs).
 
 // 0 sum, 1 mean, 2 max.
 override OP: u32 = 0u;
@@ -12,6 +17,8 @@ struct Axis {
     off_x: u32,
     off_y: u32,
     off_g: u32,
+    chunk: u32,
+    div: f32,
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
@@ -25,19 +32,25 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 @compute @workgroup_size(64)
 fn reduce_axis(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
-    if (o >= pr.outer * pr.inner) { return; }
-    let base = pr.off_x + (o / pr.inner) * pr.len * pr.inner + o % pr.inner;
+    let nch = (pr.len + pr.chunk - 1u) / pr.chunk;
+    if (o >= pr.outer * nch * pr.inner) { return; }
+    let i = o % pr.inner;
+    let ch = (o / pr.inner) % nch;
+    let ou = o / (pr.inner * nch);
+    let k0 = ch * pr.chunk;
+    let k1 = min(pr.len, k0 + pr.chunk);
+    let base = pr.off_x + ou * pr.len * pr.inner + i;
     var acc = 0.0;
     if (OP == 2u) {
-        acc = rx[base];
-        for (var k = 1u; k < pr.len; k = k + 1u) {
+        acc = rx[base + k0 * pr.inner];
+        for (var k = k0 + 1u; k < k1; k = k + 1u) {
             acc = max(acc, rx[base + k * pr.inner]);
         }
     } else {
-        for (var k = 0u; k < pr.len; k = k + 1u) {
+        for (var k = k0; k < k1; k = k + 1u) {
             acc = acc + rx[base + k * pr.inner];
         }
-        if (OP == 1u) { acc = acc / f32(pr.len); }
+        if (OP == 1u) { acc = acc / pr.div; }
     }
     ry[pr.off_y + o] = acc;
 }
@@ -63,50 +76,4 @@ fn max_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     for (var k = 0u; k < pm.len; k = k + 1u) {
         mdx[rel + k * pm.inner] = select(0.0, g, k == arg);
     }
-}
-
-struct SumTo {
-    n_out: u32,
-    rank: u32,
-    n_red: u32,
-    off_x: u32,
-    off_y: u32,
-    full: array<vec4<u32>, 2>,
-    sx: array<vec4<u32>, 2>,
-    out: array<vec4<u32>, 2>,
-}
-
-@group(0) @binding(0) var<uniform> ps: SumTo;
-@group(0) @binding(1) var<storage, read> sx: array<f32>;
-@group(0) @binding(2) var<storage, read_write> sy: array<f32>;
-
-// One invocation per output element: its coordinates fix the kept dimensions; the loop runs
-// over every combination of the summed ones (dimensions where out is 1 and full is not).
-@compute @workgroup_size(64)
-fn sum_to(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let o = lin(gid, nwg);
-    if (o >= ps.n_out) { return; }
-    var rem = o;
-    var base = 0u;
-    for (var d = i32(ps.rank) - 1; d >= 0; d = d - 1) {
-        let du = u32(d);
-        let n = ps.out[du / 4u][du % 4u];
-        base = base + (rem % n) * ps.sx[du / 4u][du % 4u];
-        rem = rem / n;
-    }
-    var acc = 0.0;
-    for (var k = 0u; k < ps.n_red; k = k + 1u) {
-        var r = k;
-        var off = base;
-        for (var d = i32(ps.rank) - 1; d >= 0; d = d - 1) {
-            let du = u32(d);
-            let f = ps.full[du / 4u][du % 4u];
-            if (ps.out[du / 4u][du % 4u] == 1u && f != 1u) {
-                off = off + (r % f) * ps.sx[du / 4u][du % 4u];
-                r = r / f;
-            }
-        }
-        acc = acc + sx[ps.off_x + off];
-    }
-    sy[ps.off_y + o] = acc;
 }

@@ -1,7 +1,7 @@
 //! Unary, scalar, broadcasting binary and select ops (`shaders/elementwise.wgsl`), plus the
 //! broadcast-reduction `sum_to` (`shaders/reduce.wgsl`) their backward needs.
 
-use super::{broadcast_shapes, broadcast_strides, check_rank, output, same_gpu, strides};
+use super::{broadcast_shapes, broadcast_strides, check_rank, output, same_gpu};
 use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
@@ -285,35 +285,16 @@ pub fn sum_to(x: &Tensor, shape: &[usize]) -> Result<Tensor> {
             "sum_to: {shape:?} does not broadcast to {full:?}"
         )));
     }
-    check_rank("sum_to", full)?;
+    // One staged reduction per broadcast dimension (keepdim), then drop the leading ones.
     let lead = full.len() - shape.len();
-    let padded: Vec<usize> = (0..full.len())
-        .map(|d| if d < lead { 1 } else { shape[d - lead] })
-        .collect();
-    let n_red: usize = (0..full.len())
-        .filter(|&d| padded[d] == 1)
-        .map(|d| full[d])
-        .product();
-    let gpu = x.gpu();
-    let y = gpu.empty("sum_to", shape, false)?;
-    let p = Params::new()
-        .u(y.numel())
-        .u(full.len())
-        .u(n_red)
-        .u(x.off())
-        .u(y.off())
-        .arr(full, 1)
-        .arr(&strides(full), 0)
-        .arr(&padded, 1);
-    gpu.dispatch(
-        "reduce",
-        "sum_to",
-        &[],
-        &[x.buf(), y.buf()],
-        &p,
-        groups_1d(y.numel(), 64),
-    )?;
-    Ok(y)
+    let mut cur = x.clone();
+    for d in 0..full.len() {
+        let target = if d < lead { 1 } else { shape[d - lead] };
+        if target == 1 && full[d] != 1 {
+            cur = super::reduce(&cur, d, super::ReduceOp::Sum, true)?;
+        }
+    }
+    super::reshape(&cur, shape)
 }
 
 /// `dst += src` in place (same shape). Used for gradient accumulation.

@@ -1,7 +1,7 @@
 //! Embedding gather, one-hot and argmax (`shaders/index.wgsl`). Index tensors are f32
 //! holding exact integers; an out-of-range index gives NaN (embedding) or a zero row (one-hot).
 
-use super::{output, same_gpu};
+use super::{LOOP_CHUNK, output, same_gpu};
 use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
@@ -23,7 +23,7 @@ pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
     out.push(d);
     let gpu = table.gpu();
     let y = output(gpu, "embedding", &out, &[table])?;
-    let p = Params::new().u(n).u(d).u(v).u(table.off()).u(idx.off()).u(y.off());
+    let p = Params::new().u(n).u(d).u(v).u(table.off()).u(idx.off()).u(y.off()).u(0);
     gpu.dispatch(
         "index",
         "embedding_forward",
@@ -39,17 +39,18 @@ pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
             vec![table.clone()],
             Box::new(move |g, _| {
                 let gpu = g.gpu();
-                let dt = gpu.empty("embedding grad", &[v, d], false)?;
-                let p = Params::new().u(n).u(d).u(v).u(g.off()).u(ids.off()).u(0);
+                let chunks = n.div_ceil(LOOP_CHUNK).max(1);
+                let parts = gpu.empty("embedding grad", &[chunks, v, d], false)?;
+                let p = Params::new().u(n).u(d).u(v).u(g.off()).u(ids.off()).u(0).u(LOOP_CHUNK);
                 gpu.dispatch(
                     "index",
                     "embedding_backward",
                     &[],
-                    &[ids.buf(), g.buf(), dt.buf()],
+                    &[ids.buf(), g.buf(), parts.buf()],
                     &p,
-                    groups_1d(v * d, 64),
+                    groups_1d(chunks * v * d, 64),
                 )?;
-                Ok(vec![Some(dt)])
+                Ok(vec![Some(parts.sum(0, false)?)])
             }),
         );
     }
@@ -66,7 +67,7 @@ pub fn one_hot(idx: &Tensor, classes: usize) -> Result<Tensor> {
     out.push(classes);
     let gpu = idx.gpu();
     let y = gpu.empty("one_hot", &out, false)?;
-    let p = Params::new().u(n).u(classes).u(classes).u(0).u(idx.off()).u(y.off());
+    let p = Params::new().u(n).u(classes).u(classes).u(0).u(idx.off()).u(y.off()).u(0);
     gpu.dispatch("index", "one_hot", &[], &[idx.buf(), y.buf()], &p, groups_1d(n * classes, 64))?;
     Ok(y)
 }
@@ -83,11 +84,19 @@ pub fn argmax(x: &Tensor) -> Result<Tensor> {
             )));
         }
     };
+    if d > super::softmax::MAX_ROW {
+        return Err(Error::Shape(format!(
+            "argmax of `{}` {:?}: rows of {d} are above the kernel's {}",
+            x.name(),
+            x.shape(),
+            super::softmax::MAX_ROW
+        )));
+    }
     let rows = x.numel() / d;
     let out = &x.shape()[..x.rank() - 1];
     let gpu = x.gpu();
     let y = gpu.empty("argmax", out, false)?;
-    let p = Params::new().u(rows).u(d).u(0).u(x.off()).u(0).u(y.off());
+    let p = Params::new().u(rows).u(d).u(0).u(x.off()).u(0).u(y.off()).u(0);
     gpu.dispatch("index", "argmax", &[], &[x.buf(), y.buf()], &p, groups_1d(rows, 64))?;
     Ok(y)
 }

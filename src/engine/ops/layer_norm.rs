@@ -1,6 +1,6 @@
 //! Affine layer norm over the last axis (`shaders/layer_norm.wgsl`).
 
-use super::output;
+use super::{LOOP_CHUNK, output};
 use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
@@ -15,6 +15,13 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
             x.shape(),
             gamma.shape(),
             beta.shape()
+        )));
+    }
+    if cols > super::softmax::MAX_ROW {
+        return Err(Error::Shape(format!(
+            "layer_norm of {:?}: rows of {cols} are above the kernel's {}",
+            x.shape(),
+            super::softmax::MAX_ROW
         )));
     }
     if !(eps > 0.0) {
@@ -32,7 +39,8 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
         .u(0)
         .u(gamma.off())
         .u(beta.off())
-        .f(eps);
+        .f(eps)
+        .u(LOOP_CHUNK);
     gpu.dispatch(
         "layer_norm",
         "layer_norm_forward",
@@ -56,7 +64,8 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                     .u(g.off())
                     .u(gs.off())
                     .u(0)
-                    .f(eps);
+                    .f(eps)
+                    .u(LOOP_CHUNK);
                 let mut r = vec![None, None, None];
                 if needs[0] {
                     let dx = gpu.empty("layer_norm dx", xs.shape(), false)?;
@@ -71,15 +80,17 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                     r[0] = Some(dx);
                 }
                 if needs[1] || needs[2] {
-                    let both = gpu.empty("layer_norm dgamma dbeta", &[2, cols], false)?;
+                    let chunks = rows.div_ceil(LOOP_CHUNK);
+                    let parts = gpu.empty("layer_norm dgamma dbeta", &[chunks, 2, cols], false)?;
                     gpu.dispatch(
                         "layer_norm",
                         "layer_norm_backward_params",
                         &[],
-                        &[xs.buf(), stats.buf(), g.buf(), both.buf()],
+                        &[xs.buf(), stats.buf(), g.buf(), parts.buf()],
                         &p,
-                        groups_1d(cols, 64),
+                        groups_1d(chunks * cols, 64),
                     )?;
+                    let both = parts.sum(0, false)?;
                     r[1] = needs[1].then(|| both.view("dgamma", 0, &[cols]));
                     r[2] = needs[2].then(|| both.view("dbeta", cols, &[cols]));
                 }

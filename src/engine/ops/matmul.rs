@@ -9,6 +9,10 @@ use crate::error::{Error, Result};
 /// wastes most of its work on small outputs.
 const FAST_MIN_MACS: usize = 1 << 15;
 
+/// Longest K one dispatch takes: the general kernel loops K times (plus its unrolled inner
+/// loops) within lavapipe's 65535 loop iterations per invocation.
+const MAX_K: usize = 8192;
+
 struct Dims {
     batch_a: Vec<usize>,
     batch_b: Vec<usize>,
@@ -81,6 +85,24 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
     if k == 0 {
         super::fill_into(&c, 0.0)?;
         return Ok(c);
+    }
+    if k > MAX_K {
+        // Split K: C = Σ_j op(A)[:, K_j] · op(B)[K_j, :] (see the loop limit in the shader).
+        let (ka, kb) = (if ta { a.rank() - 2 } else { a.rank() - 1 }, if tb { b.rank() - 1 } else { b.rank() - 2 });
+        let mut acc: Option<Tensor> = None;
+        let mut start = 0;
+        while start < k {
+            let len = MAX_K.min(k - start);
+            let ap = super::slice(&a.detach(), ka, start, len)?;
+            let bp = super::slice(&b.detach(), kb, start, len)?;
+            let part = mm_raw(&ap, &bp, ta, tb)?;
+            acc = Some(match acc {
+                None => part,
+                Some(c) => super::add(&c, &part)?,
+            });
+            start += len;
+        }
+        return acc.ok_or_else(|| Error::Shape("matmul: empty K".into()));
     }
     let a_sb = if d.batch_a.is_empty() { 0 } else { m * k };
     let b_sb = if d.batch_b.is_empty() { 0 } else { k * n };

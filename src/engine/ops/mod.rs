@@ -29,6 +29,11 @@ use super::gpu::Gpu;
 use super::tensor::Tensor;
 use crate::error::{Error, Result};
 
+/// Most elements one invocation loops over. llvmpipe ends an invocation's loops after
+/// 65535 iterations in total, so longer work is split into stages or pieces of this size
+/// (and a row kernel with three passes over a row stays under the limit).
+pub const LOOP_CHUNK: usize = 16384;
+
 /// Contiguous row-major strides of `shape`.
 pub(crate) fn strides(shape: &[usize]) -> Vec<usize> {
     let mut s = vec![1; shape.len()];

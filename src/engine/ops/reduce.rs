@@ -1,6 +1,6 @@
 //! Sum, mean and max along one axis (`shaders/reduce.wgsl`).
 
-use super::{check_axis, output};
+use super::{LOOP_CHUNK, check_axis, output};
 use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
@@ -31,8 +31,6 @@ pub fn reduce(x: &Tensor, axis: usize, op: ReduceOp, keepdim: bool) -> Result<Te
     } else {
         out_shape.remove(axis);
     }
-    let gpu = x.gpu();
-    let y = output(gpu, "reduce", &out_shape, &[x])?;
     if len == 0 {
         return Err(crate::error::Error::Shape(format!(
             "reduce of `{}` {:?} along empty axis {axis}",
@@ -40,16 +38,54 @@ pub fn reduce(x: &Tensor, axis: usize, op: ReduceOp, keepdim: bool) -> Result<Te
             x.shape()
         )));
     }
-    let code = op as u32;
-    let p = Params::new().u(outer).u(len).u(inner).u(x.off()).u(y.off()).u(0);
-    gpu.dispatch(
-        "reduce",
-        "reduce_axis",
-        &[("OP", code as f64)],
-        &[x.buf(), y.buf()],
-        &p,
-        groups_1d(outer * inner, 64),
-    )?;
+    let gpu = x.gpu();
+    let y = output(gpu, "reduce", &out_shape, &[x])?;
+    // Stages of at most LOOP_CHUNK elements per invocation until one chunk is left.
+    let mut cur = x.detach();
+    let mut cur_len = len;
+    loop {
+        let nch = cur_len.div_ceil(LOOP_CHUNK);
+        let last = nch == 1;
+        let dst = if last {
+            y.clone()
+        } else {
+            gpu.empty("reduce partial", &[outer, nch, inner], false)?
+        };
+        // Mean: sum every stage, divide by the full length in the last.
+        let code = match (op, last) {
+            (ReduceOp::Mean, false) => ReduceOp::Sum as u32,
+            _ => op as u32,
+        };
+        let p = Params::new()
+            .u(outer)
+            .u(cur_len)
+            .u(inner)
+            .u(cur.off())
+            .u(dst.off())
+            .u(0)
+            .u(LOOP_CHUNK)
+            .f(len as f32);
+        gpu.dispatch(
+            "reduce",
+            "reduce_axis",
+            &[("OP", code as f64)],
+            &[cur.buf(), dst.buf()],
+            &p,
+            groups_1d(outer * nch * inner, 64),
+        )?;
+        if last {
+            break;
+        }
+        cur = dst;
+        cur_len = nch;
+    }
+    if op == ReduceOp::Max && len > LOOP_CHUNK && y.requires_grad() {
+        return Err(crate::error::Error::Shape(format!(
+            "max of `{}` {:?} along axis {axis} of length {len}: its gradient kernel takes at              most {LOOP_CHUNK}; reshape the axis into pieces and take the max twice",
+            x.name(),
+            x.shape()
+        )));
+    }
     if y.requires_grad() {
         let xs = x.detach();
         let x_shape = x.shape().to_vec();
@@ -68,7 +104,15 @@ pub fn reduce(x: &Tensor, axis: usize, op: ReduceOp, keepdim: bool) -> Result<Te
                     ReduceOp::Max => {
                         let gpu = g.gpu();
                         let dx = gpu.empty("max grad", &x_shape, false)?;
-                        let p = Params::new().u(outer).u(len).u(inner).u(xs.off()).u(0).u(g.off());
+                        let p = Params::new()
+                            .u(outer)
+                            .u(len)
+                            .u(inner)
+                            .u(xs.off())
+                            .u(0)
+                            .u(g.off())
+                            .u(len)
+                            .f(1.0);
                         gpu.dispatch(
                             "reduce",
                             "max_backward",

@@ -6,6 +6,10 @@ use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 
+/// Longest row of the row kernels (softmax, layer norm, argmax): one invocation passes over
+/// a row three times, within lavapipe's 65535-iteration limit.
+pub(crate) const MAX_ROW: usize = super::LOOP_CHUNK;
+
 fn run(x: &Tensor, log: bool) -> Result<Tensor> {
     let name = if log { "log_softmax" } else { "softmax" };
     let cols = *x.shape().last().ok_or_else(|| {
@@ -13,6 +17,13 @@ fn run(x: &Tensor, log: bool) -> Result<Tensor> {
     })?;
     if cols == 0 {
         return Err(Error::Shape(format!("{name} of `{}` {:?}: empty last axis", x.name(), x.shape())));
+    }
+    if cols > MAX_ROW {
+        return Err(Error::Shape(format!(
+            "{name} of `{}` {:?}: rows of {cols} are above the kernel's {MAX_ROW}",
+            x.name(),
+            x.shape()
+        )));
     }
     let rows = x.numel() / cols;
     let gpu = x.gpu();

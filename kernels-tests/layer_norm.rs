@@ -1,0 +1,51 @@
+//! Affine layer norm, eps 1e-3 and 1e-6 (the model's two). Tolerance: mean, variance and
+//! rsqrt over a row in f32 of values of scale ~2: 2e-5 absolute + 1e-5 relative; gradients
+//! sum over rows too, so 1e-4 absolute for dγ/dβ at 1024 rows.
+
+mod common;
+use common::*;
+use emerald_wgpu::cpu;
+use emerald_wgpu::engine::ops;
+
+#[test]
+fn layer_norm_matches_cpu_forward_and_backward() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(40);
+    for (rows, cols) in [(1, 1), (1, 3), (17, 3), (3, 257), (5, 17), (1024, 96), (16500, 3)] {
+        for eps in [1e-3f32, 1e-6] {
+            let s = [rows, cols];
+            let (x, xc) = param_pair(&g, &mut r, &s, -2.0, 2.0);
+            let (gm, gc) = param_pair(&g, &mut r, &[cols], 0.5, 1.5);
+            let (bt, bc) = param_pair(&g, &mut r, &[cols], -0.5, 0.5);
+            let w = cpu_rand(&mut r, &s, -1.0, 1.0);
+            let tape = g.tape().expect("tape");
+            let y = ops::layer_norm(&x, &gm, &bt, eps).expect("ln");
+            let want = cpu::layer_norm(&xc, &gc, &bc, eps as f64);
+            assert_close(&format!("ln {s:?} eps {eps}"), &read(&y), &want, 2e-5, 1e-5);
+            let wt = g.upload("w", &s, &w.to_f32()).expect("w");
+            tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s")).expect("backward");
+            let (dx, dg, db) = cpu::layer_norm_backward(&xc, &gc, &w, eps as f64);
+            let big = 1e-5 * (1.0 + rows as f64 / 16.0);
+            if cols > 1 {
+                // With one column x̂ is 0/√eps: the gradient is ill-conditioned by design.
+                assert_close("ln dx", &read(&x.grad().expect("dx")), &dx, 1e-4, 1e-4);
+            }
+            assert_close("ln dgamma", &read(&gm.grad().expect("dg")), &dg, big, 1e-5);
+            assert_close("ln dbeta", &read(&bt.grad().expect("db")), &db, big, 1e-5);
+            if rows * cols <= 64 && cols > 1 {
+                check_fd("ln x", &xc, &dx, |x| dot(&cpu::layer_norm(x, &gc, &bc, eps as f64), &w));
+                check_fd("ln gamma", &gc, &dg, |p| dot(&cpu::layer_norm(&xc, p, &bc, eps as f64), &w));
+                check_fd("ln beta", &bc, &db, |p| dot(&cpu::layer_norm(&xc, &gc, p, eps as f64), &w));
+            }
+        }
+    }
+}
+
+#[test]
+fn layer_norm_rejects_mismatched_parameters() {
+    let Some(g) = gpu() else { return };
+    let x = g.zeros(&[4, 8]).expect("x");
+    let gm = g.zeros(&[7]).expect("g");
+    let e = ops::layer_norm(&x, &gm, &gm, 1e-3).expect_err("mismatch");
+    assert!(e.to_string().contains("shape [8]"), "{e}");
+}

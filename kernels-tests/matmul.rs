@@ -1,0 +1,115 @@
+//! Batched matmul with transposes: GPU vs CPU on awkward and aligned shapes (both kernels),
+//! backward vs CPU, CPU backward vs finite differences.
+//!
+//! Tolerance: a length-K f32 dot product of values in [−1, 1] has rounding error growing
+//! like √K·ulp in practice and K·ulp at worst; 1e-5·(1 + K/64) absolute plus 1e-5 relative
+//! covers K up to 1024 with margin.
+
+mod common;
+use common::*;
+use emerald_wgpu::cpu;
+use emerald_wgpu::engine::ops;
+
+fn tol(k: usize) -> f64 {
+    1e-5 * (1.0 + k as f64 / 64.0)
+}
+
+fn shape(batch: &[usize], r: usize, c: usize) -> Vec<usize> {
+    let mut s = batch.to_vec();
+    s.extend([r, c]);
+    s
+}
+
+/// (batch of a, batch of b, m, k, n): odd sizes for the general kernel, aligned ones (k % 4,
+/// n % 4, ≥ 32K MACs) for the fast kernel including partial 64×64 tiles, and shared weights.
+fn cases() -> Vec<(Vec<usize>, Vec<usize>, usize, usize, usize)> {
+    vec![
+        (vec![], vec![], 1, 1, 1),
+        (vec![], vec![], 3, 17, 5),
+        (vec![], vec![], 17, 3, 257),
+        (vec![2], vec![2], 5, 7, 3),
+        (vec![3], vec![], 17, 9, 33),
+        (vec![], vec![2], 9, 5, 4),
+        (vec![], vec![], 64, 64, 64),
+        (vec![], vec![], 100, 68, 36),
+        (vec![2, 3], vec![2, 3], 40, 20, 44),
+        (vec![4], vec![], 33, 128, 68),
+        (vec![], vec![], 257, 32, 260),
+        // K above one dispatch's 8192: split and summed.
+        (vec![], vec![], 3, 8200, 5),
+    ]
+}
+
+#[test]
+fn matmul_matches_cpu_for_every_transpose_and_batch_layout() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(10);
+    for (ba, bb, m, k, n) in cases() {
+        for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
+            let sa = if ta { shape(&ba, k, m) } else { shape(&ba, m, k) };
+            let sb = if tb { shape(&bb, n, k) } else { shape(&bb, k, n) };
+            let (a, ac) = pair(&g, &mut r, &sa, -1.0, 1.0);
+            let (b, bc) = pair(&g, &mut r, &sb, -1.0, 1.0);
+            let c = ops::matmul(&a, &b, ta, tb).expect("matmul");
+            let want = cpu::matmul(&ac, &bc, ta, tb);
+            assert_eq!(c.shape(), want.shape.as_slice());
+            assert_close(&format!("{sa:?}{ta} · {sb:?}{tb}"), &read(&c), &want, tol(k), 1e-5);
+        }
+    }
+}
+
+#[test]
+fn matmul_large_square_matches_cpu() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(11);
+    let (m, k, n) = (512, 1024, 516);
+    let (a, ac) = pair(&g, &mut r, &[m, k], -1.0, 1.0);
+    let (b, bc) = pair(&g, &mut r, &[k, n], -1.0, 1.0);
+    let c = ops::matmul(&a, &b, false, false).expect("matmul");
+    assert_close("512×1024·1024×516", &read(&c), &cpu::matmul(&ac, &bc, false, false), tol(k), 1e-5);
+}
+
+#[test]
+fn matmul_backward_matches_cpu_and_finite_differences() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(12);
+    for (ba, bb, m, k, n) in cases() {
+        for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
+            let sa = if ta { shape(&ba, k, m) } else { shape(&ba, m, k) };
+            let sb = if tb { shape(&bb, n, k) } else { shape(&bb, k, n) };
+            let (a, ac) = param_pair(&g, &mut r, &sa, -1.0, 1.0);
+            let (b, bc) = param_pair(&g, &mut r, &sb, -1.0, 1.0);
+            let out = cpu::matmul(&ac, &bc, ta, tb).shape;
+            let w = cpu_rand(&mut r, &out, -1.0, 1.0);
+            let (da, db) = cpu::matmul_backward(&ac, &bc, ta, tb, &w);
+            let tape = g.tape().expect("tape");
+            let c = ops::matmul(&a, &b, ta, tb).expect("matmul");
+            let wt = g.upload("w", &out, &w.to_f32()).expect("w");
+            tape.backward(&ops::sum_all(&c.mul(&wt).expect("mul")).expect("sum")).expect("backward");
+            let what = format!("{sa:?}{ta} · {sb:?}{tb}");
+            let big = m.max(n).max(k) as f64;
+            assert_close(&format!("da {what}"), &read(&a.grad().expect("da")), &da, tol(big as usize), 1e-5);
+            assert_close(&format!("db {what}"), &read(&b.grad().expect("db")), &db, tol(big as usize), 1e-5);
+            if m * k * n <= 2000 {
+                check_fd(&format!("a {what}"), &ac, &da, |x| dot(&cpu::matmul(x, &bc, ta, tb), &w));
+                check_fd(&format!("b {what}"), &bc, &db, |x| dot(&cpu::matmul(&ac, x, ta, tb), &w));
+            }
+        }
+    }
+}
+
+#[test]
+fn matmul_shape_errors_name_the_operands() {
+    let Some(g) = gpu() else { return };
+    let a = g.zeros(&[3, 4]).expect("a");
+    let b = g.zeros(&[5, 6]).expect("b");
+    let e = ops::matmul(&a, &b, false, false).expect_err("inner mismatch");
+    assert!(e.to_string().contains("inner dimensions 4 and 5"), "{e}");
+    let v = g.zeros(&[4]).expect("v");
+    let e = ops::matmul(&a, &v, false, false).expect_err("rank 1");
+    assert!(e.to_string().contains("rank ≥ 2"), "{e}");
+    let x = g.zeros(&[2, 3, 4]).expect("x");
+    let y = g.zeros(&[3, 4, 5]).expect("y");
+    let e = ops::matmul(&x, &y, false, false).expect_err("batch mismatch");
+    assert!(e.to_string().contains("batch"), "{e}");
+}
