@@ -42,6 +42,16 @@ impl AdapterChoice {
     }
 }
 
+impl std::fmt::Display for AdapterChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AdapterChoice::Auto => write!(f, "auto"),
+            AdapterChoice::Type(t) => write!(f, "type {t:?}"),
+            AdapterChoice::Name(n) => write!(f, "name containing `{n}`"),
+        }
+    }
+}
+
 fn type_rank(t: DeviceType) -> u32 {
     match t {
         DeviceType::DiscreteGpu => 0,
@@ -116,7 +126,7 @@ pub(crate) fn select_adapter(instance: &wgpu::Instance, choice: &AdapterChoice) 
     };
     found.ok_or_else(|| {
         Error::NoAdapter(format!(
-            "none matches {choice:?} (from --adapter or {ADAPTER_ENV}); available: {}. \
+            "no adapter of {choice} (from --adapter or {ADAPTER_ENV}); available: {}. \
              Pass a part of one of these names, or one of discrete, integrated, virtual, cpu, auto",
             listing()
         ))
@@ -136,4 +146,9 @@ pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queu
     };
     pollster::block_on(adapter.request_device(&desc))
         .map_err(|e| Error::Device(format!("{e} (adapter {})", describe(adapter))))
+}
+
+/// One line per adapter wgpu can see, best first (for `emerald-wgpu info --all`).
+pub fn list_adapters() -> Vec<String> {
+    ranked_adapters(&make_instance()).iter().map(describe).collect()
 }
