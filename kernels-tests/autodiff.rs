@@ -29,7 +29,11 @@ fn no_grad_and_detach_stop_recording() {
     // d/dw Σ(exp(w) + exp(sg(w))) = exp(w) only.
     let gw = read(&w.grad().expect("grad"));
     for (gv, wv) in gw.iter().zip([1.0f32, 2.0, 3.0]) {
-        assert!((gv - wv.exp()).abs() < 1e-5 * wv.exp(), "{gv} vs {}", wv.exp());
+        assert!(
+            (gv - wv.exp()).abs() < 1e-5 * wv.exp(),
+            "{gv} vs {}",
+            wv.exp()
+        );
     }
     assert_eq!(g.tape_len(), 0);
     // A second tape while one is open is an error, and backward of a constant is too.
@@ -49,21 +53,37 @@ fn two_losses_fill_only_their_own_parameter_groups() {
     let prod = a.mul(&b).expect("mul");
     let l1 = ops::sum_all(&prod).expect("l1");
     let l2 = ops::sum_all(&prod.square().expect("sq")).expect("l2");
-    tape.backward_groups(&[(&l1, Some(std::slice::from_ref(&a))), (&l2, Some(std::slice::from_ref(&b)))])
-        .expect("backward");
+    tape.backward_groups(&[
+        (&l1, Some(std::slice::from_ref(&a))),
+        (&l2, Some(std::slice::from_ref(&b))),
+    ])
+    .expect("backward");
     // dl1/da = b; dl2/db = 2·(ab)·a.
     assert_eq!(read(&a.grad().expect("a")), vec![3.0, 4.0]);
-    assert_eq!(read(&b.grad().expect("b")), vec![2.0 * 3.0 * 1.0, 2.0 * 8.0 * 2.0]);
+    assert_eq!(
+        read(&b.grad().expect("b")),
+        vec![2.0 * 3.0 * 1.0, 2.0 * 8.0 * 2.0]
+    );
 }
 
 #[test]
 fn gradients_accumulate_until_cleared() {
     let Some(g) = gpu() else { return };
-    let group = ParamGroup::new(&g, "acc", vec![ParamInit { name: "w", shape: &[2], values: vec![1.0, 1.0] }]).expect("group");
+    let group = ParamGroup::new(
+        &g,
+        "acc",
+        vec![ParamInit {
+            name: "w",
+            shape: &[2],
+            values: vec![1.0, 1.0],
+        }],
+    )
+    .expect("group");
     let w = &group.params()[0];
     for _ in 0..3 {
         let tape = g.tape().expect("tape");
-        tape.backward(&ops::sum_all(&w.mul_scalar(2.0).expect("m")).expect("s")).expect("b");
+        tape.backward(&ops::sum_all(&w.mul_scalar(2.0).expect("m")).expect("s"))
+            .expect("b");
     }
     assert_eq!(read(&w.grad().expect("g")), vec![6.0, 6.0]);
     group.zero_grad().expect("zero");
@@ -85,7 +105,9 @@ fn problem() -> Problem {
     let x = cpu_rand(&mut r, &[64, 8], -1.0, 1.0);
     let t = CpuTensor::new(
         &[64, 1],
-        (0..64).map(|i| (x.data[i * 8] * 2.0).sin() + x.data[i * 8 + 3] * x.data[i * 8 + 5]).collect(),
+        (0..64)
+            .map(|i| (x.data[i * 8] * 2.0).sin() + x.data[i * 8 + 3] * x.data[i * 8 + 5])
+            .collect(),
     );
     Problem {
         w1: cpu_rand(&mut r, &[8, 32], -0.5, 0.5),
@@ -98,9 +120,23 @@ fn problem() -> Problem {
 }
 
 fn gpu_group(g: &Gpu, p: &Problem) -> ParamGroup {
-    let init = |name, t: &CpuTensor| ParamInit { name, shape: &[], values: t.to_f32() };
-    let mut inits = vec![init("w1", &p.w1), init("b1", &p.b1), init("w2", &p.w2), init("b2", &p.b2)];
-    let shapes = [p.w1.shape.clone(), p.b1.shape.clone(), p.w2.shape.clone(), p.b2.shape.clone()];
+    let init = |name, t: &CpuTensor| ParamInit {
+        name,
+        shape: &[],
+        values: t.to_f32(),
+    };
+    let mut inits = vec![
+        init("w1", &p.w1),
+        init("b1", &p.b1),
+        init("w2", &p.w2),
+        init("b2", &p.b2),
+    ];
+    let shapes = [
+        p.w1.shape.clone(),
+        p.b1.shape.clone(),
+        p.w2.shape.clone(),
+        p.b2.shape.clone(),
+    ];
     for (i, s) in inits.iter_mut().zip(shapes.iter()) {
         i.shape = s;
     }
@@ -111,7 +147,11 @@ fn gpu_group(g: &Gpu, p: &Problem) -> ParamGroup {
 fn gpu_step(g: &Gpu, group: &mut ParamGroup, x: &Tensor, t: &Tensor, cfg: &AdamConfig) -> Tensor {
     let ps = group.params().to_vec();
     let tape = g.tape().expect("tape");
-    let h = x.matmul(&ps[0]).and_then(|h| h.add(&ps[1])).and_then(|h| h.tanh()).expect("hidden");
+    let h = x
+        .matmul(&ps[0])
+        .and_then(|h| h.add(&ps[1]))
+        .and_then(|h| h.tanh())
+        .expect("hidden");
     let y = h.matmul(&ps[2]).and_then(|y| y.add(&ps[3])).expect("out");
     let loss = ops::mean_all(&y.sub(t).and_then(|d| d.square()).expect("sq")).expect("mean");
     tape.backward(&loss).expect("backward");
@@ -120,7 +160,11 @@ fn gpu_step(g: &Gpu, group: &mut ParamGroup, x: &Tensor, t: &Tensor, cfg: &AdamC
 }
 
 fn cpu_loss_and_grads(p: &Problem) -> (f64, Vec<CpuTensor>) {
-    let pre = cpu::binary(&cpu::matmul(&p.x, &p.w1, false, false), &p.b1, BinaryOp::Add);
+    let pre = cpu::binary(
+        &cpu::matmul(&p.x, &p.w1, false, false),
+        &p.b1,
+        BinaryOp::Add,
+    );
     let h = cpu::unary(&pre, UnaryOp::Tanh);
     let y = cpu::binary(&cpu::matmul(&h, &p.w2, false, false), &p.b2, BinaryOp::Add);
     let d = cpu::binary(&y, &p.t, BinaryOp::Sub);
@@ -139,7 +183,11 @@ fn cpu_loss_and_grads(p: &Problem) -> (f64, Vec<CpuTensor>) {
 fn mlp_trained_with_adam_reaches_the_same_loss_on_gpu_and_cpu() {
     let Some(g) = gpu() else { return };
     let mut p = problem();
-    let cfg = AdamConfig { lr: 1e-2, clip: Some(1.0), ..AdamConfig::default() };
+    let cfg = AdamConfig {
+        lr: 1e-2,
+        clip: Some(1.0),
+        ..AdamConfig::default()
+    };
     let mut group = gpu_group(&g, &p);
     let x = g.upload("x", &p.x.shape, &p.x.to_f32()).expect("x");
     let t = g.upload("t", &p.t.shape, &p.t.to_f32()).expect("t");
@@ -148,9 +196,20 @@ fn mlp_trained_with_adam_reaches_the_same_loss_on_gpu_and_cpu() {
     for step in 0..200 {
         let loss = gpu_step(&g, &mut group, &x, &t, &cfg).item().expect("loss") as f64;
         let (cpu_loss, grads) = cpu_loss_and_grads(&p);
-        let mut flat: Vec<f64> = [&p.w1, &p.b1, &p.w2, &p.b2].iter().flat_map(|t| t.data.clone()).collect();
+        let mut flat: Vec<f64> = [&p.w1, &p.b1, &p.w2, &p.b2]
+            .iter()
+            .flat_map(|t| t.data.clone())
+            .collect();
         let gflat: Vec<f64> = grads.iter().flat_map(|t| t.data.clone()).collect();
-        adam.step(&mut flat, &gflat, cfg.lr as f64, cfg.beta1 as f64, cfg.beta2 as f64, cfg.eps as f64, cfg.clip.map(|c| c as f64));
+        adam.step(
+            &mut flat,
+            &gflat,
+            cfg.lr as f64,
+            cfg.beta1 as f64,
+            cfg.beta2 as f64,
+            cfg.eps as f64,
+            cfg.clip.map(|c| c as f64),
+        );
         let mut off = 0;
         for t in [&mut p.w1, &mut p.b1, &mut p.w2, &mut p.b2] {
             let n = t.numel();
@@ -159,14 +218,23 @@ fn mlp_trained_with_adam_reaches_the_same_loss_on_gpu_and_cpu() {
         }
         if step == 0 {
             first = loss;
-            assert!((loss - cpu_loss).abs() < 1e-5 * (1.0 + cpu_loss), "step 0: {loss} vs {cpu_loss}");
+            assert!(
+                (loss - cpu_loss).abs() < 1e-5 * (1.0 + cpu_loss),
+                "step 0: {loss} vs {cpu_loss}"
+            );
         }
         last_gpu = loss;
         last_cpu = cpu_loss;
     }
-    assert!(last_cpu < first * 0.2, "training must make progress: {first} → {last_cpu}");
+    assert!(
+        last_cpu < first * 0.2,
+        "training must make progress: {first} → {last_cpu}"
+    );
     // f32 vs f64 over 200 Adam steps: trajectories drift by rounding, losses agree to 2 %.
-    assert!((last_gpu - last_cpu).abs() <= 0.02 * last_cpu + 1e-4, "GPU {last_gpu} vs CPU {last_cpu}");
+    assert!(
+        (last_gpu - last_cpu).abs() <= 0.02 * last_cpu + 1e-4,
+        "GPU {last_gpu} vs CPU {last_cpu}"
+    );
     // The parameters agree too.
     let w2 = read(&group.params()[2]);
     assert_close("w2 after training", &w2, &p.w2, 2e-3, 2e-2);
@@ -180,17 +248,27 @@ fn steady_state_steps_allocate_no_buffers_and_memory_stays_flat_over_1000_steps(
     let mut group = gpu_group(&g, &p);
     let x = g.upload("x", &p.x.shape, &p.x.to_f32()).expect("x");
     let t = g.upload("t", &p.t.shape, &p.t.to_f32()).expect("t");
-    gpu_step(&g, &mut group, &x, &t, &cfg).item().expect("step 1");
+    gpu_step(&g, &mut group, &x, &t, &cfg)
+        .item()
+        .expect("step 1");
     let after_one = g.pool_stats();
-    gpu_step(&g, &mut group, &x, &t, &cfg).item().expect("step 2");
+    gpu_step(&g, &mut group, &x, &t, &cfg)
+        .item()
+        .expect("step 2");
     let after_two = g.pool_stats();
-    assert_eq!(after_two.created, after_one.created, "the second identical step allocated new buffers");
+    assert_eq!(
+        after_two.created, after_one.created,
+        "the second identical step allocated new buffers"
+    );
     assert_eq!(after_two.staging_created, after_one.staging_created);
     for _ in 0..998 {
         gpu_step(&g, &mut group, &x, &t, &cfg).item().expect("step");
     }
     let end = g.pool_stats();
-    assert_eq!(end.created, after_one.created, "buffers created during 1000 steps");
+    assert_eq!(
+        end.created, after_one.created,
+        "buffers created during 1000 steps"
+    );
     assert_eq!(end.total_bytes, after_one.total_bytes);
     assert_eq!(end.live_bytes, after_two.live_bytes);
     assert_eq!(g.tape_len(), 0);
@@ -208,10 +286,17 @@ fn abandoned_tape_releases_its_activations() {
             h = h.tanh().expect("tanh");
         }
         drop(h);
-        assert!(g.pool_stats().live_bytes > before, "the tape holds activations");
+        assert!(
+            g.pool_stats().live_bytes > before,
+            "the tape holds activations"
+        );
     }
     assert_eq!(g.tape_len(), 0);
-    assert_eq!(g.pool_stats().live_bytes, before, "dropping the tape freed them");
+    assert_eq!(
+        g.pool_stats().live_bytes,
+        before,
+        "dropping the tape freed them"
+    );
 }
 
 #[test]
@@ -222,19 +307,46 @@ fn adam_matches_cpu_and_three_groups_take_nine_dispatches() {
     let mut groups = Vec::new();
     let mut cpu_state = Vec::new();
     for gi in 0..3 {
-        let vals: Vec<Vec<f32>> = sizes.iter().map(|s| rand_vec(&mut r, s.iter().product(), -1.0, 1.0)).collect();
+        let vals: Vec<Vec<f32>> = sizes
+            .iter()
+            .map(|s| rand_vec(&mut r, s.iter().product(), -1.0, 1.0))
+            .collect();
         let inits = sizes
             .iter()
             .zip(&vals)
-            .map(|(s, v)| ParamInit { name: "p", shape: s, values: v.clone() })
+            .map(|(s, v)| ParamInit {
+                name: "p",
+                shape: s,
+                values: v.clone(),
+            })
             .collect();
         groups.push(ParamGroup::new(&g, &format!("group{gi}"), inits).expect("group"));
-        cpu_state.push((vals.concat().iter().map(|&v| v as f64).collect::<Vec<f64>>(), CpuAdam::new(51 + 5 + 257)));
+        cpu_state.push((
+            vals.concat()
+                .iter()
+                .map(|&v| v as f64)
+                .collect::<Vec<f64>>(),
+            CpuAdam::new(51 + 5 + 257),
+        ));
     }
     let cfgs = [
-        AdamConfig { lr: 1e-2, clip: Some(0.5), ..AdamConfig::default() },
-        AdamConfig { lr: 3e-4, eps: 1e-5, clip: Some(100.0), ..AdamConfig::default() },
-        AdamConfig { lr: 1e-3, beta1: 0.8, clip: None, ..AdamConfig::default() },
+        AdamConfig {
+            lr: 1e-2,
+            clip: Some(0.5),
+            ..AdamConfig::default()
+        },
+        AdamConfig {
+            lr: 3e-4,
+            eps: 1e-5,
+            clip: Some(100.0),
+            ..AdamConfig::default()
+        },
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.8,
+            clip: None,
+            ..AdamConfig::default()
+        },
     ];
     for step in 0..5 {
         let mut grads = Vec::new();
@@ -248,7 +360,10 @@ fn adam_matches_cpu_and_three_groups_take_nine_dispatches() {
                 let wt = g.upload("w", p.shape(), &w).expect("w");
                 terms.push(ops::sum_all(&p.mul(&wt).expect("m")).expect("s"));
             }
-            let loss = terms[0].add(&terms[1]).and_then(|l| l.add(&terms[2])).expect("loss");
+            let loss = terms[0]
+                .add(&terms[1])
+                .and_then(|l| l.add(&terms[2]))
+                .expect("loss");
             tape.backward(&loss).expect("backward");
             grads.push(gflat);
         }
@@ -257,16 +372,41 @@ fn adam_matches_cpu_and_three_groups_take_nine_dispatches() {
             group.adam_step(cfg).expect("adam");
         }
         let used = g.exec_stats().dispatches - before;
-        assert_eq!(used, 9, "three groups of three parameters: 3 dispatches each");
+        assert_eq!(
+            used, 9,
+            "three groups of three parameters: 3 dispatches each"
+        );
         for (gi, group) in groups.iter().enumerate() {
             let cfg = &cfgs[gi];
             let (vals, adam) = &mut cpu_state[gi];
-            let norm = adam.step(vals, &grads[gi], cfg.lr as f64, cfg.beta1 as f64, cfg.beta2 as f64, cfg.eps as f64, cfg.clip.map(|c| c as f64));
+            let norm = adam.step(
+                vals,
+                &grads[gi],
+                cfg.lr as f64,
+                cfg.beta1 as f64,
+                cfg.beta2 as f64,
+                cfg.eps as f64,
+                cfg.clip.map(|c| c as f64),
+            );
             let got_norm = group.last_grad_norm().expect("norm") as f64;
-            assert!((got_norm - norm).abs() < 1e-5 * norm, "norm {got_norm} vs {norm}");
-            let got: Vec<f32> = group.params().iter().flat_map(|p| read(p)).collect();
-            assert_close(&format!("group {gi} step {step}"), &got, &CpuTensor::new(&[vals.len()], vals.clone()), 1e-6, 1e-5);
-            assert!(read(group.flat_grad(0).expect("grad")).iter().all(|&v| v == 0.0), "gradients cleared");
+            assert!(
+                (got_norm - norm).abs() < 1e-5 * norm,
+                "norm {got_norm} vs {norm}"
+            );
+            let got: Vec<f32> = group.params().iter().flat_map(read).collect();
+            assert_close(
+                &format!("group {gi} step {step}"),
+                &got,
+                &CpuTensor::new(&[vals.len()], vals.clone()),
+                1e-6,
+                1e-5,
+            );
+            assert!(
+                read(group.flat_grad(0).expect("grad"))
+                    .iter()
+                    .all(|&v| v == 0.0),
+                "gradients cleared"
+            );
         }
     }
 }
@@ -274,11 +414,21 @@ fn adam_matches_cpu_and_three_groups_take_nine_dispatches() {
 #[test]
 fn non_finite_gradients_skip_the_update() {
     let Some(g) = gpu() else { return };
-    let mut group = ParamGroup::new(&g, "nan", vec![ParamInit { name: "w", shape: &[3], values: vec![1.0, 2.0, 3.0] }]).expect("group");
+    let mut group = ParamGroup::new(
+        &g,
+        "nan",
+        vec![ParamInit {
+            name: "w",
+            shape: &[3],
+            values: vec![1.0, 2.0, 3.0],
+        }],
+    )
+    .expect("group");
     let w = group.params()[0].clone();
     let tape = g.tape().expect("tape");
     let bad = g.upload("bad", &[3], &[f32::NAN, 1.0, 1.0]).expect("bad");
-    tape.backward(&ops::sum_all(&w.mul(&bad).expect("m")).expect("s")).expect("b");
+    tape.backward(&ops::sum_all(&w.mul(&bad).expect("m")).expect("s"))
+        .expect("b");
     group.adam_step(&AdamConfig::default()).expect("adam");
     assert_eq!(read(&w), vec![1.0, 2.0, 3.0]);
     assert!(group.last_grad_norm().expect("norm").is_nan());

@@ -36,7 +36,13 @@ fn unary_forward_matches_cpu_on_awkward_and_large_sizes() {
         for n in AWKWARD.into_iter().chain([LARGE]) {
             let (x, xc) = pair(&g, &mut r, &[n], lo, hi);
             let y = ops::unary(&x, op).expect("unary");
-            assert_close(&format!("{op:?} n={n}"), &read(&y), &cpu::unary(&xc, op), 1e-6, 2e-5);
+            assert_close(
+                &format!("{op:?} n={n}"),
+                &read(&y),
+                &cpu::unary(&xc, op),
+                1e-6,
+                2e-5,
+            );
         }
     }
 }
@@ -52,7 +58,9 @@ fn unary_backward_matches_cpu_and_finite_differences() {
             let want = cpu::unary_backward(&xc, &w, op);
             let got = gpu_grad(&g, &x, &w, |x| ops::unary(x, op).expect("unary"));
             assert_close(&format!("d{op:?} {shape:?}"), &got, &want, 1e-6, 2e-5);
-            check_fd(&format!("{op:?}"), &xc, &want, |x| dot(&cpu::unary(x, op), &w));
+            check_fd(&format!("{op:?}"), &xc, &want, |x| {
+                dot(&cpu::unary(x, op), &w)
+            });
         }
     }
 }
@@ -94,7 +102,13 @@ fn binary_forward_matches_cpu_with_broadcasting() {
             let y = ops::binary(&a, &b, op).expect("binary");
             let want = cpu::binary(&ac, &bc, op);
             assert_eq!(y.shape(), want.shape.as_slice());
-            assert_close(&format!("{op:?} {sa:?} {sb:?}"), &read(&y), &want, 1e-6, 1e-6);
+            assert_close(
+                &format!("{op:?} {sa:?} {sb:?}"),
+                &read(&y),
+                &want,
+                1e-6,
+                1e-6,
+            );
         }
     }
 }
@@ -116,11 +130,30 @@ fn binary_backward_reduces_broadcast_dimensions_like_cpu() {
             let loss = ops::sum_all(&y.mul(&wt).expect("mul")).expect("sum");
             tape.backward(&loss).expect("backward");
             let what = format!("{op:?} {sa:?} {sb:?}");
-            assert_close(&format!("da {what}"), &read(&a.grad().expect("da")), &da, 1e-5, 1e-5);
-            assert_close(&format!("db {what}"), &read(&b.grad().expect("db")), &db, 1e-5, 1e-5);
-            if sa.iter().product::<usize>() <= 64 && op != BinaryOp::Maximum && op != BinaryOp::Minimum {
-                check_fd(&format!("{what} a"), &ac, &da, |x| dot(&cpu::binary(x, &bc, op), &w));
-                check_fd(&format!("{what} b"), &bc, &db, |x| dot(&cpu::binary(&ac, x, op), &w));
+            assert_close(
+                &format!("da {what}"),
+                &read(&a.grad().expect("da")),
+                &da,
+                1e-5,
+                1e-5,
+            );
+            assert_close(
+                &format!("db {what}"),
+                &read(&b.grad().expect("db")),
+                &db,
+                1e-5,
+                1e-5,
+            );
+            if sa.iter().product::<usize>() <= 64
+                && op != BinaryOp::Maximum
+                && op != BinaryOp::Minimum
+            {
+                check_fd(&format!("{what} a"), &ac, &da, |x| {
+                    dot(&cpu::binary(x, &bc, op), &w)
+                });
+                check_fd(&format!("{what} b"), &bc, &db, |x| {
+                    dot(&cpu::binary(&ac, x, op), &w)
+                });
             }
         }
     }
@@ -168,7 +201,9 @@ fn select_forward_and_backward_match_cpu() {
         let (da, db) = cpu::where_backward(&cc, &sa, &sb, &w);
         assert_close("where da", &read(&a.grad().expect("da")), &da, 1e-6, 1e-6);
         assert_close("where db", &read(&b.grad().expect("db")), &db, 1e-6, 1e-6);
-        check_fd("where a", &ac, &da, |x| dot(&cpu::where_select(&cc, x, &bc), &w));
+        check_fd("where a", &ac, &da, |x| {
+            dot(&cpu::where_select(&cc, x, &bc), &w)
+        });
     }
 }
 
@@ -179,8 +214,13 @@ fn shape_errors_are_clear_not_panics() {
     let b = g.zeros(&[4]).expect("b");
     let e = ops::add(&a, &b).expect_err("mismatched shapes must fail");
     let msg = e.to_string();
-    assert!(msg.contains("[2, 3]") && msg.contains("[4]") && msg.contains("broadcast"), "{msg}");
-    let e = g.upload("x", &[2, 2], &[1.0; 3]).expect_err("wrong length must fail");
+    assert!(
+        msg.contains("[2, 3]") && msg.contains("[4]") && msg.contains("broadcast"),
+        "{msg}"
+    );
+    let e = g
+        .upload("x", &[2, 2], &[1.0; 3])
+        .expect_err("wrong length must fail");
     assert!(e.to_string().contains("holds 4 values but 3"), "{e}");
     let e = ops::unary(&a, UnaryOp::Clamp(1.0, 0.0)).expect_err("bad clamp");
     assert!(e.to_string().contains("lower bound"), "{e}");

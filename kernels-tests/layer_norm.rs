@@ -11,7 +11,15 @@ use emerald_wgpu::engine::ops;
 fn layer_norm_matches_cpu_forward_and_backward() {
     let Some(g) = gpu() else { return };
     let mut r = rng(40);
-    for (rows, cols) in [(1, 1), (1, 3), (17, 3), (3, 257), (5, 17), (1024, 96), (16500, 3)] {
+    for (rows, cols) in [
+        (1, 1),
+        (1, 3),
+        (17, 3),
+        (3, 257),
+        (5, 17),
+        (1024, 96),
+        (16500, 3),
+    ] {
         for eps in [1e-3f32, 1e-6] {
             let s = [rows, cols];
             let (x, xc) = param_pair(&g, &mut r, &s, -2.0, 2.0);
@@ -23,7 +31,8 @@ fn layer_norm_matches_cpu_forward_and_backward() {
             let want = cpu::layer_norm(&xc, &gc, &bc, eps as f64);
             assert_close(&format!("ln {s:?} eps {eps}"), &read(&y), &want, 2e-5, 1e-5);
             let wt = g.upload("w", &s, &w.to_f32()).expect("w");
-            tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s")).expect("backward");
+            tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s"))
+                .expect("backward");
             let (dx, dg, db) = cpu::layer_norm_backward(&xc, &gc, &w, eps as f64);
             let big = 1e-5 * (1.0 + rows as f64 / 16.0);
             if cols > 1 {
@@ -33,9 +42,15 @@ fn layer_norm_matches_cpu_forward_and_backward() {
             assert_close("ln dgamma", &read(&gm.grad().expect("dg")), &dg, big, 1e-5);
             assert_close("ln dbeta", &read(&bt.grad().expect("db")), &db, big, 1e-5);
             if rows * cols <= 64 && cols > 1 {
-                check_fd("ln x", &xc, &dx, |x| dot(&cpu::layer_norm(x, &gc, &bc, eps as f64), &w));
-                check_fd("ln gamma", &gc, &dg, |p| dot(&cpu::layer_norm(&xc, p, &bc, eps as f64), &w));
-                check_fd("ln beta", &bc, &db, |p| dot(&cpu::layer_norm(&xc, &gc, p, eps as f64), &w));
+                check_fd("ln x", &xc, &dx, |x| {
+                    dot(&cpu::layer_norm(x, &gc, &bc, eps as f64), &w)
+                });
+                check_fd("ln gamma", &gc, &dg, |p| {
+                    dot(&cpu::layer_norm(&xc, p, &bc, eps as f64), &w)
+                });
+                check_fd("ln beta", &bc, &db, |p| {
+                    dot(&cpu::layer_norm(&xc, &gc, p, eps as f64), &w)
+                });
             }
         }
     }

@@ -22,7 +22,10 @@ fn shape(batch: &[usize], r: usize, c: usize) -> Vec<usize> {
 
 /// (batch of a, batch of b, m, k, n): odd sizes for the general kernel, aligned ones (k % 4,
 /// n % 4, ≥ 32K MACs) for the fast kernel including partial 64×64 tiles, and shared weights.
-fn cases() -> Vec<(Vec<usize>, Vec<usize>, usize, usize, usize)> {
+/// (batch of a, batch of b, m, k, n)
+type Case = (Vec<usize>, Vec<usize>, usize, usize, usize);
+
+fn cases() -> Vec<Case> {
     vec![
         (vec![], vec![], 1, 1, 1),
         (vec![], vec![], 3, 17, 5),
@@ -46,14 +49,28 @@ fn matmul_matches_cpu_for_every_transpose_and_batch_layout() {
     let mut r = rng(10);
     for (ba, bb, m, k, n) in cases() {
         for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
-            let sa = if ta { shape(&ba, k, m) } else { shape(&ba, m, k) };
-            let sb = if tb { shape(&bb, n, k) } else { shape(&bb, k, n) };
+            let sa = if ta {
+                shape(&ba, k, m)
+            } else {
+                shape(&ba, m, k)
+            };
+            let sb = if tb {
+                shape(&bb, n, k)
+            } else {
+                shape(&bb, k, n)
+            };
             let (a, ac) = pair(&g, &mut r, &sa, -1.0, 1.0);
             let (b, bc) = pair(&g, &mut r, &sb, -1.0, 1.0);
             let c = ops::matmul(&a, &b, ta, tb).expect("matmul");
             let want = cpu::matmul(&ac, &bc, ta, tb);
             assert_eq!(c.shape(), want.shape.as_slice());
-            assert_close(&format!("{sa:?}{ta} · {sb:?}{tb}"), &read(&c), &want, tol(k), 1e-5);
+            assert_close(
+                &format!("{sa:?}{ta} · {sb:?}{tb}"),
+                &read(&c),
+                &want,
+                tol(k),
+                1e-5,
+            );
         }
     }
 }
@@ -66,7 +83,13 @@ fn matmul_large_square_matches_cpu() {
     let (a, ac) = pair(&g, &mut r, &[m, k], -1.0, 1.0);
     let (b, bc) = pair(&g, &mut r, &[k, n], -1.0, 1.0);
     let c = ops::matmul(&a, &b, false, false).expect("matmul");
-    assert_close("512×1024·1024×516", &read(&c), &cpu::matmul(&ac, &bc, false, false), tol(k), 1e-5);
+    assert_close(
+        "512×1024·1024×516",
+        &read(&c),
+        &cpu::matmul(&ac, &bc, false, false),
+        tol(k),
+        1e-5,
+    );
 }
 
 #[test]
@@ -75,8 +98,16 @@ fn matmul_backward_matches_cpu_and_finite_differences() {
     let mut r = rng(12);
     for (ba, bb, m, k, n) in cases() {
         for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
-            let sa = if ta { shape(&ba, k, m) } else { shape(&ba, m, k) };
-            let sb = if tb { shape(&bb, n, k) } else { shape(&bb, k, n) };
+            let sa = if ta {
+                shape(&ba, k, m)
+            } else {
+                shape(&ba, m, k)
+            };
+            let sb = if tb {
+                shape(&bb, n, k)
+            } else {
+                shape(&bb, k, n)
+            };
             let (a, ac) = param_pair(&g, &mut r, &sa, -1.0, 1.0);
             let (b, bc) = param_pair(&g, &mut r, &sb, -1.0, 1.0);
             let out = cpu::matmul(&ac, &bc, ta, tb).shape;
@@ -85,14 +116,31 @@ fn matmul_backward_matches_cpu_and_finite_differences() {
             let tape = g.tape().expect("tape");
             let c = ops::matmul(&a, &b, ta, tb).expect("matmul");
             let wt = g.upload("w", &out, &w.to_f32()).expect("w");
-            tape.backward(&ops::sum_all(&c.mul(&wt).expect("mul")).expect("sum")).expect("backward");
+            tape.backward(&ops::sum_all(&c.mul(&wt).expect("mul")).expect("sum"))
+                .expect("backward");
             let what = format!("{sa:?}{ta} · {sb:?}{tb}");
             let big = m.max(n).max(k) as f64;
-            assert_close(&format!("da {what}"), &read(&a.grad().expect("da")), &da, tol(big as usize), 1e-5);
-            assert_close(&format!("db {what}"), &read(&b.grad().expect("db")), &db, tol(big as usize), 1e-5);
+            assert_close(
+                &format!("da {what}"),
+                &read(&a.grad().expect("da")),
+                &da,
+                tol(big as usize),
+                1e-5,
+            );
+            assert_close(
+                &format!("db {what}"),
+                &read(&b.grad().expect("db")),
+                &db,
+                tol(big as usize),
+                1e-5,
+            );
             if m * k * n <= 2000 {
-                check_fd(&format!("a {what}"), &ac, &da, |x| dot(&cpu::matmul(x, &bc, ta, tb), &w));
-                check_fd(&format!("b {what}"), &bc, &db, |x| dot(&cpu::matmul(&ac, x, ta, tb), &w));
+                check_fd(&format!("a {what}"), &ac, &da, |x| {
+                    dot(&cpu::matmul(x, &bc, ta, tb), &w)
+                });
+                check_fd(&format!("b {what}"), &bc, &db, |x| {
+                    dot(&cpu::matmul(&ac, x, ta, tb), &w)
+                });
             }
         }
     }

@@ -12,9 +12,20 @@ use emerald_wgpu::engine::ops;
 #[test]
 fn uniform_bits_are_identical_to_the_cpu_generator() {
     let Some(g) = gpu() else { return };
-    for (n, seed, stream) in [(1, 0, 0), (3, 1, 2), (257, 42, 7), ((1 << 20) + 5, 7, 1 << 40)] {
+    for (n, seed, stream) in [
+        (1, 0, 0),
+        (3, 1, 2),
+        (257, 42, 7),
+        ((1 << 20) + 5, 7, 1 << 40),
+    ] {
         let u = ops::uniform(&g, &[n], seed, stream).expect("u");
-        assert_close("uniform", &read(&u), &cpu::uniform(&[n], seed, stream), 0.0, 0.0);
+        assert_close(
+            "uniform",
+            &read(&u),
+            &cpu::uniform(&[n], seed, stream),
+            0.0,
+            0.0,
+        );
     }
 }
 
@@ -47,7 +58,10 @@ fn gumbel_matches_cpu() {
         let want = cpu::gumbel(&[n], 9, 3);
         for (i, (&got, &w)) in x.iter().zip(&want.data).enumerate() {
             let tol = 1e-5 + 4.0 * f32::EPSILON as f64 * w.exp();
-            assert!((got as f64 - w).abs() <= tol, "gumbel[{i}]: {got} vs {w} (tolerance {tol:.2e})");
+            assert!(
+                (got as f64 - w).abs() <= tol,
+                "gumbel[{i}]: {got} vs {w} (tolerance {tol:.2e})"
+            );
         }
     }
 }
@@ -63,7 +77,13 @@ fn dropout_matches_cpu_forward_and_backward() {
         assert_close("dropout", &read(&y), &want, 1e-7, 1e-6);
         let w = cpu_rand(&mut r, &[n], -1.0, 1.0);
         let got = gpu_grad(&g, &x, &w, |x| ops::dropout(x, p, 5, 11).expect("d"));
-        assert_close("dropout grad", &got, &cpu::dropout(&w, p as f64, 5, 11), 1e-7, 1e-6);
+        assert_close(
+            "dropout grad",
+            &got,
+            &cpu::dropout(&w, p as f64, 5, 11),
+            1e-7,
+            1e-6,
+        );
     }
     let x = g.zeros(&[3]).expect("x");
     assert!(ops::dropout(&x, 1.0, 0, 0).is_err());

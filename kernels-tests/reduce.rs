@@ -9,7 +9,14 @@ use emerald_wgpu::engine::ops::{self, ReduceOp};
 const OPS: [ReduceOp; 3] = [ReduceOp::Sum, ReduceOp::Mean, ReduceOp::Max];
 
 fn shapes() -> Vec<Vec<usize>> {
-    vec![vec![1], vec![3], vec![17, 3], vec![3, 257], vec![2, 17, 3], vec![5, 1, 7, 2]]
+    vec![
+        vec![1],
+        vec![3],
+        vec![17, 3],
+        vec![3, 257],
+        vec![2, 17, 3],
+        vec![5, 1, 7, 2],
+    ]
 }
 
 #[test]
@@ -28,7 +35,13 @@ fn reduce_forward_matches_cpu_on_every_axis() {
                     let want = cpu::reduce(&xc, axis, op, keepdim);
                     assert_eq!(y.shape(), want.shape.as_slice());
                     let tol = 1e-6 * (1.0 + s[axis] as f64 / 16.0);
-                    assert_close(&format!("{op:?} {s:?} axis {axis}"), &read(&y), &want, tol, 1e-6);
+                    assert_close(
+                        &format!("{op:?} {s:?} axis {axis}"),
+                        &read(&y),
+                        &want,
+                        tol,
+                        1e-6,
+                    );
                 }
             }
         }
@@ -46,9 +59,19 @@ fn reduce_backward_matches_cpu_and_finite_differences() {
                 let want_shape = cpu::reduce(&xc, axis, op, false).shape;
                 let w = cpu_rand(&mut r, &want_shape, -1.0, 1.0);
                 let want = cpu::reduce_backward(&xc, axis, op, &w);
-                let got = gpu_grad(&g, &x, &w, |x| ops::reduce(x, axis, op, false).expect("reduce"));
-                assert_close(&format!("d{op:?} {s:?} axis {axis}"), &got, &want, 1e-6, 1e-6);
-                check_fd(&format!("{op:?} {s:?}"), &xc, &want, |x| dot(&cpu::reduce(x, axis, op, false), &w));
+                let got = gpu_grad(&g, &x, &w, |x| {
+                    ops::reduce(x, axis, op, false).expect("reduce")
+                });
+                assert_close(
+                    &format!("d{op:?} {s:?} axis {axis}"),
+                    &got,
+                    &want,
+                    1e-6,
+                    1e-6,
+                );
+                check_fd(&format!("{op:?} {s:?}"), &xc, &want, |x| {
+                    dot(&cpu::reduce(x, axis, op, false), &w)
+                });
             }
         }
     }

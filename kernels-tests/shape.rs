@@ -18,7 +18,13 @@ fn permute_matches_cpu_forward_and_backward() {
     ] {
         let (x, xc) = param_pair(&g, &mut r, &s, -1.0, 1.0);
         let want = cpu::permute(&xc, &perm);
-        assert_close(&format!("permute {s:?} {perm:?}"), &read(&ops::permute(&x, &perm).expect("p")), &want, 0.0, 0.0);
+        assert_close(
+            &format!("permute {s:?} {perm:?}"),
+            &read(&ops::permute(&x, &perm).expect("p")),
+            &want,
+            0.0,
+            0.0,
+        );
         let w = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
         let mut inv = vec![0; perm.len()];
         for (d, &p) in perm.iter().enumerate() {
@@ -46,9 +52,23 @@ fn slice_split_and_concat_match_cpu_forward_and_backward() {
         let want = cpu::slice(&xc, axis, start, len);
         let w = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
         let y = ops::slice(&x, axis, start, len).expect("slice");
-        assert_close(&format!("slice {s:?} {axis} {start} {len}"), &read(&y), &want, 0.0, 0.0);
-        let got = gpu_grad(&g, &x, &w, |x| ops::slice(x, axis, start, len).expect("slice"));
-        assert_close("slice grad", &got, &cpu::slice_backward(&s, axis, start, &w), 0.0, 0.0);
+        assert_close(
+            &format!("slice {s:?} {axis} {start} {len}"),
+            &read(&y),
+            &want,
+            0.0,
+            0.0,
+        );
+        let got = gpu_grad(&g, &x, &w, |x| {
+            ops::slice(x, axis, start, len).expect("slice")
+        });
+        assert_close(
+            "slice grad",
+            &got,
+            &cpu::slice_backward(&s, axis, start, &w),
+            0.0,
+            0.0,
+        );
     }
     for (shapes, axis) in [
         (vec![vec![1], vec![3]], 0),
@@ -56,7 +76,10 @@ fn slice_split_and_concat_match_cpu_forward_and_backward() {
         (vec![vec![2, 3, 4], vec![5, 3, 4]], 0),
         (vec![vec![2, 257, 3], vec![2, 1, 3]], 1),
     ] {
-        let pairs: Vec<_> = shapes.iter().map(|s| param_pair(&g, &mut r, s, -1.0, 1.0)).collect();
+        let pairs: Vec<_> = shapes
+            .iter()
+            .map(|s| param_pair(&g, &mut r, s, -1.0, 1.0))
+            .collect();
         let ts: Vec<&emerald_wgpu::Tensor> = pairs.iter().map(|p| &p.0).collect();
         let cs: Vec<&CpuTensor> = pairs.iter().map(|p| &p.1).collect();
         let want = cpu::concat(&cs, axis);
@@ -65,11 +88,18 @@ fn slice_split_and_concat_match_cpu_forward_and_backward() {
         assert_close(&format!("concat {shapes:?}"), &read(&y), &want, 0.0, 0.0);
         let w = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
         let wt = g.upload("w", &w.shape, &w.to_f32()).expect("w");
-        tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s")).expect("b");
+        tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s"))
+            .expect("b");
         let mut start = 0;
         for (t, c) in &pairs {
             let want_g = cpu::slice(&w, axis, start, c.shape[axis]);
-            assert_close("concat grad", &read(&t.grad().expect("grad")), &want_g, 0.0, 0.0);
+            assert_close(
+                "concat grad",
+                &read(&t.grad().expect("grad")),
+                &want_g,
+                0.0,
+                0.0,
+            );
             start += c.shape[axis];
         }
         // split undoes concat
@@ -80,8 +110,18 @@ fn slice_split_and_concat_match_cpu_forward_and_backward() {
         }
     }
     let x = g.zeros(&[4, 3]).expect("x");
-    assert!(ops::slice(&x, 0, 3, 2).unwrap_err().to_string().contains("outside axis 0"));
-    assert!(ops::split(&x, 1, &[1, 1]).unwrap_err().to_string().contains("do not add up"));
+    assert!(
+        ops::slice(&x, 0, 3, 2)
+            .unwrap_err()
+            .to_string()
+            .contains("outside axis 0")
+    );
+    assert!(
+        ops::split(&x, 1, &[1, 1])
+            .unwrap_err()
+            .to_string()
+            .contains("do not add up")
+    );
     let y = g.zeros(&[4, 2]).expect("y");
     assert!(ops::concat(&[&x, &y], 0).is_err());
 }

@@ -14,12 +14,22 @@ fn every_shader_validates_with_naga() {
 #[test]
 fn every_file_in_shaders_is_registered() {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
-    let registered: Vec<&str> = emerald_wgpu::engine::kernels::SHADERS.iter().map(|(n, _)| *n).collect();
+    let registered: Vec<&str> = emerald_wgpu::engine::kernels::SHADERS
+        .iter()
+        .map(|(n, _)| *n)
+        .collect();
     for e in std::fs::read_dir(dir).expect("shaders/ exists") {
         let p = e.expect("dir entry").path();
         if p.extension().is_some_and(|x| x == "wgsl") {
-            let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or_default().to_string();
-            assert!(registered.contains(&stem.as_str()), "{stem}.wgsl is not in kernels::SHADERS");
+            let stem = p
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or_default()
+                .to_string();
+            assert!(
+                registered.contains(&stem.as_str()),
+                "{stem}.wgsl is not in kernels::SHADERS"
+            );
         }
     }
 }

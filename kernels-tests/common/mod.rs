@@ -38,7 +38,13 @@ pub fn pair(g: &Gpu, r: &mut StdRng, shape: &[usize], lo: f32, hi: f32) -> (Tens
 }
 
 /// Same as `pair` but a parameter (gradient leaf).
-pub fn param_pair(g: &Gpu, r: &mut StdRng, shape: &[usize], lo: f32, hi: f32) -> (Tensor, CpuTensor) {
+pub fn param_pair(
+    g: &Gpu,
+    r: &mut StdRng,
+    shape: &[usize],
+    lo: f32,
+    hi: f32,
+) -> (Tensor, CpuTensor) {
     let v = rand_vec(r, shape.iter().product(), lo, hi);
     (
         g.param("param", shape, &v).expect("param"),

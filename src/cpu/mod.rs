@@ -1,6 +1,8 @@
 //! The CPU reference: every GPU op's forward and backward written again as plain loops in
 //! f64, clear over fast. It shares no indexing code with the kernels; tests compare the two
 //! and check these backwards against finite differences.
+// Plain index loops are the point of a reference implementation.
+#![allow(clippy::needless_range_loop)]
 
 pub mod ops;
 
@@ -73,9 +75,20 @@ pub fn broadcast_shape(a: &[usize], b: &[usize]) -> Vec<usize> {
     let r = a.len().max(b.len());
     (0..r)
         .map(|i| {
-            let da = if i + a.len() >= r { a[i + a.len() - r] } else { 1 };
-            let db = if i + b.len() >= r { b[i + b.len() - r] } else { 1 };
-            assert!(da == db || da == 1 || db == 1, "shapes {a:?} {b:?} do not broadcast");
+            let da = if i + a.len() >= r {
+                a[i + a.len() - r]
+            } else {
+                1
+            };
+            let db = if i + b.len() >= r {
+                b[i + b.len() - r]
+            } else {
+                1
+            };
+            assert!(
+                da == db || da == 1 || db == 1,
+                "shapes {a:?} {b:?} do not broadcast"
+            );
             da.max(db)
         })
         .collect()

@@ -71,7 +71,11 @@ pub fn unary_backward(x: &CpuTensor, g: &CpuTensor, op: UnaryOp) -> CpuTensor {
     };
     CpuTensor::new(
         &x.shape,
-        x.data.iter().zip(&g.data).map(|(&v, &gv)| gv * df(v)).collect(),
+        x.data
+            .iter()
+            .zip(&g.data)
+            .map(|(&v, &gv)| gv * df(v))
+            .collect(),
     )
 }
 
@@ -114,7 +118,10 @@ pub fn binary_backward(
     let mut db = CpuTensor::zeros(&b.shape);
     for i in 0..g.numel() {
         let idx = unravel(i, out);
-        let (ia, ib) = (broadcast_index(&idx, &a.shape), broadcast_index(&idx, &b.shape));
+        let (ia, ib) = (
+            broadcast_index(&idx, &a.shape),
+            broadcast_index(&idx, &b.shape),
+        );
         let (x, y, gv) = (a.data[ia], b.data[ib], g.data[i]);
         let (ga, gb) = match op {
             BinaryOp::Add => (1.0, 1.0),
@@ -238,8 +245,16 @@ pub fn matmul_backward(
     let (ra, rb) = (a.shape.len(), b.shape.len());
     let (a_cols, b_cols) = (a.shape[ra - 1], b.shape[rb - 1]);
     for bi in 0..nb {
-        let abase = if ra > 2 { bi * a.shape[ra - 2] * a_cols } else { 0 };
-        let bbase = if rb > 2 { bi * b.shape[rb - 2] * b_cols } else { 0 };
+        let abase = if ra > 2 {
+            bi * a.shape[ra - 2] * a_cols
+        } else {
+            0
+        };
+        let bbase = if rb > 2 {
+            bi * b.shape[rb - 2] * b_cols
+        } else {
+            0
+        };
         for i in 0..m {
             for j in 0..n {
                 let gv = g.data[(bi * m + i) * n + j];
@@ -262,11 +277,19 @@ pub fn reduce(x: &CpuTensor, axis: usize, op: ReduceOp, keepdim: bool) -> CpuTen
     let mut y = CpuTensor::new(&out, vec![f64::NAN; out.iter().product()]);
     for o in 0..y.numel() {
         let mut idx = unravel(o, &out);
-        let mut acc = if op == ReduceOp::Max { f64::NEG_INFINITY } else { 0.0 };
+        let mut acc = if op == ReduceOp::Max {
+            f64::NEG_INFINITY
+        } else {
+            0.0
+        };
         for k in 0..x.shape[axis] {
             idx[axis] = k;
             let v = x.data[ravel(&idx, &x.shape)];
-            acc = if op == ReduceOp::Max { acc.max(v) } else { acc + v };
+            acc = if op == ReduceOp::Max {
+                acc.max(v)
+            } else {
+                acc + v
+            };
         }
         if op == ReduceOp::Mean {
             acc /= x.shape[axis] as f64;
@@ -288,7 +311,11 @@ pub fn reduce_backward(x: &CpuTensor, axis: usize, op: ReduceOp, g: &CpuTensor) 
         let mut idx = unravel(o, &kept);
         match op {
             ReduceOp::Sum | ReduceOp::Mean => {
-                let s = if op == ReduceOp::Mean { 1.0 / len as f64 } else { 1.0 };
+                let s = if op == ReduceOp::Mean {
+                    1.0 / len as f64
+                } else {
+                    1.0
+                };
                 for k in 0..len {
                     idx[axis] = k;
                     dx.data[ravel(&idx, &x.shape)] = g.data[o] * s;
@@ -397,7 +424,8 @@ pub fn layer_norm_backward(
             // d xhat_k / d x_j = (δ_kj − 1/n)/sd − (x_k − μ)(x_j − μ)/(n·sd³)
             for j in 0..c {
                 let delta = if j == k { 1.0 } else { 0.0 };
-                let d = (delta - 1.0 / n) / sd - (row[k] - mean) * (row[j] - mean) / (n * sd.powi(3));
+                let d =
+                    (delta - 1.0 / n) / sd - (row[k] - mean) * (row[j] - mean) / (n * sd.powi(3));
                 dx.data[i * c + j] += gk * gamma.data[k] * d;
             }
         }
@@ -517,13 +545,19 @@ pub fn concat(xs: &[&CpuTensor], axis: usize) -> CpuTensor {
 pub fn uniform(shape: &[usize], seed: u64, stream: u64) -> CpuTensor {
     let k = rng::stream_key(seed, stream);
     let n: usize = shape.iter().product();
-    CpuTensor::new(shape, (0..n).map(|i| rng::uniform(k, i as u64) as f64).collect())
+    CpuTensor::new(
+        shape,
+        (0..n).map(|i| rng::uniform(k, i as u64) as f64).collect(),
+    )
 }
 
 pub fn gumbel(shape: &[usize], seed: u64, stream: u64) -> CpuTensor {
     let k = rng::stream_key(seed, stream);
     let n: usize = shape.iter().product();
-    CpuTensor::new(shape, (0..n).map(|i| rng::gumbel(k, i as u64) as f64).collect())
+    CpuTensor::new(
+        shape,
+        (0..n).map(|i| rng::gumbel(k, i as u64) as f64).collect(),
+    )
 }
 
 /// Dropout mask from the same stream as the GPU: dropped where u < prob.

@@ -108,12 +108,7 @@ pub(crate) fn select_adapter(instance: &wgpu::Instance, choice: &AdapterChoice) 
     if all.is_empty() {
         return Err(Error::NoAdapter(NO_ADAPTER_HELP.to_string()));
     }
-    let listing = || {
-        all.iter()
-            .map(describe)
-            .collect::<Vec<_>>()
-            .join("; ")
-    };
+    let listing = || all.iter().map(describe).collect::<Vec<_>>().join("; ");
     let found = match choice {
         AdapterChoice::Auto => all.first().cloned(),
         AdapterChoice::Type(t) => all.iter().find(|a| a.get_info().device_type == *t).cloned(),
@@ -150,5 +145,8 @@ pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queu
 
 /// One line per adapter wgpu can see, best first (for `emerald-wgpu info --all`).
 pub fn list_adapters() -> Vec<String> {
-    ranked_adapters(&make_instance()).iter().map(describe).collect()
+    ranked_adapters(&make_instance())
+        .iter()
+        .map(describe)
+        .collect()
 }

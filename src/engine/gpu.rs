@@ -100,7 +100,9 @@ impl Gpu {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let checked = std::env::var(CHECKED_ENV).map(|v| v == "1").unwrap_or(false);
+        let checked = std::env::var(CHECKED_ENV)
+            .map(|v| v == "1")
+            .unwrap_or(false);
         Ok(Gpu(Rc::new(GpuInner {
             info: adapter.get_info(),
             features: device.features(),
@@ -161,7 +163,10 @@ impl Gpu {
     pub fn max_tensor_bytes(&self) -> (u64, &'static str) {
         let l = &self.0.limits;
         if l.max_storage_buffer_binding_size <= l.max_buffer_size {
-            (l.max_storage_buffer_binding_size, "max_storage_buffer_binding_size")
+            (
+                l.max_storage_buffer_binding_size,
+                "max_storage_buffer_binding_size",
+            )
         } else {
             (l.max_buffer_size, "max_buffer_size")
         }
@@ -186,13 +191,10 @@ impl Gpu {
                 adapter: self.0.info.name.clone(),
             });
         }
-        Ok(self.0.pool.take(
-            &self.0.device,
-            bytes,
-            limit,
-            self.0.epoch.get(),
-            for_upload,
-        ))
+        Ok(self
+            .0
+            .pool
+            .take(&self.0.device, bytes, limit, self.0.epoch.get(), for_upload))
     }
 
     fn module(&self, name: &'static str) -> Result<Rc<wgpu::ShaderModule>> {
@@ -294,14 +296,11 @@ impl Gpu {
                 resource: b.raw().as_entire_binding(),
             });
         }
-        let group = self
-            .0
-            .device
-            .create_bind_group(&wgpu::BindGroupDescriptor {
-                label: None,
-                layout: &pipe.layout,
-                entries: &entries,
-            });
+        let group = self.0.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &pipe.layout,
+            entries: &entries,
+        });
         rec.dispatches_total += 1;
         rec.cmds.push(Cmd::Dispatch {
             pipe,

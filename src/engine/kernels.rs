@@ -5,12 +5,18 @@
 
 /// Every WGSL file of `shaders/`, by name. The naga test validates each without a device.
 pub const SHADERS: &[(&str, &str)] = &[
-    ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
+    (
+        "elementwise",
+        include_str!("../../shaders/elementwise.wgsl"),
+    ),
     ("reduce", include_str!("../../shaders/reduce.wgsl")),
     ("softmax", include_str!("../../shaders/softmax.wgsl")),
     ("layer_norm", include_str!("../../shaders/layer_norm.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
-    ("strided_copy", include_str!("../../shaders/strided_copy.wgsl")),
+    (
+        "strided_copy",
+        include_str!("../../shaders/strided_copy.wgsl"),
+    ),
     ("index", include_str!("../../shaders/index.wgsl")),
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),

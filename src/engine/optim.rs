@@ -11,7 +11,6 @@ use super::params::Params;
 use super::tensor::Tensor;
 use crate::error::{Error, Result};
 
-
 /// Workgroups of the first norm pass per chunk.
 const NORM_GROUPS: usize = 64;
 
@@ -202,7 +201,11 @@ impl ParamGroup {
 
     /// One Adam step from the accumulated gradients, which it then clears.
     pub fn adam_step(&mut self, cfg: &AdamConfig) -> Result<()> {
-        if !(cfg.lr >= 0.0 && (0.0..1.0).contains(&cfg.beta1) && (0.0..1.0).contains(&cfg.beta2) && cfg.eps > 0.0) {
+        if !(cfg.lr >= 0.0
+            && (0.0..1.0).contains(&cfg.beta1)
+            && (0.0..1.0).contains(&cfg.beta2)
+            && cfg.eps > 0.0)
+        {
             return Err(Error::Invalid(format!(
                 "Adam for group `{}`: need lr ≥ 0, 0 ≤ β1, β2 < 1 and eps > 0, got {cfg:?}",
                 self.name
@@ -230,7 +233,13 @@ impl ParamGroup {
                 "adam",
                 "adam_step",
                 &[],
-                &[c.value.buf(), c.grad.buf(), c.m.buf(), c.v.buf(), self.norm.buf()],
+                &[
+                    c.value.buf(),
+                    c.grad.buf(),
+                    c.m.buf(),
+                    c.v.buf(),
+                    self.norm.buf(),
+                ],
                 &p,
                 groups_1d(c.len, 64),
             )?;
@@ -247,5 +256,4 @@ impl ParamGroup {
     pub fn flat_grad(&self, i: usize) -> Option<&Tensor> {
         self.chunks.get(i).map(|c| &c.grad)
     }
-
 }

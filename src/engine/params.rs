@@ -13,7 +13,9 @@ pub struct Params {
 
 impl Params {
     pub fn new() -> Params {
-        Params { words: Vec::with_capacity(16) }
+        Params {
+            words: Vec::with_capacity(16),
+        }
     }
     pub fn u(mut self, x: usize) -> Params {
         debug_assert!(x <= u32::MAX as usize);
@@ -27,7 +29,7 @@ impl Params {
     /// An `array<vec4<u32>, 2>` field: aligned to 16 bytes, padded with `pad` to 8 entries.
     pub fn arr(mut self, xs: &[usize], pad: usize) -> Params {
         debug_assert!(xs.len() <= MAX_RANK);
-        while self.words.len() % 4 != 0 {
+        while !self.words.len().is_multiple_of(4) {
             self.words.push(0);
         }
         for i in 0..MAX_RANK {

@@ -76,7 +76,11 @@ pub(crate) fn size_class(bytes: u64, cap: u64) -> u64 {
         let step = (1u64 << e) / 4;
         b.div_ceil(step) * step
     };
-    if class > cap { b.div_ceil(4) * 4 } else { class }
+    if class > cap {
+        b.div_ceil(4) * 4
+    } else {
+        class
+    }
 }
 
 pub(crate) struct Pool {
@@ -170,11 +174,7 @@ impl Pool {
     /// Frees every buffer in the free lists (memory back to the driver).
     pub(crate) fn trim(&self) {
         let mut st = self.state.borrow_mut();
-        let freed: u64 = st
-            .free
-            .iter()
-            .map(|(c, l)| c * l.len() as u64)
-            .sum();
+        let freed: u64 = st.free.iter().map(|(c, l)| c * l.len() as u64).sum();
         st.stats.total_bytes -= freed;
         st.stats.free_buffers = 0;
         st.free.clear();

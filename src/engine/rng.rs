@@ -23,9 +23,7 @@ pub fn threefry2x32(k: [u32; 2], c: [u32; 2]) -> [u32; 2] {
         }
         let s = block + 1;
         x0 = x0.wrapping_add(ks[(s % 3) as usize]);
-        x1 = x1
-            .wrapping_add(ks[((s + 1) % 3) as usize])
-            .wrapping_add(s);
+        x1 = x1.wrapping_add(ks[((s + 1) % 3) as usize]).wrapping_add(s);
     }
     [x0, x1]
 }

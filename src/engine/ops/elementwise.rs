@@ -73,7 +73,7 @@ impl BinaryOp {
 
 pub fn unary(x: &Tensor, op: UnaryOp) -> Result<Tensor> {
     if let UnaryOp::Clamp(lo, hi) = op
-        && !(lo <= hi)
+        && (lo.is_nan() || hi.is_nan() || lo > hi)
     {
         return Err(Error::Invalid(format!(
             "clamp of `{}`: lower bound {lo} is above upper bound {hi}",
@@ -109,7 +109,13 @@ fn unary_backward(x: &Tensor, y: &Tensor, g: &Tensor, op: UnaryOp) -> Result<Ten
     let dx = gpu.empty("unary grad", x.shape(), false)?;
     let (code, a, b) = op.code();
     let n = x.numel();
-    let p = Params::new().u(n).u(x.off()).u(y.off()).u(g.off()).f(a).f(b);
+    let p = Params::new()
+        .u(n)
+        .u(x.off())
+        .u(y.off())
+        .u(g.off())
+        .f(a)
+        .f(b);
     gpu.dispatch(
         "elementwise",
         "unary_backward",
@@ -122,7 +128,13 @@ fn unary_backward(x: &Tensor, y: &Tensor, g: &Tensor, op: UnaryOp) -> Result<Ten
 }
 
 /// The uniform block of the broadcasting kernels.
-fn bcast_params(out: &[usize], offs: [usize; 5], sa: &[usize], sb: &[usize], sc: &[usize]) -> Params {
+fn bcast_params(
+    out: &[usize],
+    offs: [usize; 5],
+    sa: &[usize],
+    sb: &[usize],
+    sc: &[usize],
+) -> Params {
     let n: usize = out.iter().product();
     Params::new()
         .u(n)
@@ -146,7 +158,10 @@ pub fn binary(a: &Tensor, b: &Tensor, op: BinaryOp) -> Result<Tensor> {
     check_rank(&name, &out)?;
     let gpu = a.gpu();
     let y = output(gpu, &name, &out, &[a, b])?;
-    let (sa, sb) = (broadcast_strides(a.shape(), &out), broadcast_strides(b.shape(), &out));
+    let (sa, sb) = (
+        broadcast_strides(a.shape(), &out),
+        broadcast_strides(b.shape(), &out),
+    );
     let p = bcast_params(&out, [a.off(), b.off(), 0, y.off(), 0], &sa, &sb, &[]);
     gpu.dispatch(
         "elementwise",
@@ -185,7 +200,10 @@ fn binary_grad(a: &Tensor, b: &Tensor, g: &Tensor, op: BinaryOp, which: usize) -
         let gpu = g.gpu();
         let out = g.shape().to_vec();
         let gf = gpu.empty("binary grad", &out, false)?;
-        let (sa, sb) = (broadcast_strides(a.shape(), &out), broadcast_strides(b.shape(), &out));
+        let (sa, sb) = (
+            broadcast_strides(a.shape(), &out),
+            broadcast_strides(b.shape(), &out),
+        );
         let p = bcast_params(&out, [a.off(), b.off(), 0, 0, g.off()], &sa, &sb, &[]);
         gpu.dispatch(
             "elementwise",
@@ -225,7 +243,13 @@ pub fn where_select(cond: &Tensor, a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let sa = broadcast_strides(a.shape(), &out);
     let sb = broadcast_strides(b.shape(), &out);
     let sc = broadcast_strides(cond.shape(), &out);
-    let p = bcast_params(&out, [a.off(), b.off(), cond.off(), y.off(), 0], &sa, &sb, &sc);
+    let p = bcast_params(
+        &out,
+        [a.off(), b.off(), cond.off(), y.off(), 0],
+        &sa,
+        &sb,
+        &sc,
+    );
     gpu.dispatch(
         "elementwise",
         "select_op",
@@ -309,9 +333,19 @@ pub fn accumulate_into(dst: &Tensor, src: &Tensor) -> Result<()> {
         )));
     }
     // One buffer cannot be bound read-only and read-write in one dispatch.
-    let src = if dst.same_buffer(src) { copy(src)? } else { src.clone() };
+    let src = if dst.same_buffer(src) {
+        copy(src)?
+    } else {
+        src.clone()
+    };
     let n = dst.numel();
-    let p = Params::new().u(n).u(src.off()).u(dst.off()).u(0).f(0.0).f(0.0);
+    let p = Params::new()
+        .u(n)
+        .u(src.off())
+        .u(dst.off())
+        .u(0)
+        .f(0.0)
+        .f(0.0);
     dst.gpu().dispatch(
         "elementwise",
         "accumulate",
@@ -326,8 +360,14 @@ pub fn accumulate_into(dst: &Tensor, src: &Tensor) -> Result<()> {
 pub fn fill_into(dst: &Tensor, value: f32) -> Result<()> {
     let n = dst.numel();
     let p = Params::new().u(n).u(0).u(dst.off()).u(0).f(value).f(0.0);
-    dst.gpu()
-        .dispatch("elementwise", "fill", &[], &[dst.buf()], &p, groups_1d(n, 64))
+    dst.gpu().dispatch(
+        "elementwise",
+        "fill",
+        &[],
+        &[dst.buf()],
+        &p,
+        groups_1d(n, 64),
+    )
 }
 
 /// A copy into a fresh buffer (no gradient).

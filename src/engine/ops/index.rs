@@ -23,7 +23,14 @@ pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
     out.push(d);
     let gpu = table.gpu();
     let y = output(gpu, "embedding", &out, &[table])?;
-    let p = Params::new().u(n).u(d).u(v).u(table.off()).u(idx.off()).u(y.off()).u(0);
+    let p = Params::new()
+        .u(n)
+        .u(d)
+        .u(v)
+        .u(table.off())
+        .u(idx.off())
+        .u(y.off())
+        .u(0);
     gpu.dispatch(
         "index",
         "embedding_forward",
@@ -41,7 +48,14 @@ pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
                 let gpu = g.gpu();
                 let chunks = n.div_ceil(LOOP_CHUNK).max(1);
                 let parts = gpu.empty("embedding grad", &[chunks, v, d], false)?;
-                let p = Params::new().u(n).u(d).u(v).u(g.off()).u(ids.off()).u(0).u(LOOP_CHUNK);
+                let p = Params::new()
+                    .u(n)
+                    .u(d)
+                    .u(v)
+                    .u(g.off())
+                    .u(ids.off())
+                    .u(0)
+                    .u(LOOP_CHUNK);
                 gpu.dispatch(
                     "index",
                     "embedding_backward",
@@ -67,8 +81,22 @@ pub fn one_hot(idx: &Tensor, classes: usize) -> Result<Tensor> {
     out.push(classes);
     let gpu = idx.gpu();
     let y = gpu.empty("one_hot", &out, false)?;
-    let p = Params::new().u(n).u(classes).u(classes).u(0).u(idx.off()).u(y.off()).u(0);
-    gpu.dispatch("index", "one_hot", &[], &[idx.buf(), y.buf()], &p, groups_1d(n * classes, 64))?;
+    let p = Params::new()
+        .u(n)
+        .u(classes)
+        .u(classes)
+        .u(0)
+        .u(idx.off())
+        .u(y.off())
+        .u(0);
+    gpu.dispatch(
+        "index",
+        "one_hot",
+        &[],
+        &[idx.buf(), y.buf()],
+        &p,
+        groups_1d(n * classes, 64),
+    )?;
     Ok(y)
 }
 
@@ -96,7 +124,21 @@ pub fn argmax(x: &Tensor) -> Result<Tensor> {
     let out = &x.shape()[..x.rank() - 1];
     let gpu = x.gpu();
     let y = gpu.empty("argmax", out, false)?;
-    let p = Params::new().u(rows).u(d).u(0).u(x.off()).u(0).u(y.off()).u(0);
-    gpu.dispatch("index", "argmax", &[], &[x.buf(), y.buf()], &p, groups_1d(rows, 64))?;
+    let p = Params::new()
+        .u(rows)
+        .u(d)
+        .u(0)
+        .u(x.off())
+        .u(0)
+        .u(y.off())
+        .u(0);
+    gpu.dispatch(
+        "index",
+        "argmax",
+        &[],
+        &[x.buf(), y.buf()],
+        &p,
+        groups_1d(rows, 64),
+    )?;
     Ok(y)
 }

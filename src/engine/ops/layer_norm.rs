@@ -24,8 +24,10 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
             super::softmax::MAX_ROW
         )));
     }
-    if !(eps > 0.0) {
-        return Err(Error::Invalid(format!("layer_norm: eps must be positive, got {eps}")));
+    if eps.is_nan() || eps <= 0.0 {
+        return Err(Error::Invalid(format!(
+            "layer_norm: eps must be positive, got {eps}"
+        )));
     }
     let rows = x.numel() / cols;
     let gpu = x.gpu();

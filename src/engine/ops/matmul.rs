@@ -51,7 +51,13 @@ fn dims(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Dims> {
             if tb { "ᵀ" } else { "" },
         )));
     }
-    Ok(Dims { batch_a, batch_b, m, k, n })
+    Ok(Dims {
+        batch_a,
+        batch_b,
+        m,
+        k,
+        n,
+    })
 }
 
 /// C = op(A)·op(B) with no tape; output (batch…, M, N).
@@ -67,7 +73,11 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
         out.extend([m, n]);
         return super::reshape(&c, &out);
     }
-    let batch_dims = if d.batch_a.is_empty() { &d.batch_b } else { &d.batch_a };
+    let batch_dims = if d.batch_a.is_empty() {
+        &d.batch_b
+    } else {
+        &d.batch_a
+    };
     let batch: usize = batch_dims.iter().product();
     if batch > 65535 {
         return Err(Error::Shape(format!(
@@ -88,7 +98,10 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
     }
     if k > MAX_K {
         // Split K: C = Σ_j op(A)[:, K_j] · op(B)[K_j, :] (see the loop limit in the shader).
-        let (ka, kb) = (if ta { a.rank() - 2 } else { a.rank() - 1 }, if tb { b.rank() - 1 } else { b.rank() - 2 });
+        let (ka, kb) = (
+            if ta { a.rank() - 2 } else { a.rank() - 1 },
+            if tb { b.rank() - 1 } else { b.rank() - 2 },
+        );
         let mut acc: Option<Tensor> = None;
         let mut start = 0;
         while start < k {
@@ -108,7 +121,7 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
     let b_sb = if d.batch_b.is_empty() { 0 } else { k * n };
     let fast_ok = k % 4 == 0
         && (tb || n % 4 == 0)
-        && b.off() % 4 == 0
+        && b.off().is_multiple_of(4)
         && m * n * k >= FAST_MIN_MACS
         && m >= 16
         && n >= 16;
@@ -189,7 +202,13 @@ pub fn matmul(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
     if !gpu.wants_grad(&[a, b]) {
         return Ok(c0);
     }
-    let y = gpu.wrap("matmul", c0.0.buf.clone(), c0.off(), c0.shape().to_vec(), true);
+    let y = gpu.wrap(
+        "matmul",
+        c0.0.buf.clone(),
+        c0.off(),
+        c0.shape().to_vec(),
+        true,
+    );
     let (ad, bd) = (a.detach(), b.detach());
     gpu.record(
         &y,

@@ -14,14 +14,14 @@ mod shape;
 mod softmax;
 
 pub use elementwise::{
-    BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to,
-    unary, where_select,
+    BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
+    where_select,
 };
 pub use index::{argmax, embedding, one_hot};
 pub use layer_norm::layer_norm;
 pub use matmul::matmul;
 pub use random::{dropout, gumbel, uniform};
-pub use reduce::{ReduceOp, reduce, sum_all, mean_all};
+pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
 pub use shape::{broadcast_to, concat, permute, reshape, slice, split};
 pub use softmax::{log_softmax, softmax};
 
@@ -48,8 +48,16 @@ pub(crate) fn broadcast_shapes(op: &str, a: &[usize], b: &[usize]) -> Result<Vec
     let r = a.len().max(b.len());
     let mut out = vec![0; r];
     for i in 0..r {
-        let da = if i < r - a.len() { 1 } else { a[i - (r - a.len())] };
-        let db = if i < r - b.len() { 1 } else { b[i - (r - b.len())] };
+        let da = if i < r - a.len() {
+            1
+        } else {
+            a[i - (r - a.len())]
+        };
+        let db = if i < r - b.len() {
+            1
+        } else {
+            b[i - (r - b.len())]
+        };
         out[i] = match (da, db) {
             (x, y) if x == y => x,
             (1, y) => y,

@@ -25,7 +25,9 @@ fn fill(gpu: &Gpu, shape: &[usize], seed: u64, stream: u64, dist: u32) -> Result
     let y = gpu.empty("random", shape, false)?;
     let n = y.numel();
     if n > u32::MAX as usize {
-        return Err(Error::Shape(format!("random tensor of {n} elements: above 2^32")));
+        return Err(Error::Shape(format!(
+            "random tensor of {n} elements: above 2^32"
+        )));
     }
     let p = rng_params(n, 0, y.off(), seed, stream, 0.0);
     gpu.dispatch(
@@ -53,13 +55,22 @@ pub fn gumbel(gpu: &Gpu, shape: &[usize], seed: u64, stream: u64) -> Result<Tens
 /// stream: dropped where u < prob), scaling the kept ones by 1/(1 − prob).
 pub fn dropout(x: &Tensor, prob: f32, seed: u64, stream: u64) -> Result<Tensor> {
     if !(0.0..1.0).contains(&prob) {
-        return Err(Error::Invalid(format!("dropout probability {prob} must be in [0, 1)")));
+        return Err(Error::Invalid(format!(
+            "dropout probability {prob} must be in [0, 1)"
+        )));
     }
     let gpu = x.gpu();
     let y = output(gpu, "dropout", x.shape(), &[x])?;
     let n = x.numel();
     let p = rng_params(n, x.off(), y.off(), seed, stream, prob);
-    gpu.dispatch("random", "dropout", &[], &[x.buf(), y.buf()], &p, groups_1d(n, 64))?;
+    gpu.dispatch(
+        "random",
+        "dropout",
+        &[],
+        &[x.buf(), y.buf()],
+        &p,
+        groups_1d(n, 64),
+    )?;
     if y.requires_grad() {
         gpu.record(
             &y,
@@ -68,7 +79,14 @@ pub fn dropout(x: &Tensor, prob: f32, seed: u64, stream: u64) -> Result<Tensor> 
                 let gpu = g.gpu();
                 let dx = gpu.empty("dropout grad", g.shape(), false)?;
                 let p = rng_params(n, g.off(), 0, seed, stream, prob);
-                gpu.dispatch("random", "dropout", &[], &[g.buf(), dx.buf()], &p, groups_1d(n, 64))?;
+                gpu.dispatch(
+                    "random",
+                    "dropout",
+                    &[],
+                    &[g.buf(), dx.buf()],
+                    &p,
+                    groups_1d(n, 64),
+                )?;
                 Ok(vec![Some(dx)])
             }),
         );

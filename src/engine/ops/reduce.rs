@@ -98,7 +98,11 @@ pub fn reduce(x: &Tensor, axis: usize, op: ReduceOp, keepdim: bool) -> Result<Te
                         let mut kept = x_shape.clone();
                         kept[axis] = 1;
                         let g = g.reshape(&kept)?;
-                        let scale = if op == ReduceOp::Mean { 1.0 / len as f32 } else { 1.0 };
+                        let scale = if op == ReduceOp::Mean {
+                            1.0 / len as f32
+                        } else {
+                            1.0
+                        };
                         super::shape::broadcast_scaled(&g, &x_shape, scale)?
                     }
                     ReduceOp::Max => {

@@ -22,7 +22,11 @@ fn strided(
 ) -> Result<()> {
     check_rank("strided copy", shape)?;
     // One buffer cannot be bound read-only and read-write in one dispatch.
-    let src = if src.same_buffer(dst) { super::copy(src)? } else { src.clone() };
+    let src = if src.same_buffer(dst) {
+        super::copy(src)?
+    } else {
+        src.clone()
+    };
     let n = numel(shape);
     let p = Params::new()
         .u(n)
@@ -60,7 +64,11 @@ pub fn reshape(x: &Tensor, shape: &[usize]) -> Result<Tensor> {
     let y = gpu.wrap(x.name(), x.0.buf.clone(), x.off(), shape.to_vec(), wants);
     if wants {
         let back = x.shape().to_vec();
-        gpu.record(&y, vec![x.clone()], Box::new(move |g, _| Ok(vec![Some(g.reshape(&back)?)])));
+        gpu.record(
+            &y,
+            vec![x.clone()],
+            Box::new(move |g, _| Ok(vec![Some(g.reshape(&back)?)])),
+        );
     }
     Ok(y)
 }
@@ -69,7 +77,10 @@ pub fn reshape(x: &Tensor, shape: &[usize]) -> Result<Tensor> {
 pub fn permute(x: &Tensor, perm: &[usize]) -> Result<Tensor> {
     let r = x.rank();
     let mut seen = vec![false; r];
-    let valid = perm.len() == r && perm.iter().all(|&p| p < r && !std::mem::replace(&mut seen[p], true));
+    let valid = perm.len() == r
+        && perm
+            .iter()
+            .all(|&p| p < r && !std::mem::replace(&mut seen[p], true));
     if !valid {
         return Err(Error::Invalid(format!(
             "permute of `{}` {:?}: {perm:?} is not a permutation of 0..{r}",
@@ -88,7 +99,11 @@ pub fn permute(x: &Tensor, perm: &[usize]) -> Result<Tensor> {
         for (d, &p) in perm.iter().enumerate() {
             inv[p] = d;
         }
-        gpu.record(&y, vec![x.clone()], Box::new(move |g, _| Ok(vec![Some(g.permute(&inv)?)])));
+        gpu.record(
+            &y,
+            vec![x.clone()],
+            Box::new(move |g, _| Ok(vec![Some(g.permute(&inv)?)])),
+        );
     }
     Ok(y)
 }
@@ -113,10 +128,26 @@ pub fn slice(x: &Tensor, axis: usize, start: usize, len: usize) -> Result<Tensor
     let contiguous = x.shape()[..axis].iter().all(|&d| d == 1);
     let y = if contiguous {
         let wants = gpu.wants_grad(&[x]);
-        gpu.wrap("slice", x.0.buf.clone(), x.off() + start * xs[axis], out.clone(), wants)
+        gpu.wrap(
+            "slice",
+            x.0.buf.clone(),
+            x.off() + start * xs[axis],
+            out.clone(),
+            wants,
+        )
     } else {
         let y = output(gpu, "slice", &out, &[x])?;
-        strided(x, start * xs[axis], &xs, &y, 0, &strides(&out), &out, 1.0, false)?;
+        strided(
+            x,
+            start * xs[axis],
+            &xs,
+            &y,
+            0,
+            &strides(&out),
+            &out,
+            1.0,
+            false,
+        )?;
         y
     };
     if y.requires_grad() {
@@ -127,7 +158,17 @@ pub fn slice(x: &Tensor, axis: usize, start: usize, len: usize) -> Result<Tensor
             Box::new(move |g, _| {
                 let dx = g.gpu().zeros(&full)?;
                 let fs = strides(&full);
-                strided(g, 0, &strides(g.shape()), &dx, start * fs[axis], &fs, g.shape(), 1.0, true)?;
+                strided(
+                    g,
+                    0,
+                    &strides(g.shape()),
+                    &dx,
+                    start * fs[axis],
+                    &fs,
+                    g.shape(),
+                    1.0,
+                    true,
+                )?;
                 Ok(vec![Some(dx)])
             }),
         );
@@ -183,7 +224,17 @@ pub fn concat(xs: &[&Tensor], axis: usize) -> Result<Tensor> {
     let mut start = 0;
     let mut sizes = Vec::with_capacity(xs.len());
     for t in xs {
-        strided(t, 0, &strides(t.shape()), &y, start * ys[axis], &ys, t.shape(), 1.0, false)?;
+        strided(
+            t,
+            0,
+            &strides(t.shape()),
+            &y,
+            start * ys[axis],
+            &ys,
+            t.shape(),
+            1.0,
+            false,
+        )?;
         start += t.shape()[axis];
         sizes.push(t.shape()[axis]);
     }
@@ -223,7 +274,11 @@ pub fn broadcast_to(x: &Tensor, shape: &[usize]) -> Result<Tensor> {
     if gpu.wants_grad(&[x]) {
         let y = gpu.wrap("broadcast", y.0.buf.clone(), y.off(), shape.to_vec(), true);
         let back = x.shape().to_vec();
-        gpu.record(&y, vec![x.clone()], Box::new(move |g, _| Ok(vec![Some(super::sum_to(g, &back)?)])));
+        gpu.record(
+            &y,
+            vec![x.clone()],
+            Box::new(move |g, _| Ok(vec![Some(super::sum_to(g, &back)?)])),
+        );
         return Ok(y);
     }
     Ok(y)

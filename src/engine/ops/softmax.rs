@@ -13,10 +13,17 @@ pub(crate) const MAX_ROW: usize = super::LOOP_CHUNK;
 fn run(x: &Tensor, log: bool) -> Result<Tensor> {
     let name = if log { "log_softmax" } else { "softmax" };
     let cols = *x.shape().last().ok_or_else(|| {
-        Error::Shape(format!("{name} of the scalar `{}`: needs at least one axis", x.name()))
+        Error::Shape(format!(
+            "{name} of the scalar `{}`: needs at least one axis",
+            x.name()
+        ))
     })?;
     if cols == 0 {
-        return Err(Error::Shape(format!("{name} of `{}` {:?}: empty last axis", x.name(), x.shape())));
+        return Err(Error::Shape(format!(
+            "{name} of `{}` {:?}: empty last axis",
+            x.name(),
+            x.shape()
+        )));
     }
     if cols > MAX_ROW {
         return Err(Error::Shape(format!(
@@ -30,7 +37,14 @@ fn run(x: &Tensor, log: bool) -> Result<Tensor> {
     let y = output(gpu, name, x.shape(), &[x])?;
     let consts = [("LOG", if log { 1.0 } else { 0.0 })];
     let p = Params::new().u(rows).u(cols).u(x.off()).u(y.off()).u(0);
-    gpu.dispatch("softmax", "softmax_forward", &consts, &[x.buf(), y.buf()], &p, groups_1d(rows, 64))?;
+    gpu.dispatch(
+        "softmax",
+        "softmax_forward",
+        &consts,
+        &[x.buf(), y.buf()],
+        &p,
+        groups_1d(rows, 64),
+    )?;
     if y.requires_grad() {
         let ys = y.detach();
         gpu.record(

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The project's test command (README, .ci/run): format and lint checks, then every unit and
+# kernel test in release mode on whatever adapter is best here (lavapipe on a machine
+# without a GPU, installed on first use).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+tools/install-lavapipe.sh
+# The Vulkan loader warns on every device open without it; compute needs no display.
+if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
+    XDG_RUNTIME_DIR="$(mktemp -d)"
+    export XDG_RUNTIME_DIR
+fi
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+echo "== cargo clippy"
+cargo clippy --release --all-targets --quiet -- -D warnings
+echo "== cargo test --release"
+# Kernel tests each open the device; two test binaries at a time suit two cores.
+cargo test --release -- --test-threads=2
