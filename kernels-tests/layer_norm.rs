@@ -18,7 +18,7 @@ fn layer_norm_matches_cpu_forward_and_backward() {
         (3, 257),
         (5, 17),
         (1024, 96),
-        (16500, 3),
+        (16500, 16),
     ] {
         for eps in [1e-3f32, 1e-6] {
             let s = [rows, cols];
