@@ -1,6 +1,8 @@
 //! Affine layer norm, eps 1e-3 and 1e-6 (the model's two). Tolerance: mean, variance and
 //! rsqrt over a row in f32 of values of scale ~2: 2e-5 absolute + 1e-5 relative; gradients
-//! sum over rows too, so 1e-4 absolute for dγ/dβ at 1024 rows.
+//! sum over rows too, so up to 1e-4 absolute for dγ/dβ. dx scales with rstd: rows of very
+//! small variance (likely among thousands of 3-column rows) amplify rounding, so the case
+//! with more rows than one loop chunk uses 16 columns.
 
 mod common;
 use common::*;
