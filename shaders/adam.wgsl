@@ -77,9 +77,9 @@ struct Step {
 @group(0) @binding(4) var<storage, read_write> m2: array<f32>;
 @group(0) @binding(5) var<storage, read> gnorm: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn adam_step(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * 64u;
+    let i = gid.x + gid.y * nwg.x * 256u;
     if (i >= ps.n) { return; }
     let norm = gnorm[ps.slot];
     let g0 = grad[i];

@@ -37,7 +37,7 @@ struct Bcast {
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
+    return gid.x + gid.y * nwg.x * 256u;
 }
 
 fn sigmoid(x: f32) -> f32 {
@@ -92,7 +92,7 @@ fn unary_df(x: f32, y: f32, a: f32, b: f32) -> f32 {
 @group(0) @binding(1) var<storage, read> ux: array<f32>;
 @group(0) @binding(2) var<storage, read_write> uy: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pu.n) { return; }
@@ -106,7 +106,7 @@ fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
 @group(0) @binding(3) var<storage, read> bg: array<f32>;
 @group(0) @binding(4) var<storage, read_write> bdx: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn unary_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pub_.n) { return; }
@@ -156,7 +156,7 @@ fn binary_df(a: f32, b: f32) -> f32 {
 @group(0) @binding(2) var<storage, read> bb: array<f32>;
 @group(0) @binding(3) var<storage, read_write> bout: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pb.n) { return; }
@@ -172,7 +172,7 @@ fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 @group(0) @binding(3) var<storage, read> gg: array<f32>;
 @group(0) @binding(4) var<storage, read_write> gout: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn binary_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pg.n) { return; }
@@ -188,7 +188,7 @@ fn binary_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 @group(0) @binding(3) var<storage, read> sb: array<f32>;
 @group(0) @binding(4) var<storage, read_write> sout: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn select_op(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= ps.n) { return; }
@@ -204,7 +204,7 @@ fn select_op(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 @group(0) @binding(2) var<storage, read> sgg: array<f32>;
 @group(0) @binding(3) var<storage, read_write> sgout: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn select_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= psg.n) { return; }
@@ -218,7 +218,7 @@ fn select_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 @group(0) @binding(1) var<storage, read> ax: array<f32>;
 @group(0) @binding(2) var<storage, read_write> ay: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pa.n) { return; }
@@ -229,7 +229,7 @@ fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
 @group(0) @binding(1) var<storage, read_write> fy: array<f32>;
 
 // y[i] = a.
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn fill(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pf.n) { return; }

@@ -19,7 +19,7 @@ struct Idx {
 
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
+    return gid.x + gid.y * nwg.x * 256u;
 }
 
 fn index_of(x: f32, v: u32) -> i32 {
@@ -34,7 +34,7 @@ fn index_of(x: f32, v: u32) -> i32 {
 @group(0) @binding(2) var<storage, read> ei: array<f32>;
 @group(0) @binding(3) var<storage, read_write> eo: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn embedding_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
     if (o >= pe.n * pe.d) { return; }
@@ -51,7 +51,7 @@ fn embedding_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
 @group(0) @binding(2) var<storage, read> bg: array<f32>;
 @group(0) @binding(3) var<storage, read_write> bo: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn embedding_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
     let nch = (pb.n + pb.chunk - 1u) / pb.chunk;
@@ -73,7 +73,7 @@ fn embedding_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
 @group(0) @binding(1) var<storage, read> hi: array<f32>;
 @group(0) @binding(2) var<storage, read_write> ho: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn one_hot(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
     if (o >= ph.n * ph.d) { return; }
@@ -86,7 +86,7 @@ fn one_hot(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
 @group(0) @binding(1) var<storage, read> ax: array<f32>;
 @group(0) @binding(2) var<storage, read_write> ao: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn argmax(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= pa.n) { return; }

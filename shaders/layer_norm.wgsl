@@ -20,7 +20,7 @@ struct Ln {
 
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
+    return gid.x + gid.y * nwg.x * 256u;
 }
 
 @group(0) @binding(0) var<uniform> p: Ln;
@@ -31,7 +31,7 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 // (rows, 2): mean, rstd.
 @group(0) @binding(5) var<storage, read_write> stats: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= p.rows) { return; }
@@ -58,7 +58,7 @@ fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
 @group(0) @binding(4) var<storage, read> dx_g: array<f32>;
 @group(0) @binding(5) var<storage, read_write> dx_out: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= pd.rows) { return; }
@@ -90,7 +90,7 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
 @group(0) @binding(3) var<storage, read> dp_g: array<f32>;
 @group(0) @binding(4) var<storage, read_write> dp_out: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
     let nch = (pp.rows + pp.chunk - 1u) / pp.chunk;

@@ -39,7 +39,7 @@ fn threefry(k0: u32, k1: u32, c0: u32, c1: u32) -> vec2<u32> {
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
+    return gid.x + gid.y * nwg.x * 256u;
 }
 
 fn bits_at(i: u32) -> u32 {
@@ -52,7 +52,7 @@ fn bits_at(i: u32) -> u32 {
 @group(0) @binding(0) var<uniform> p: Rng;
 @group(0) @binding(1) var<storage, read_write> y: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn random_fill(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= p.n) { return; }
@@ -71,7 +71,7 @@ fn random_fill(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 @group(0) @binding(1) var<storage, read> dx: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dy: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn dropout(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pd.n) { return; }

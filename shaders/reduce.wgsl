@@ -22,14 +22,14 @@ struct Axis {
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
+    return gid.x + gid.y * nwg.x * 256u;
 }
 
 @group(0) @binding(0) var<uniform> pr: Axis;
 @group(0) @binding(1) var<storage, read> rx: array<f32>;
 @group(0) @binding(2) var<storage, read_write> ry: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn reduce_axis(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
     let nch = (pr.len + pr.chunk - 1u) / pr.chunk;
@@ -61,7 +61,7 @@ fn reduce_axis(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 @group(0) @binding(2) var<storage, read> mg: array<f32>;
 @group(0) @binding(3) var<storage, read_write> mdx: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn max_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let o = lin(gid, nwg);
     if (o >= pm.outer * pm.inner) { return; }

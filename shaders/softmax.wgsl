@@ -13,14 +13,14 @@ struct Rows {
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 64u;
+    return gid.x + gid.y * nwg.x * 256u;
 }
 
 @group(0) @binding(0) var<uniform> p: Rows;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn softmax_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= p.rows) { return; }
@@ -46,7 +46,7 @@ fn softmax_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
 @group(0) @binding(2) var<storage, read> bg: array<f32>;
 @group(0) @binding(3) var<storage, read_write> bdx: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(256)
 fn softmax_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= pb.rows) { return; }

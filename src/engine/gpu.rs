@@ -447,10 +447,15 @@ impl Gpu {
     }
 }
 
-/// Workgroup counts for `n` invocations in groups of `wg`, split over x and y so that no
+/// Invocations per workgroup of every 1-D kernel (`@workgroup_size(256)` in the shaders).
+/// On lavapipe a tiny dispatch of one 256-wide workgroup costs about half of one of four
+/// 64-wide ones (BENCHMARKS.md), and 256 is the most every adapter must allow.
+pub(crate) const WG_1D: usize = 256;
+
+/// Workgroup counts for `n` invocations in groups of `WG_1D`, split over x and y so that no
 /// dimension exceeds 65535 (kernels rebuild the linear index from `num_workgroups`).
-pub(crate) fn groups_1d(n: usize, wg: usize) -> [u32; 3] {
-    let g = n.div_ceil(wg);
+pub(crate) fn groups_1d(n: usize) -> [u32; 3] {
+    let g = n.div_ceil(WG_1D);
     if g <= 65535 {
         [g as u32, 1, 1]
     } else {

@@ -241,7 +241,7 @@ impl ParamGroup {
                     self.norm.buf(),
                 ],
                 &p,
-                groups_1d(c.len, 64),
+                groups_1d(c.len),
             )?;
         }
         Ok(())

@@ -91,7 +91,7 @@ pub fn unary(x: &Tensor, op: UnaryOp) -> Result<Tensor> {
         &[("OP", code as f64)],
         &[x.buf(), y.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )?;
     if y.requires_grad() {
         let (xs, ys) = (x.clone(), y.detach());
@@ -122,7 +122,7 @@ fn unary_backward(x: &Tensor, y: &Tensor, g: &Tensor, op: UnaryOp) -> Result<Ten
         &[("OP", code as f64)],
         &[x.buf(), y.buf(), g.buf(), dx.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )?;
     Ok(dx)
 }
@@ -169,7 +169,7 @@ pub fn binary(a: &Tensor, b: &Tensor, op: BinaryOp) -> Result<Tensor> {
         &[("BOP", op.code() as f64)],
         &[a.buf(), b.buf(), y.buf()],
         &p,
-        groups_1d(y.numel(), 64),
+        groups_1d(y.numel()),
     )?;
     if y.requires_grad() {
         let (ac, bc) = (a.detach(), b.detach());
@@ -211,7 +211,7 @@ fn binary_grad(a: &Tensor, b: &Tensor, g: &Tensor, op: BinaryOp, which: usize) -
             &[("BOP", op.code() as f64), ("WHICH", which as f64)],
             &[a.buf(), b.buf(), g.buf(), gf.buf()],
             &p,
-            groups_1d(gf.numel(), 64),
+            groups_1d(gf.numel()),
         )?;
         gf
     };
@@ -256,7 +256,7 @@ pub fn where_select(cond: &Tensor, a: &Tensor, b: &Tensor) -> Result<Tensor> {
         &[],
         &[cond.buf(), a.buf(), b.buf(), y.buf()],
         &p,
-        groups_1d(y.numel(), 64),
+        groups_1d(y.numel()),
     )?;
     if y.requires_grad() {
         let c = cond.detach();
@@ -281,7 +281,7 @@ pub fn where_select(cond: &Tensor, a: &Tensor, b: &Tensor) -> Result<Tensor> {
                         &[("WHICH", which as f64)],
                         &[c.buf(), g.buf(), gf.buf()],
                         &p,
-                        groups_1d(gf.numel(), 64),
+                        groups_1d(gf.numel()),
                     )?;
                     r[which] = Some(sum_to(&gf, &shapes[which])?);
                 }
@@ -352,7 +352,7 @@ pub fn accumulate_into(dst: &Tensor, src: &Tensor) -> Result<()> {
         &[],
         &[src.buf(), dst.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )
 }
 
@@ -360,14 +360,8 @@ pub fn accumulate_into(dst: &Tensor, src: &Tensor) -> Result<()> {
 pub fn fill_into(dst: &Tensor, value: f32) -> Result<()> {
     let n = dst.numel();
     let p = Params::new().u(n).u(0).u(dst.off()).u(0).f(value).f(0.0);
-    dst.gpu().dispatch(
-        "elementwise",
-        "fill",
-        &[],
-        &[dst.buf()],
-        &p,
-        groups_1d(n, 64),
-    )
+    dst.gpu()
+        .dispatch("elementwise", "fill", &[], &[dst.buf()], &p, groups_1d(n))
 }
 
 /// A copy into a fresh buffer (no gradient).
@@ -381,7 +375,7 @@ pub fn copy(x: &Tensor) -> Result<Tensor> {
         &[("OP", 10.0)],
         &[x.buf(), y.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )?;
     Ok(y)
 }

@@ -37,7 +37,7 @@ pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
         &[],
         &[table.buf(), idx.buf(), y.buf()],
         &p,
-        groups_1d(n * d, 64),
+        groups_1d(n * d),
     )?;
     if y.requires_grad() {
         let ids = idx.detach();
@@ -62,7 +62,7 @@ pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
                     &[],
                     &[ids.buf(), g.buf(), parts.buf()],
                     &p,
-                    groups_1d(chunks * v * d, 64),
+                    groups_1d(chunks * v * d),
                 )?;
                 Ok(vec![Some(parts.sum(0, false)?)])
             }),
@@ -95,7 +95,7 @@ pub fn one_hot(idx: &Tensor, classes: usize) -> Result<Tensor> {
         &[],
         &[idx.buf(), y.buf()],
         &p,
-        groups_1d(n * classes, 64),
+        groups_1d(n * classes),
     )?;
     Ok(y)
 }
@@ -138,7 +138,7 @@ pub fn argmax(x: &Tensor) -> Result<Tensor> {
         &[],
         &[x.buf(), y.buf()],
         &p,
-        groups_1d(rows, 64),
+        groups_1d(rows),
     )?;
     Ok(y)
 }

@@ -49,7 +49,7 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
         &[],
         &[x.buf(), gamma.buf(), beta.buf(), y.buf(), stats.buf()],
         &p,
-        groups_1d(rows, 64),
+        groups_1d(rows),
     )?;
     if y.requires_grad() {
         let (xs, gs) = (x.detach(), gamma.detach());
@@ -77,7 +77,7 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                         &[],
                         &[xs.buf(), gs.buf(), stats.buf(), g.buf(), dx.buf()],
                         &p,
-                        groups_1d(rows, 64),
+                        groups_1d(rows),
                     )?;
                     r[0] = Some(dx);
                 }
@@ -90,7 +90,7 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                         &[],
                         &[xs.buf(), stats.buf(), g.buf(), parts.buf()],
                         &p,
-                        groups_1d(chunks * cols, 64),
+                        groups_1d(chunks * cols),
                     )?;
                     let both = parts.sum(0, false)?;
                     r[1] = needs[1].then(|| both.view("dgamma", 0, &[cols]));

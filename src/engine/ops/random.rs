@@ -36,7 +36,7 @@ fn fill(gpu: &Gpu, shape: &[usize], seed: u64, stream: u64, dist: u32) -> Result
         &[("DIST", dist as f64)],
         &[y.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )?;
     Ok(y)
 }
@@ -69,7 +69,7 @@ pub fn dropout(x: &Tensor, prob: f32, seed: u64, stream: u64) -> Result<Tensor> 
         &[],
         &[x.buf(), y.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )?;
     if y.requires_grad() {
         gpu.record(
@@ -85,7 +85,7 @@ pub fn dropout(x: &Tensor, prob: f32, seed: u64, stream: u64) -> Result<Tensor> 
                     &[],
                     &[g.buf(), dx.buf()],
                     &p,
-                    groups_1d(n, 64),
+                    groups_1d(n),
                 )?;
                 Ok(vec![Some(dx)])
             }),

@@ -71,7 +71,7 @@ pub fn reduce(x: &Tensor, axis: usize, op: ReduceOp, keepdim: bool) -> Result<Te
             &[("OP", code as f64)],
             &[cur.buf(), dst.buf()],
             &p,
-            groups_1d(outer * nch * inner, 64),
+            groups_1d(outer * nch * inner),
         )?;
         if last {
             break;
@@ -123,7 +123,7 @@ pub fn reduce(x: &Tensor, axis: usize, op: ReduceOp, keepdim: bool) -> Result<Te
                             &[],
                             &[xs.buf(), g.buf(), dx.buf()],
                             &p,
-                            groups_1d(outer * inner, 64),
+                            groups_1d(outer * inner),
                         )?;
                         dx
                     }

@@ -44,7 +44,7 @@ fn strided(
         &consts,
         &[src.buf(), dst.buf()],
         &p,
-        groups_1d(n, 64),
+        groups_1d(n),
     )
 }
 

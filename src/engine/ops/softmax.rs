@@ -43,7 +43,7 @@ fn run(x: &Tensor, log: bool) -> Result<Tensor> {
         &consts,
         &[x.buf(), y.buf()],
         &p,
-        groups_1d(rows, 64),
+        groups_1d(rows),
     )?;
     if y.requires_grad() {
         let ys = y.detach();
@@ -60,7 +60,7 @@ fn run(x: &Tensor, log: bool) -> Result<Tensor> {
                     &consts,
                     &[ys.buf(), g.buf(), dx.buf()],
                     &p,
-                    groups_1d(rows, 64),
+                    groups_1d(rows),
                 )?;
                 Ok(vec![Some(dx)])
             }),
