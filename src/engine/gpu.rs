@@ -462,3 +462,50 @@ pub(crate) fn groups_1d(n: usize) -> [u32; 3] {
         [65535, g.div_ceil(65535) as u32, 1]
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gpu() -> Option<Gpu> {
+        match Gpu::from_arg(None) {
+            Ok(g) => Some(g),
+            Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
+            Err(e) => {
+                eprintln!("SKIPPED: no GPU adapter ({e})");
+                None
+            }
+        }
+    }
+
+    #[test]
+    fn a_validation_error_surfaces_at_the_next_sync_instead_of_stale_data() {
+        let Some(g) = gpu() else { return };
+        let x = g.upload("x", &[4], &[1.0, 2.0, 3.0, 4.0]).expect("x");
+        // `unary` needs two storage bindings; giving one is a wgpu validation error.
+        let p = Params::new().u(4).u(0).u(0).u(0).f(1.0).f(0.0);
+        g.dispatch(
+            "elementwise",
+            "unary",
+            &[("OP", 10.0)],
+            &[x.buf()],
+            &p,
+            [1, 1, 1],
+        )
+        .expect("recording does not validate");
+        let e = g.sync().expect_err("the error must surface");
+        assert!(matches!(e, Error::Gpu(_)), "{e}");
+        // The device keeps working.
+        assert_eq!(
+            x.add_scalar(1.0).and_then(|y| y.to_vec()).expect("op"),
+            vec![2.0, 3.0, 4.0, 5.0]
+        );
+    }
+
+    #[test]
+    fn groups_split_over_x_and_y_above_65535() {
+        assert_eq!(groups_1d(1), [1, 1, 1]);
+        assert_eq!(groups_1d(256 * 65535), [65535, 1, 1]);
+        assert_eq!(groups_1d(256 * 65535 + 1), [65535, 2, 1]);
+    }
+}
