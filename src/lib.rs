@@ -5,6 +5,7 @@
 
 pub mod cpu;
 pub mod engine;
+pub mod envs;
 pub mod error;
 
 pub use engine::{AdapterChoice, Gpu, Tape, Tensor};

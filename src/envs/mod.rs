@@ -1,0 +1,38 @@
+//! Environments for the trainer: the `Env` trait, a vectorised set stepped on worker
+//! threads, and the native Crafter.
+
+pub mod crafter;
+pub mod vec_env;
+
+pub use vec_env::VecEnv;
+
+/// What a step reports beside the observation (Crafter's `info`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepInfo {
+    /// Unlock counts, in `crafter::data::ACHIEVEMENT_NAMES` order.
+    pub achievements: [u32; 22],
+    /// Counts, in `crafter::data::ITEM_NAMES` order.
+    pub inventory: [i32; 16],
+    pub player_pos: (i32, i32),
+    /// 0 when the episode ended by death, else 1.
+    pub discount: f32,
+    /// The reward even when the env returns 0 (reward disabled).
+    pub reward: f64,
+}
+
+pub struct Transition<'a> {
+    /// (64, 64, 3) uint8, row = y.
+    pub obs: &'a [u8],
+    pub reward: f64,
+    pub done: bool,
+    pub info: StepInfo,
+}
+
+pub trait Env: Send {
+    /// Starts an episode; `Some(seed)` re-seeds first (episode numbering restarts).
+    fn reset(&mut self, seed: Option<u64>) -> &[u8];
+    fn step(&mut self, action: usize) -> Transition<'_>;
+    fn obs(&self) -> &[u8];
+    fn obs_shape(&self) -> [usize; 3];
+    fn num_actions(&self) -> usize;
+}
