@@ -2,22 +2,10 @@
 //! reset observation for seeds 0 and 1, and the world statistics of seed 0.
 
 use emerald_wgpu::envs::Env;
-use emerald_wgpu::envs::crafter::{Crafter, CrafterConfig, assets::Textures, data, world::Kind};
+mod common;
+use common::textures;
+use emerald_wgpu::envs::crafter::{Crafter, CrafterConfig, data, world::Kind};
 use md5::{Digest, Md5};
-use std::sync::Arc;
-
-pub fn textures() -> Option<Arc<Textures>> {
-    match Textures::find(None) {
-        Ok(t) => Some(Arc::new(t)),
-        Err(e) => {
-            if std::env::var("CI").is_ok_and(|v| v == "true") {
-                panic!("CI=true and no Crafter textures: {e}");
-            }
-            eprintln!("SKIPPED: {e}");
-            None
-        }
-    }
-}
 
 fn hex(b: &[u8]) -> String {
     let d = Md5::digest(b);

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# The project's test command (README, .ci/run): format and lint checks, then every unit and
-# kernel test in release mode on whatever adapter is best here (lavapipe on a machine
-# without a GPU, installed on first use).
+# The project's test command (README, .ci/run): format and lint checks, then every unit,
+# kernel and environment test in release mode: kernels on the best adapter here (lavapipe on
+# a machine without a GPU, installed on first use), the Crafter port against the Python
+# package in the project's `.venv` (made on first use).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 tools/install-lavapipe.sh
+tools/setup-python.sh
 # The Vulkan loader warns on every device open without it; compute needs no display.
 if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
     XDG_RUNTIME_DIR="$(mktemp -d)"

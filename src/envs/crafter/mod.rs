@@ -41,6 +41,7 @@ pub struct Crafter {
     last_health: i32,
     unlocked: [bool; data::NUM_ACHIEVEMENTS],
     obs: Vec<u8>,
+    balancing: bool,
 }
 
 /// `1 − |cos(π·((step/300) mod 1 + 0.3))|³`, in the package's order of operations.
@@ -60,6 +61,31 @@ impl Crafter {
             last_health: 0,
             unlocked: [false; data::NUM_ACHIEVEMENTS],
             obs: vec![0; render::SIZE * render::SIZE * 3],
+            balancing: true,
+        }
+    }
+
+    /// Turns chunk balancing (spawning and despawning) off or on, for scenario tests.
+    pub fn set_balancing(&mut self, on: bool) {
+        self.balancing = on;
+    }
+
+    /// Removes every object but the player (scenario tests).
+    pub fn clear_creatures(&mut self) {
+        for id in self.world.live_ids() {
+            if id != game::PLAYER_ID {
+                self.world.remove(id);
+                self.world.purge(id);
+            }
+        }
+    }
+
+    /// The player object (its `health`) and state (inventory, achievements, timers).
+    pub fn player_mut(&mut self) -> (&mut i32, &mut world::PlayerState) {
+        let o = self.world.obj_mut(game::PLAYER_ID);
+        match &mut o.kind {
+            world::Kind::Player(p) => (&mut o.health, p),
+            _ => unreachable!("object 1 is the player"),
         }
     }
 
@@ -129,7 +155,7 @@ impl Env for Crafter {
             p.action = action;
         }
         game::update_objects(&mut self.world);
-        if self.step % 10 == 0 {
+        if self.balancing && self.step % 10 == 0 {
             game::balance(&mut self.world);
         }
         self.render();
