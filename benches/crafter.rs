@@ -15,13 +15,18 @@ use std::time::{Duration, Instant};
 fn python_figures() {
     let py = concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/crafter_python_speed.py");
-    match std::process::Command::new(py).args([script, "3000"]).output() {
+    match std::process::Command::new(py)
+        .args([script, "3000"])
+        .output()
+    {
         Ok(o) if o.status.success() => {
             for line in String::from_utf8_lossy(&o.stdout).lines() {
                 println!("python crafter 1.8.3: {line}");
             }
         }
-        _ => println!("python crafter: not measured ({py} with crafter not found; run tools/setup-python.sh)"),
+        _ => println!(
+            "python crafter: not measured ({py} with crafter not found; run tools/setup-python.sh)"
+        ),
     }
 }
 
@@ -57,10 +62,20 @@ fn main() {
             spent
         })
     });
-    g.bench_function("reset (world generation + first render)", |b| b.iter(|| env.reset(None).len()));
+    g.bench_function("reset (world generation + first render)", |b| {
+        b.iter(|| env.reset(None).len())
+    });
 
     let envs: Vec<Box<dyn Env>> = (0..16)
-        .map(|i| Box::new(Crafter::new(CrafterConfig { seed: i, ..CrafterConfig::default() }, tex.clone())) as Box<dyn Env>)
+        .map(|i| {
+            Box::new(Crafter::new(
+                CrafterConfig {
+                    seed: i,
+                    ..CrafterConfig::default()
+                },
+                tex.clone(),
+            )) as Box<dyn Env>
+        })
         .collect();
     let mut vec = VecEnv::new(envs, 2).expect("vec env");
     vec.reset().expect("reset");

@@ -29,6 +29,28 @@ enum Command {
         #[arg(long)]
         all: bool,
     },
+    /// Play the native Crafter with a uniform random policy: speed and episode statistics.
+    Crafter {
+        /// Env seed (env i of --envs gets seed + i).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Total environment steps.
+        #[arg(long, default_value_t = 10_000)]
+        steps: u64,
+        /// Environments stepped in parallel.
+        #[arg(long, default_value_t = 1)]
+        envs: usize,
+        /// Worker threads for the environments (default: available cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Episode step limit; 0 for none.
+        #[arg(long, default_value_t = 10_000)]
+        length: u64,
+        /// The `assets` folder of the crafter 1.8.3 Python package (default: $CRAFTER_ASSETS,
+        /// an installed crafter package, or a one-time pip download).
+        #[arg(long, value_name = "DIR")]
+        crafter_assets: Option<std::path::PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -45,6 +67,21 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> emerald_wgpu::Result<()> {
     match cli.command {
         Command::Info { all } => info(cli.adapter.as_deref(), all),
+        Command::Crafter {
+            seed,
+            steps,
+            envs,
+            threads,
+            length,
+            crafter_assets,
+        } => crafter(
+            seed,
+            steps,
+            envs,
+            threads,
+            length,
+            crafter_assets.as_deref(),
+        ),
     }
 }
 
@@ -119,5 +156,107 @@ fn info(adapter: Option<&str>, all: bool) -> emerald_wgpu::Result<()> {
             "trusted, no runtime bounds checks (EMERALD_CHECKED_SHADERS=1 keeps them)"
         }
     );
+    Ok(())
+}
+
+fn crafter(
+    seed: u64,
+    steps: u64,
+    envs: usize,
+    threads: Option<usize>,
+    length: u64,
+    assets: Option<&std::path::Path>,
+) -> emerald_wgpu::Result<()> {
+    use emerald_wgpu::envs::crafter::{
+        Crafter, CrafterConfig, assets::Textures, data, rng::Mt19937,
+    };
+    use emerald_wgpu::envs::{Env, VecEnv};
+    use std::sync::Arc;
+    if envs == 0 {
+        return Err(emerald_wgpu::Error::Invalid(
+            "--envs must be at least 1".into(),
+        ));
+    }
+    let tex = Arc::new(Textures::find(assets).map_err(emerald_wgpu::Error::Invalid)?);
+    let threads = threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let length = (length > 0).then_some(length);
+    let list: Vec<Box<dyn Env>> = (0..envs as u64)
+        .map(|i| {
+            let cfg = CrafterConfig {
+                seed: seed + i,
+                length,
+                reward: true,
+            };
+            Box::new(Crafter::new(cfg, tex.clone())) as Box<dyn Env>
+        })
+        .collect();
+    let mut vec = VecEnv::new(list, threads)?;
+    println!("textures: {}", tex.dir.display());
+    println!(
+        "{envs} env(s) on {} thread(s), seed {seed}, {steps} steps",
+        threads.min(envs)
+    );
+    vec.reset()?;
+    let mut policy = Mt19937::new(seed as u32);
+    let mut unlocked_eps = [0u64; data::NUM_ACHIEVEMENTS];
+    let (mut episodes, mut ep_len_sum, mut ret_sum) = (0u64, 0u64, 0.0f64);
+    let mut cur_len = vec![0u64; envs];
+    let mut cur_ret = vec![0.0f64; envs];
+    let t0 = std::time::Instant::now();
+    let mut done_steps = 0u64;
+    let mut next_report = 1.0;
+    while done_steps < steps {
+        let actions: Vec<usize> = (0..envs).map(|_| policy.randint(17) as usize).collect();
+        for (i, s) in vec.step(&actions)?.into_iter().enumerate() {
+            cur_len[i] += 1;
+            cur_ret[i] += s.reward;
+            if s.done {
+                episodes += 1;
+                ep_len_sum += cur_len[i];
+                ret_sum += cur_ret[i];
+                for (a, &c) in s.info.achievements.iter().enumerate() {
+                    unlocked_eps[a] += (c > 0) as u64;
+                }
+                cur_len[i] = 0;
+                cur_ret[i] = 0.0;
+            }
+        }
+        done_steps += envs as u64;
+        let secs = t0.elapsed().as_secs_f64();
+        if secs >= next_report {
+            eprintln!(
+                "  {done_steps} steps, {episodes} episodes, {:.0} steps/s",
+                done_steps as f64 / secs
+            );
+            next_report += 1.0;
+        }
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    println!(
+        "{done_steps} steps in {secs:.2} s: {:.0} steps/s (resets included)",
+        done_steps as f64 / secs
+    );
+    if episodes > 0 {
+        let rates: Vec<f64> = unlocked_eps
+            .iter()
+            .map(|&u| 100.0 * u as f64 / episodes as f64)
+            .collect();
+        let score =
+            (rates.iter().map(|r| (1.0 + r).ln()).sum::<f64>() / rates.len() as f64).exp() - 1.0;
+        println!(
+            "{episodes} episodes: mean length {:.1}, mean return {:.2}, Crafter score {score:.2} %",
+            ep_len_sum as f64 / episodes as f64,
+            ret_sum / episodes as f64
+        );
+        for (name, r) in data::ACHIEVEMENT_NAMES.iter().zip(&rates) {
+            if *r > 0.0 {
+                println!("  {name:<20} {r:6.2} %");
+            }
+        }
+    }
     Ok(())
 }

@@ -28,7 +28,10 @@ fn python() -> Option<PathBuf> {
     if ok {
         return Some(py);
     }
-    let msg = format!("no Python with crafter at {} (run tools/setup-python.sh)", py.display());
+    let msg = format!(
+        "no Python with crafter at {} (run tools/setup-python.sh)",
+        py.display()
+    );
     if std::env::var("CI").is_ok_and(|v| v == "true") {
         panic!("CI=true: {msg}");
     }
@@ -42,15 +45,22 @@ fn hex(b: &[u8]) -> String {
 
 fn reference(py: &PathBuf, seeds: &[u64]) -> String {
     let mut cmd = Command::new(py);
-    cmd.arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tools/crafter_reference.py"))
-        .arg("--steps")
-        .arg(STEPS.to_string())
-        .arg("--seeds");
+    cmd.arg(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tools/crafter_reference.py"
+    ))
+    .arg("--steps")
+    .arg(STEPS.to_string())
+    .arg("--seeds");
     for s in seeds {
         cmd.arg(s.to_string());
     }
     let out = cmd.output().expect("run the reference harness");
-    assert!(out.status.success(), "harness failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "harness failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).expect("utf-8")
 }
 
@@ -64,14 +74,27 @@ fn replay(tex: &Arc<Textures>, text: &str) -> usize {
         match f[0] {
             "seed" => {
                 seed = f[1].parse().expect("seed");
-                env = Some(Crafter::new(CrafterConfig { seed, ..CrafterConfig::default() }, tex.clone()));
+                env = Some(Crafter::new(
+                    CrafterConfig {
+                        seed,
+                        ..CrafterConfig::default()
+                    },
+                    tex.clone(),
+                ));
                 t = 0;
             }
             "reset" => {
                 let e = env.as_mut().expect("seed line first");
                 let obs = hex(e.reset(None));
-                assert_eq!(obs, f[1], "seed {seed}: observation after reset at step {t}");
-                assert_eq!(hex(&e.semantic()), f[2], "seed {seed}: semantic map after reset at step {t}");
+                assert_eq!(
+                    obs, f[1],
+                    "seed {seed}: observation after reset at step {t}"
+                );
+                assert_eq!(
+                    hex(&e.semantic()),
+                    f[2],
+                    "seed {seed}: semantic map after reset at step {t}"
+                );
             }
             "step" => {
                 let e = env.as_mut().expect("seed line first");
@@ -82,15 +105,30 @@ fn replay(tex: &Arc<Textures>, text: &str) -> usize {
                 };
                 t += 1;
                 steps += 1;
-                let what = format!("seed {seed} step {t} (episode {}, action {action})", e.episode());
+                let what = format!(
+                    "seed {seed} step {t} (episode {}, action {action})",
+                    e.episode()
+                );
                 let want_reward: f64 = f[2].parse().expect("reward");
-                assert_eq!(reward.to_bits(), want_reward.to_bits(), "{what}: reward {reward} vs {want_reward}");
-                assert_eq!(done as u8, f[3].parse::<u8>().expect("done"), "{what}: done");
+                assert_eq!(
+                    reward.to_bits(),
+                    want_reward.to_bits(),
+                    "{what}: reward {reward} vs {want_reward}"
+                );
+                assert_eq!(
+                    done as u8,
+                    f[3].parse::<u8>().expect("done"),
+                    "{what}: done"
+                );
                 let ach: Vec<String> = info.achievements.iter().map(|v| v.to_string()).collect();
                 assert_eq!(ach.join(","), f[6], "{what}: achievements");
                 let inv: Vec<String> = info.inventory.iter().map(|v| v.to_string()).collect();
                 assert_eq!(inv.join(","), f[7], "{what}: inventory");
-                assert_eq!(format!("{},{}", info.player_pos.0, info.player_pos.1), f[8], "{what}: position");
+                assert_eq!(
+                    format!("{},{}", info.player_pos.0, info.player_pos.1),
+                    f[8],
+                    "{what}: position"
+                );
                 assert_eq!(hex(&e.semantic()), f[5], "{what}: semantic map");
                 assert_eq!(obs, f[4], "{what}: observation");
             }

@@ -36,7 +36,12 @@ fn creature_in_front(env: &mut Crafter, kind: Kind, health: i32) {
     for p in [(31, 33), (33, 33), (32, 34)] {
         env.world_mut().set_material(p, mat::STONE);
     }
-    env.world_mut().add(Obj { pos: FRONT, health, removed: false, kind });
+    env.world_mut().add(Obj {
+        pos: FRONT,
+        health,
+        removed: false,
+        kind,
+    });
 }
 
 fn health(env: &mut Crafter) -> i32 {
@@ -46,20 +51,42 @@ fn health(env: &mut Crafter) -> i32 {
 #[test]
 fn plants_feed_only_when_ripe_and_stay() {
     let Some(mut env) = arena() else { return };
-    let id = env.world_mut().add(Obj { pos: FRONT, health: 1, removed: false, kind: Kind::Plant { grown: 301 } });
+    let id = env.world_mut().add(Obj {
+        pos: FRONT,
+        health: 1,
+        removed: false,
+        kind: Kind::Plant { grown: 301 },
+    });
     env.player_mut().1.inventory[item::FOOD] = 2;
     env.step(DO);
-    assert_eq!(env.player_mut().1.inventory[item::FOOD], 6, "eat ripe plant: +4");
+    assert_eq!(
+        env.player_mut().1.inventory[item::FOOD],
+        6,
+        "eat ripe plant: +4"
+    );
     let plant = env.world().obj(id);
     assert!(!plant.removed);
-    assert_eq!(plant.kind, Kind::Plant { grown: 1 }, "grown reset to 0, then grew in its own update");
+    assert_eq!(
+        plant.kind,
+        Kind::Plant { grown: 1 },
+        "grown reset to 0, then grew in its own update"
+    );
     env.step(DO);
-    assert_eq!(env.player_mut().1.inventory[item::FOOD], 6, "unripe plant: +0");
+    assert_eq!(
+        env.player_mut().1.inventory[item::FOOD],
+        6,
+        "unripe plant: +0"
+    );
 }
 
 #[test]
 fn hits_to_kill_and_food_from_cows() {
-    for (sword, hits) in [(None, 3), (Some(item::WOOD_SWORD), 2), (Some(item::STONE_SWORD), 1), (Some(item::IRON_SWORD), 1)] {
+    for (sword, hits) in [
+        (None, 3),
+        (Some(item::WOOD_SWORD), 2),
+        (Some(item::STONE_SWORD), 1),
+        (Some(item::IRON_SWORD), 1),
+    ] {
         let Some(mut env) = arena() else { return };
         creature_in_front(&mut env, Kind::Cow, 3);
         if let Some(s) = sword {
@@ -73,11 +100,23 @@ fn hits_to_kill_and_food_from_cows() {
             assert!(n < 10);
         }
         assert_eq!(n, hits, "cow hits with {sword:?}");
-        assert_eq!(env.player_mut().1.inventory[item::FOOD], 7, "cow food gain 6");
+        assert_eq!(
+            env.player_mut().1.inventory[item::FOOD],
+            7,
+            "cow food gain 6"
+        );
         env.step(NOOP);
-        assert!(env.world().obj_at(FRONT).is_none(), "the dead cow removed itself");
+        assert!(
+            env.world().obj_at(FRONT).is_none(),
+            "the dead cow removed itself"
+        );
     }
-    for (sword, hits) in [(None, 5), (Some(item::WOOD_SWORD), 3), (Some(item::STONE_SWORD), 2), (Some(item::IRON_SWORD), 1)] {
+    for (sword, hits) in [
+        (None, 5),
+        (Some(item::WOOD_SWORD), 3),
+        (Some(item::STONE_SWORD), 2),
+        (Some(item::IRON_SWORD), 1),
+    ] {
         let Some(mut env) = arena() else { return };
         creature_in_front(&mut env, Kind::Zombie { cooldown: 0 }, 5);
         if let Some(s) = sword {
@@ -91,7 +130,12 @@ fn hits_to_kill_and_food_from_cows() {
         }
         assert_eq!(n, hits, "zombie hits with {sword:?}");
     }
-    for (sword, hits) in [(None, 3), (Some(item::WOOD_SWORD), 2), (Some(item::STONE_SWORD), 1), (Some(item::IRON_SWORD), 1)] {
+    for (sword, hits) in [
+        (None, 3),
+        (Some(item::WOOD_SWORD), 2),
+        (Some(item::STONE_SWORD), 1),
+        (Some(item::IRON_SWORD), 1),
+    ] {
         let Some(mut env) = arena() else { return };
         creature_in_front(&mut env, Kind::Skeleton { reload: 0 }, 3);
         if let Some(s) = sword {
@@ -129,7 +173,11 @@ fn zombie_damage_pattern_awake_and_asleep() {
     // The zombie acts after the player: the loss wakes the player at its next update.
     env.step(SLEEP);
     assert!(!env.player_mut().1.sleeping, "woken by damage");
-    assert_eq!(env.player_mut().1.achievements[ach::WAKE_UP], 0, "no wake-up achievement");
+    assert_eq!(
+        env.player_mut().1.achievements[ach::WAKE_UP],
+        0,
+        "no wake-up achievement"
+    );
 }
 
 #[test]
@@ -144,26 +192,65 @@ fn placing_and_crafting_follow_the_tables() {
     }
     env.step(8); // place_table
     assert_eq!(env.world().material(FRONT), Some(mat::TABLE));
-    assert_eq!(env.player_mut().1.inventory[item::WOOD], 7, "place_table uses 2 wood");
+    assert_eq!(
+        env.player_mut().1.inventory[item::WOOD],
+        7,
+        "place_table uses 2 wood"
+    );
     env.step(11);
-    assert_eq!((env.player_mut().1.inventory[item::WOOD_PICKAXE], env.player_mut().1.inventory[item::WOOD]), (1, 6));
+    assert_eq!(
+        (
+            env.player_mut().1.inventory[item::WOOD_PICKAXE],
+            env.player_mut().1.inventory[item::WOOD]
+        ),
+        (1, 6)
+    );
     env.step(14);
-    assert_eq!((env.player_mut().1.inventory[item::WOOD_SWORD], env.player_mut().1.inventory[item::WOOD]), (1, 5));
+    assert_eq!(
+        (
+            env.player_mut().1.inventory[item::WOOD_SWORD],
+            env.player_mut().1.inventory[item::WOOD]
+        ),
+        (1, 5)
+    );
     env.step(12);
     let inv = env.player_mut().1.inventory;
-    assert_eq!((inv[item::STONE_PICKAXE], inv[item::WOOD], inv[item::STONE]), (1, 4, 8));
+    assert_eq!(
+        (inv[item::STONE_PICKAXE], inv[item::WOOD], inv[item::STONE]),
+        (1, 4, 8)
+    );
     // Iron tools need a furnace too: none yet.
     env.step(13);
     assert_eq!(env.player_mut().1.inventory[item::IRON_PICKAXE], 0);
     env.step(LEFT); // walks left to (31, 32): the table at (32, 33) is still diagonal-adjacent
     env.step(9); // place_furnace at (30, 32)
     assert_eq!(env.world().material((30, 32)), Some(mat::FURNACE));
-    assert_eq!(env.player_mut().1.inventory[item::STONE], 4, "furnace costs 4 stone");
+    assert_eq!(
+        env.player_mut().1.inventory[item::STONE],
+        4,
+        "furnace costs 4 stone"
+    );
     env.step(13);
     let inv = env.player_mut().1.inventory;
-    assert_eq!((inv[item::IRON_PICKAXE], inv[item::COAL], inv[item::IRON], inv[item::WOOD]), (1, 1, 1, 3));
+    assert_eq!(
+        (
+            inv[item::IRON_PICKAXE],
+            inv[item::COAL],
+            inv[item::IRON],
+            inv[item::WOOD]
+        ),
+        (1, 1, 1, 3)
+    );
     let a = env.player_mut().1.achievements;
-    assert_eq!([a[ach::PLACE_TABLE], a[ach::MAKE_WOOD_PICKAXE], a[ach::PLACE_FURNACE], a[ach::MAKE_IRON_PICKAXE]], [1, 1, 1, 1]);
+    assert_eq!(
+        [
+            a[ach::PLACE_TABLE],
+            a[ach::MAKE_WOOD_PICKAXE],
+            a[ach::PLACE_FURNACE],
+            a[ach::MAKE_IRON_PICKAXE]
+        ],
+        [1, 1, 1, 1]
+    );
 }
 
 #[test]
@@ -171,18 +258,42 @@ fn collecting_materials() {
     let Some(mut env) = arena() else { return };
     env.world_mut().set_material(FRONT, mat::TREE);
     env.step(DO);
-    assert_eq!(env.world().material(FRONT), Some(mat::GRASS), "a collected tree becomes grass");
+    assert_eq!(
+        env.world().material(FRONT),
+        Some(mat::GRASS),
+        "a collected tree becomes grass"
+    );
     assert_eq!(env.player_mut().1.inventory[item::WOOD], 1);
     env.world_mut().set_material(FRONT, mat::WATER);
     env.player_mut().1.inventory[item::DRINK] = 3;
     env.step(DO);
-    assert_eq!((env.player_mut().1.inventory[item::DRINK], env.world().material(FRONT)), (4, Some(mat::WATER)));
+    assert_eq!(
+        (
+            env.player_mut().1.inventory[item::DRINK],
+            env.world().material(FRONT)
+        ),
+        (4, Some(mat::WATER))
+    );
     env.world_mut().set_material(FRONT, mat::STONE);
     env.step(DO);
-    assert_eq!((env.world().material(FRONT), env.player_mut().1.inventory[item::STONE]), (Some(mat::STONE), 0), "stone without pickaxe");
+    assert_eq!(
+        (
+            env.world().material(FRONT),
+            env.player_mut().1.inventory[item::STONE]
+        ),
+        (Some(mat::STONE), 0),
+        "stone without pickaxe"
+    );
     env.player_mut().1.inventory[item::WOOD_PICKAXE] = 1;
     env.step(DO);
-    assert_eq!((env.world().material(FRONT), env.player_mut().1.inventory[item::STONE]), (Some(mat::PATH), 1), "stone with wood pickaxe");
+    assert_eq!(
+        (
+            env.world().material(FRONT),
+            env.player_mut().1.inventory[item::STONE]
+        ),
+        (Some(mat::PATH), 1),
+        "stone with wood pickaxe"
+    );
 }
 
 #[test]
@@ -196,7 +307,12 @@ fn walking_into_lava_kills_with_reward_minus_point_nine() {
 }
 
 /// Steps at which `value` changed by `delta` over `n` steps of `action`.
-fn change_steps(env: &mut Crafter, n: usize, action: usize, value: impl Fn(&mut Crafter) -> i32) -> Vec<usize> {
+fn change_steps(
+    env: &mut Crafter,
+    n: usize,
+    action: usize,
+    value: impl Fn(&mut Crafter) -> i32,
+) -> Vec<usize> {
     let mut last = value(env);
     let mut at = Vec::new();
     for t in 1..=n {
@@ -220,7 +336,10 @@ fn life_stat_timers_match_the_package() {
     for (slot, every) in [(item::FOOD, 26), (item::DRINK, 21), (item::ENERGY, 31)] {
         let Some(mut env) = arena() else { return };
         let at = change_steps(&mut env, 100, NOOP, |e| e.player_mut().1.inventory[slot]);
-        assert!(intervals(&at).iter().all(|&d| d == every), "slot {slot}: changes at {at:?}");
+        assert!(
+            intervals(&at).iter().all(|&d| d == every),
+            "slot {slot}: changes at {at:?}"
+        );
         assert!(at.len() >= 3);
     }
     // Asleep, energy held at 1 so the player stays asleep: food every 51 steps, drink every 41.
@@ -243,7 +362,9 @@ fn life_stat_timers_match_the_package() {
     // Energy +1 every 11 steps asleep, from energy 1.
     let Some(mut env) = arena() else { return };
     env.player_mut().1.inventory[item::ENERGY] = 1;
-    let at = change_steps(&mut env, 50, SLEEP, |e| e.player_mut().1.inventory[item::ENERGY]);
+    let at = change_steps(&mut env, 50, SLEEP, |e| {
+        e.player_mut().1.inventory[item::ENERGY]
+    });
     assert_eq!(at, vec![11, 22, 33, 44], "energy while sleeping");
     // Health +1 every 26 steps awake with needs met, every 13 asleep; −1 every 16 when starving.
     let Some(mut env) = arena() else { return };
@@ -256,11 +377,17 @@ fn life_stat_timers_match_the_package() {
     env.player_mut().1.last_health = 1;
     env.player_mut().1.inventory[item::ENERGY] = 1;
     let at = change_steps(&mut env, 60, SLEEP, health);
-    assert!(intervals(&at).iter().all(|&d| d == 13) && at.len() >= 3, "sleeping regeneration at {at:?}");
+    assert!(
+        intervals(&at).iter().all(|&d| d == 13) && at.len() >= 3,
+        "sleeping regeneration at {at:?}"
+    );
     let Some(mut env) = arena() else { return };
     env.player_mut().1.inventory[item::FOOD] = 0;
     let at = change_steps(&mut env, 60, NOOP, health);
-    assert!(intervals(&at).iter().all(|&d| d == 16) && at.len() >= 3, "starvation at {at:?}");
+    assert!(
+        intervals(&at).iter().all(|&d| d == 16) && at.len() >= 3,
+        "starvation at {at:?}"
+    );
 }
 
 #[test]

@@ -39,7 +39,13 @@ fn world_generation_statistics_over_200_worlds() {
     ];
     let mut values: Vec<Vec<f64>> = vec![Vec::new(); reference.len()];
     for seed in 1000..1200 {
-        let mut env = Crafter::new(CrafterConfig { seed, ..CrafterConfig::default() }, tex.clone());
+        let mut env = Crafter::new(
+            CrafterConfig {
+                seed,
+                ..CrafterConfig::default()
+            },
+            tex.clone(),
+        );
         env.reset(None);
         let w = env.world();
         let count = |m: u8| w.mat.iter().filter(|&&x| x == m).count() as f64;
@@ -70,16 +76,23 @@ fn world_generation_statistics_over_200_worlds() {
         let se = ref_sd / (v.len() as f64).sqrt();
         // Same seeds as the reference: the means should agree far inside 3 SE (to the
         // reference's one decimal when the port is exact).
-        assert!((m - ref_mean).abs() <= 3.0 * se, "{what}: mean {m:.2} vs {ref_mean} (3 SE = {:.2})", 3.0 * se);
-        assert!((m - ref_mean).abs() <= 0.051, "{what}: mean {m:.3} vs {ref_mean} (reported to 0.1)");
+        assert!(
+            (m - ref_mean).abs() <= 3.0 * se,
+            "{what}: mean {m:.2} vs {ref_mean} (3 SE = {:.2})",
+            3.0 * se
+        );
+        assert!(
+            (m - ref_mean).abs() <= 0.051,
+            "{what}: mean {m:.3} vs {ref_mean} (reported to 0.1)"
+        );
     }
 }
 
 /// Per-achievement unlock rates (%) of the crafter repository's random-policy scores
 /// (29 784 episodes; spec §3.2).
 const REF_RATES: [f64; 22] = [
-    0.00, 0.00, 9.32, 0.00, 50.18, 0.01, 24.38, 0.02, 0.14, 0.38, 0.01, 0.00, 0.00, 0.00, 0.00, 0.32, 0.32, 0.00, 44.61,
-    0.01, 4.36, 93.60,
+    0.00, 0.00, 9.32, 0.00, 50.18, 0.01, 24.38, 0.02, 0.14, 0.38, 0.01, 0.00, 0.00, 0.00, 0.00,
+    0.32, 0.32, 0.00, 44.61, 0.01, 4.36, 93.60,
 ];
 
 fn score(rates: &[f64]) -> f64 {
@@ -93,7 +106,13 @@ fn random_policy_statistics_over_500_episodes() {
     let mut unlocked: Vec<[bool; 22]> = Vec::new();
     let mut deaths = 0;
     for seed in [1u64, 2] {
-        let mut env = Crafter::new(CrafterConfig { seed, ..CrafterConfig::default() }, tex.clone());
+        let mut env = Crafter::new(
+            CrafterConfig {
+                seed,
+                ..CrafterConfig::default()
+            },
+            tex.clone(),
+        );
         let mut policy = Mt19937::new(seed as u32 + 100);
         for _ in 0..250 {
             env.reset(None);
@@ -118,8 +137,16 @@ fn random_policy_statistics_over_500_episodes() {
     let (mean_len, _) = mean_sd(&lengths);
     // Reference: 167.9 (sd 44.8) over 29 784 episodes; this machine's 500: 166.1.
     let se = 44.8 / n.sqrt();
-    assert!((mean_len - 167.9).abs() <= 3.0 * se, "mean episode length {mean_len:.1} vs 167.9 ± {:.1}", 3.0 * se);
-    assert_eq!(deaths, lengths.len(), "every random-policy episode ends in death");
+    assert!(
+        (mean_len - 167.9).abs() <= 3.0 * se,
+        "mean episode length {mean_len:.1} vs 167.9 ± {:.1}",
+        3.0 * se
+    );
+    assert_eq!(
+        deaths,
+        lengths.len(),
+        "every random-policy episode ends in death"
+    );
     let mut rates = [0.0f64; 22];
     for (i, r) in rates.iter_mut().enumerate() {
         *r = 100.0 * unlocked.iter().filter(|u| u[i]).count() as f64 / n;
@@ -149,6 +176,12 @@ fn random_policy_statistics_over_500_episodes() {
         scores.push(score(&r));
     }
     let (_, se) = mean_sd(&scores);
-    assert!((s - 1.55).abs() <= 3.0 * se, "Crafter score {s:.3} % vs 1.55 % (3 SE = {:.3})", 3.0 * se);
-    eprintln!("random policy: {n} episodes, mean length {mean_len:.1}, score {s:.3} % (SE {se:.3})");
+    assert!(
+        (s - 1.55).abs() <= 3.0 * se,
+        "Crafter score {s:.3} % vs 1.55 % (3 SE = {:.3})",
+        3.0 * se
+    );
+    eprintln!(
+        "random policy: {n} episodes, mean length {mean_len:.1}, score {s:.3} % (SE {se:.3})"
+    );
 }

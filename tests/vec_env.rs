@@ -11,7 +11,15 @@ use emerald_wgpu::envs::{Env, VecEnv};
 fn vec_env_matches_sequential_envs_with_auto_reset() {
     let Some(tex) = textures() else { return };
     let n = 5;
-    let make = |i: u64| Crafter::new(CrafterConfig { seed: 40 + i, ..CrafterConfig::default() }, tex.clone());
+    let make = |i: u64| {
+        Crafter::new(
+            CrafterConfig {
+                seed: 40 + i,
+                ..CrafterConfig::default()
+            },
+            tex.clone(),
+        )
+    };
     let envs: Vec<Box<dyn Env>> = (0..n).map(|i| Box::new(make(i)) as Box<dyn Env>).collect();
     let mut vec = VecEnv::new(envs, 2).expect("vec env");
     let mut seq: Vec<Crafter> = (0..n).map(make).collect();

@@ -47,7 +47,10 @@ pub struct VecEnv {
 }
 
 fn run(mut envs: Vec<Box<dyn Env>>, rx: Receiver<Cmd>, tx: Sender<Reply>) {
-    let obs_len: usize = envs.first().map(|e| e.obs_shape().iter().product()).unwrap_or(0);
+    let obs_len: usize = envs
+        .first()
+        .map(|e| e.obs_shape().iter().product())
+        .unwrap_or(0);
     while let Ok(cmd) = rx.recv() {
         let mut reply = Reply {
             obs: Vec::with_capacity(obs_len * envs.len()),
@@ -67,7 +70,11 @@ fn run(mut envs: Vec<Box<dyn Env>>, rx: Receiver<Cmd>, tx: Sender<Reply>) {
                 for (e, a) in envs.iter_mut().zip(actions) {
                     let t = e.step(a);
                     reply.last_obs.extend_from_slice(t.obs);
-                    let s = EnvStep { reward: t.reward, done: t.done, info: t.info };
+                    let s = EnvStep {
+                        reward: t.reward,
+                        done: t.done,
+                        info: t.info,
+                    };
                     if s.done {
                         reply.obs.extend_from_slice(e.reset(None));
                     } else {
@@ -87,7 +94,9 @@ impl VecEnv {
     /// Spreads `envs` over `threads` workers (at least 1, at most one per env).
     pub fn new(envs: Vec<Box<dyn Env>>, threads: usize) -> Result<VecEnv> {
         let n = envs.len();
-        let first = envs.first().ok_or_else(|| Error::Invalid("VecEnv needs at least one env".into()))?;
+        let first = envs
+            .first()
+            .ok_or_else(|| Error::Invalid("VecEnv needs at least one env".into()))?;
         let obs_len: usize = first.obs_shape().iter().product();
         let num_actions = first.num_actions();
         let threads = threads.clamp(1, n);
@@ -102,7 +111,12 @@ impl VecEnv {
                 .name(format!("env-worker-{w}"))
                 .spawn(move || run(part, crx, rtx))
                 .map_err(|e| Error::Invalid(format!("starting an env worker thread: {e}")))?;
-            workers.push(Worker { tx: ctx, rx: rrx, handle: Some(handle), count });
+            workers.push(Worker {
+                tx: ctx,
+                rx: rrx,
+                handle: Some(handle),
+                count,
+            });
         }
         Ok(VecEnv {
             workers,

@@ -17,4 +17,3 @@ pub fn textures() -> Option<Arc<Textures>> {
         }
     }
 }
-

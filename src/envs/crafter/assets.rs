@@ -31,34 +31,99 @@ pub struct Tex {
 }
 
 pub struct Textures {
-    scaled: HashMap<(String, usize), Tex>,
+    /// Per name (in `NAMES` order), the 7-, 5- and 4-pixel versions.
+    scaled: Vec<[Tex; 3]>,
+    index: HashMap<&'static str, usize>,
     pub dir: PathBuf,
 }
 
-/// Every texture the game draws (spec §1.5: 48 files).
+fn size_slot(n: usize) -> usize {
+    match n {
+        7 => 0,
+        5 => 1,
+        _ => 2,
+    }
+}
+
+/// Index of `unknown` in `NAMES`.
+const UNKNOWN: usize = 0;
+
+/// Every texture the game draws (spec §1.5: 48 files). The first 13 are the materials in id
+/// order, id 0 being `unknown`.
 const NAMES: [&str; 48] = [
-    "water", "grass", "stone", "path", "sand", "tree", "lava", "coal", "iron", "diamond", "table",
-    "furnace", "unknown", "player-left", "player-right", "player-up", "player-down", "player-sleep",
-    "cow", "zombie", "skeleton", "arrow-left", "arrow-right", "arrow-up", "arrow-down", "plant",
-    "plant-ripe", "health", "food", "drink", "energy", "sapling", "wood", "wood_pickaxe",
-    "stone_pickaxe", "iron_pickaxe", "wood_sword", "stone_sword", "iron_sword", "1", "2", "3", "4",
-    "5", "6", "7", "8", "9",
+    "unknown",
+    "water",
+    "grass",
+    "stone",
+    "path",
+    "sand",
+    "tree",
+    "lava",
+    "coal",
+    "iron",
+    "diamond",
+    "table",
+    "furnace",
+    "player-left",
+    "player-right",
+    "player-up",
+    "player-down",
+    "player-sleep",
+    "cow",
+    "zombie",
+    "skeleton",
+    "arrow-left",
+    "arrow-right",
+    "arrow-up",
+    "arrow-down",
+    "plant",
+    "plant-ripe",
+    "health",
+    "food",
+    "drink",
+    "energy",
+    "sapling",
+    "wood",
+    "wood_pickaxe",
+    "stone_pickaxe",
+    "iron_pickaxe",
+    "wood_sword",
+    "stone_sword",
+    "iron_sword",
+    "1",
+    "2",
+    "3",
+    "4",
+    "5",
+    "6",
+    "7",
+    "8",
+    "9",
 ];
 
 fn decode_png(path: &Path) -> Result<(usize, usize, Vec<u8>, bool), String> {
     let file = std::fs::File::open(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = dec.read_info().map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut reader = dec
+        .read_info()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).map_err(|e| format!("{}: {e}", path.display()))?;
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     let (w, h) = (info.width as usize, info.height as usize);
     let (channels, rgba) = match info.color_type {
         png::ColorType::Rgba => (4, true),
         png::ColorType::Rgb => (3, false),
         png::ColorType::GrayscaleAlpha => (2, true),
         png::ColorType::Grayscale => (1, false),
-        other => return Err(format!("{}: unsupported colour type {other:?}", path.display())),
+        other => {
+            return Err(format!(
+                "{}: unsupported colour type {other:?}",
+                path.display()
+            ));
+        }
     };
     let mut out = Vec::with_capacity(w * h * 4);
     for p in buf[..w * h * channels].chunks_exact(channels) {
@@ -75,14 +140,15 @@ fn decode_png(path: &Path) -> Result<(usize, usize, Vec<u8>, bool), String> {
 impl Textures {
     /// Loads and scales every texture of `dir`.
     pub fn load(dir: &Path) -> Result<Textures, String> {
-        let mut scaled = HashMap::new();
+        let mut scaled = Vec::with_capacity(NAMES.len());
+        let mut index = HashMap::new();
         for name in NAMES {
             let path = dir.join(format!("{name}.png"));
             let (w, h, px, rgba) = decode_png(&path)?;
             if (w, h) != (16, 16) {
                 return Err(format!("{}: expected 16×16, found {w}×{h}", path.display()));
             }
-            for n in [7usize, 5, 4] {
+            let sizes = [7usize, 5, 4].map(|n| {
                 let t = nearest(n);
                 let mut out = vec![0u8; n * n * 4];
                 for x in 0..n {
@@ -92,18 +158,27 @@ impl Textures {
                         out[(x * n + y) * 4..(x * n + y) * 4 + 4].copy_from_slice(&px[s..s + 4]);
                     }
                 }
-                scaled.insert((name.to_string(), n), Tex { px: out, rgba });
-            }
+                Tex { px: out, rgba }
+            });
+            index.insert(name, scaled.len());
+            scaled.push(sizes);
         }
-        Ok(Textures { scaled, dir: dir.to_path_buf() })
+        Ok(Textures {
+            scaled,
+            index,
+            dir: dir.to_path_buf(),
+        })
     }
 
+    /// The texture `name` at n×n (n = 7, 5 or 4); unknown names draw `unknown`.
     pub fn get(&self, name: &str, n: usize) -> &Tex {
-        // Every (name, size) the renderer asks for is loaded above.
-        self.scaled
-            .get(&(name.to_string(), n))
-            .or_else(|| self.scaled.get(&("unknown".to_string(), n)))
-            .expect("texture table holds unknown at every size")
+        let i = self.index.get(name).copied().unwrap_or(UNKNOWN);
+        &self.scaled[i][size_slot(n)]
+    }
+
+    /// Material `id`'s 7-pixel tile (ids 0–12 are the first 13 names).
+    pub fn material(&self, id: u8) -> &Tex {
+        &self.scaled[(id as usize).min(12)][0]
     }
 
     /// Finds the assets folder (see the module docs) and loads it.
@@ -119,7 +194,10 @@ fn has_assets(d: &Path) -> bool {
 
 fn python_assets(python: &str) -> Option<PathBuf> {
     let out = Command::new(python)
-        .args(["-c", "import crafter, pathlib; print(pathlib.Path(crafter.__file__).parent / 'assets')"])
+        .args([
+            "-c",
+            "import crafter, pathlib; print(pathlib.Path(crafter.__file__).parent / 'assets')",
+        ])
         .output()
         .ok()?;
     if !out.status.success() {
@@ -134,7 +212,8 @@ pub fn cache_dir() -> PathBuf {
         .map(PathBuf::from)
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
         .unwrap_or_else(std::env::temp_dir);
-    base.join("emerald-wgpu").join(format!("crafter-{CRAFTER_VERSION}"))
+    base.join("emerald-wgpu")
+        .join(format!("crafter-{CRAFTER_VERSION}"))
 }
 
 /// The assets folder, or an error listing everything that was tried.
@@ -172,8 +251,14 @@ pub fn find_assets(explicit: Option<&Path>) -> Result<PathBuf, String> {
     }
     match fetch_wheel(&cache) {
         Ok(()) if has_assets(&assets) => return Ok(assets),
-        Ok(()) => tried.push(format!("pip download into {} (no assets in the wheel)", cache.display())),
-        Err(e) => tried.push(format!("pip download crafter=={CRAFTER_VERSION} into {} ({e})", cache.display())),
+        Ok(()) => tried.push(format!(
+            "pip download into {} (no assets in the wheel)",
+            cache.display()
+        )),
+        Err(e) => tried.push(format!(
+            "pip download crafter=={CRAFTER_VERSION} into {} ({e})",
+            cache.display()
+        )),
     }
     Err(format!(
         "Crafter's textures were not found. Tried: {}. Fix: pass --crafter-assets DIR (the \
@@ -186,9 +271,19 @@ pub fn find_assets(explicit: Option<&Path>) -> Result<PathBuf, String> {
 /// `pip download crafter==1.8.3 --no-deps` and unpack the wheel (a zip) with Python's zipfile.
 fn fetch_wheel(cache: &Path) -> Result<(), String> {
     std::fs::create_dir_all(cache).map_err(|e| format!("creating {}: {e}", cache.display()))?;
-    eprintln!("fetching Crafter {CRAFTER_VERSION}'s textures once into {}", cache.display());
+    eprintln!(
+        "fetching Crafter {CRAFTER_VERSION}'s textures once into {}",
+        cache.display()
+    );
     let status = Command::new("python3")
-        .args(["-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:"])
+        .args([
+            "-m",
+            "pip",
+            "download",
+            "--quiet",
+            "--no-deps",
+            "--only-binary=:all:",
+        ])
         .arg(format!("crafter=={CRAFTER_VERSION}"))
         .arg("-d")
         .arg(cache)

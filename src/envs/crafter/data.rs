@@ -19,8 +19,8 @@ pub mod mat {
 
 /// Texture names of materials by id (id 0 draws `unknown`).
 pub const MATERIAL_NAMES: [&str; 13] = [
-    "unknown", "water", "grass", "stone", "path", "sand", "tree", "lava", "coal", "iron", "diamond",
-    "table", "furnace",
+    "unknown", "water", "grass", "stone", "path", "sand", "tree", "lava", "coal", "iron",
+    "diamond", "table", "furnace",
 ];
 
 /// Semantic ids of objects (after the 13 material ids).
@@ -158,13 +158,62 @@ pub struct Collect {
 }
 
 pub const COLLECT: [Collect; 7] = [
-    Collect { material: mat::TREE, require: None, receive: item::WOOD, achievement: ach::COLLECT_WOOD, leaves: mat::GRASS, probability: 1.0 },
-    Collect { material: mat::STONE, require: Some((item::WOOD_PICKAXE, 1)), receive: item::STONE, achievement: ach::COLLECT_STONE, leaves: mat::PATH, probability: 1.0 },
-    Collect { material: mat::COAL, require: Some((item::WOOD_PICKAXE, 1)), receive: item::COAL, achievement: ach::COLLECT_COAL, leaves: mat::PATH, probability: 1.0 },
-    Collect { material: mat::IRON, require: Some((item::STONE_PICKAXE, 1)), receive: item::IRON, achievement: ach::COLLECT_IRON, leaves: mat::PATH, probability: 1.0 },
-    Collect { material: mat::DIAMOND, require: Some((item::IRON_PICKAXE, 1)), receive: item::DIAMOND, achievement: ach::COLLECT_DIAMOND, leaves: mat::PATH, probability: 1.0 },
-    Collect { material: mat::WATER, require: None, receive: item::DRINK, achievement: ach::COLLECT_DRINK, leaves: mat::WATER, probability: 1.0 },
-    Collect { material: mat::GRASS, require: None, receive: item::SAPLING, achievement: ach::COLLECT_SAPLING, leaves: mat::GRASS, probability: 0.1 },
+    Collect {
+        material: mat::TREE,
+        require: None,
+        receive: item::WOOD,
+        achievement: ach::COLLECT_WOOD,
+        leaves: mat::GRASS,
+        probability: 1.0,
+    },
+    Collect {
+        material: mat::STONE,
+        require: Some((item::WOOD_PICKAXE, 1)),
+        receive: item::STONE,
+        achievement: ach::COLLECT_STONE,
+        leaves: mat::PATH,
+        probability: 1.0,
+    },
+    Collect {
+        material: mat::COAL,
+        require: Some((item::WOOD_PICKAXE, 1)),
+        receive: item::COAL,
+        achievement: ach::COLLECT_COAL,
+        leaves: mat::PATH,
+        probability: 1.0,
+    },
+    Collect {
+        material: mat::IRON,
+        require: Some((item::STONE_PICKAXE, 1)),
+        receive: item::IRON,
+        achievement: ach::COLLECT_IRON,
+        leaves: mat::PATH,
+        probability: 1.0,
+    },
+    Collect {
+        material: mat::DIAMOND,
+        require: Some((item::IRON_PICKAXE, 1)),
+        receive: item::DIAMOND,
+        achievement: ach::COLLECT_DIAMOND,
+        leaves: mat::PATH,
+        probability: 1.0,
+    },
+    Collect {
+        material: mat::WATER,
+        require: None,
+        receive: item::DRINK,
+        achievement: ach::COLLECT_DRINK,
+        leaves: mat::WATER,
+        probability: 1.0,
+    },
+    Collect {
+        material: mat::GRASS,
+        require: None,
+        receive: item::SAPLING,
+        achievement: ach::COLLECT_SAPLING,
+        leaves: mat::GRASS,
+        probability: 0.1,
+    },
 ];
 
 /// `make` of data.yaml: (uses, needs a table, needs a furnace, gives item, achievement).
@@ -175,12 +224,42 @@ pub struct Make {
     pub achievement: usize,
 }
 
-pub const MAKE_WOOD_PICKAXE: Make = Make { uses: &[(item::WOOD, 1)], furnace: false, gives: item::WOOD_PICKAXE, achievement: ach::MAKE_WOOD_PICKAXE };
-pub const MAKE_STONE_PICKAXE: Make = Make { uses: &[(item::WOOD, 1), (item::STONE, 1)], furnace: false, gives: item::STONE_PICKAXE, achievement: ach::MAKE_STONE_PICKAXE };
-pub const MAKE_IRON_PICKAXE: Make = Make { uses: &[(item::WOOD, 1), (item::COAL, 1), (item::IRON, 1)], furnace: true, gives: item::IRON_PICKAXE, achievement: ach::MAKE_IRON_PICKAXE };
-pub const MAKE_WOOD_SWORD: Make = Make { uses: &[(item::WOOD, 1)], furnace: false, gives: item::WOOD_SWORD, achievement: ach::MAKE_WOOD_SWORD };
-pub const MAKE_STONE_SWORD: Make = Make { uses: &[(item::WOOD, 1), (item::STONE, 1)], furnace: false, gives: item::STONE_SWORD, achievement: ach::MAKE_STONE_SWORD };
-pub const MAKE_IRON_SWORD: Make = Make { uses: &[(item::WOOD, 1), (item::COAL, 1), (item::IRON, 1)], furnace: true, gives: item::IRON_SWORD, achievement: ach::MAKE_IRON_SWORD };
+pub const MAKE_WOOD_PICKAXE: Make = Make {
+    uses: &[(item::WOOD, 1)],
+    furnace: false,
+    gives: item::WOOD_PICKAXE,
+    achievement: ach::MAKE_WOOD_PICKAXE,
+};
+pub const MAKE_STONE_PICKAXE: Make = Make {
+    uses: &[(item::WOOD, 1), (item::STONE, 1)],
+    furnace: false,
+    gives: item::STONE_PICKAXE,
+    achievement: ach::MAKE_STONE_PICKAXE,
+};
+pub const MAKE_IRON_PICKAXE: Make = Make {
+    uses: &[(item::WOOD, 1), (item::COAL, 1), (item::IRON, 1)],
+    furnace: true,
+    gives: item::IRON_PICKAXE,
+    achievement: ach::MAKE_IRON_PICKAXE,
+};
+pub const MAKE_WOOD_SWORD: Make = Make {
+    uses: &[(item::WOOD, 1)],
+    furnace: false,
+    gives: item::WOOD_SWORD,
+    achievement: ach::MAKE_WOOD_SWORD,
+};
+pub const MAKE_STONE_SWORD: Make = Make {
+    uses: &[(item::WOOD, 1), (item::STONE, 1)],
+    furnace: false,
+    gives: item::STONE_SWORD,
+    achievement: ach::MAKE_STONE_SWORD,
+};
+pub const MAKE_IRON_SWORD: Make = Make {
+    uses: &[(item::WOOD, 1), (item::COAL, 1), (item::IRON, 1)],
+    furnace: true,
+    gives: item::IRON_SWORD,
+    achievement: ach::MAKE_IRON_SWORD,
+};
 
 /// Walkable for creatures (and the player, who may also step on lava).
 pub fn walkable(m: u8) -> bool {
@@ -189,5 +268,8 @@ pub fn walkable(m: u8) -> bool {
 
 /// Cells an arrow flies through.
 pub fn arrow_passes(m: u8) -> bool {
-    matches!(m, mat::GRASS | mat::PATH | mat::SAND | mat::WATER | mat::LAVA)
+    matches!(
+        m,
+        mat::GRASS | mat::PATH | mat::SAND | mat::WATER | mat::LAVA
+    )
 }

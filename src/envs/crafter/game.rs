@@ -3,7 +3,7 @@
 
 use super::data::{self, ach, item, mat};
 use super::noise::OpenSimplex;
-use super::world::{Kind, Obj, PlayerState, Pos, World, inside};
+use super::world::{Kind, Obj, PlayerState, Pos, World};
 
 pub const CENTER: Pos = (32, 32);
 /// Objects farther than this (L1) from the player are frozen: 2·max(view) with view (9, 9).
@@ -23,8 +23,16 @@ fn add(a: Pos, b: Pos) -> Pos {
 /// `Object.toward`: the unit step along the long (or short) axis, (0, 0) possible.
 fn toward(from: Pos, to: Pos, long_axis: bool) -> Pos {
     let (dx, dy) = (to.0 - from.0, to.1 - from.1);
-    let cond = if long_axis { dx.abs() > dy.abs() } else { dx.abs() <= dy.abs() };
-    if cond { (dx.signum(), 0) } else { (0, dy.signum()) }
+    let cond = if long_axis {
+        dx.abs() > dy.abs()
+    } else {
+        dx.abs() <= dy.abs()
+    };
+    if cond {
+        (dx.signum(), 0)
+    } else {
+        (0, dy.signum())
+    }
 }
 
 pub fn new_player(pos: Pos) -> Obj {
@@ -55,7 +63,12 @@ fn creature(pos: Pos, kind: Kind) -> Obj {
         Kind::Plant { .. } => 1,
         _ => 0,
     };
-    Obj { pos, health, removed: false, kind }
+    Obj {
+        pos,
+        health,
+        removed: false,
+        kind,
+    }
 }
 
 /// `_simplex`: Σ w·noise3(x/size, y/size, z) over (size, weight) in order, ÷ Σw if normalised.
@@ -95,10 +108,10 @@ pub fn generate(world: &mut World) {
             } else if mountain > 0.15 {
                 if s1(&noise, xf, yf, 6.0, 7.0) > 0.15 && mountain > 0.3 {
                     mat::PATH
-                } else if s1(&noise, 2.0 * xf, yf / 5.0, 7.0, 3.0) > 0.4 {
-                    tunnels[(x * 64 + y) as usize] = true;
-                    mat::PATH
-                } else if s1(&noise, xf / 5.0, 2.0 * yf, 7.0, 3.0) > 0.4 {
+                } else if s1(&noise, 2.0 * xf, yf / 5.0, 7.0, 3.0) > 0.4
+                    || s1(&noise, xf / 5.0, 2.0 * yf, 7.0, 3.0) > 0.4
+                {
+                    // Horizontal, then vertical tunnel (the second noise only if the first fails).
                     tunnels[(x * 64 + y) as usize] = true;
                     mat::PATH
                 } else if s1(&noise, xf, yf, 1.0, 8.0) > 0.0 && world.rng.uniform01() > 0.85 {
@@ -136,7 +149,10 @@ pub fn generate(world: &mut World) {
                 world.add(creature((x, y), Kind::Cow));
             } else if dist > 10.0 && world.rng.uniform01() > 0.993 {
                 world.add(creature((x, y), Kind::Zombie { cooldown: 0 }));
-            } else if m == mat::PATH && tunnels[(x * 64 + y) as usize] && world.rng.uniform01() > 0.95 {
+            } else if m == mat::PATH
+                && tunnels[(x * 64 + y) as usize]
+                && world.rng.uniform01() > 0.95
+            {
                 world.add(creature((x, y), Kind::Skeleton { reload: 0 }));
             }
         }
@@ -186,7 +202,13 @@ pub fn player_ref(world: &World) -> (&Obj, &PlayerState) {
 fn update_player(world: &mut World) {
     let (pos, facing, mut action, sleeping, energy) = {
         let (o, p) = player_ref(world);
-        (o.pos, p.facing, p.action, p.sleeping, p.inventory[item::ENERGY])
+        (
+            o.pos,
+            p.facing,
+            p.action,
+            p.sleeping,
+            p.inventory[item::ENERGY],
+        )
     };
     let target = add(pos, facing);
     if sleeping {
@@ -213,10 +235,8 @@ fn update_player(world: &mut World) {
             Some(id) => do_object(world, id),
             None => do_material(world, target),
         },
-        6 => {
-            if player_ref(world).1.inventory[item::ENERGY] < data::ITEM_MAX {
-                player_state(world).sleeping = true;
-            }
+        6 if player_ref(world).1.inventory[item::ENERGY] < data::ITEM_MAX => {
+            player_state(world).sleeping = true;
         }
         7..=10 => place(world, action, target),
         11..=16 => make(world, action),
@@ -300,15 +320,17 @@ fn do_object(world: &mut World, id: u32) {
     if inv[item::IRON_SWORD] > 0 {
         damage = damage.max(5);
     }
-    let kind = world.obj(id).kind.clone();
+    // Only the variant matters here (never the player's boxed state).
+    let kind = match &world.obj(id).kind {
+        Kind::Player(_) => return,
+        k => k.clone(),
+    };
     match kind {
-        Kind::Plant { grown } => {
-            if grown > 300 {
-                world.obj_mut(id).kind = Kind::Plant { grown: 0 };
-                let p = player_state(world);
-                p.inventory[item::FOOD] += 4;
-                p.achievements[ach::EAT_PLANT] += 1;
-            }
+        Kind::Plant { grown } if grown > 300 => {
+            world.obj_mut(id).kind = Kind::Plant { grown: 0 };
+            let p = player_state(world);
+            p.inventory[item::FOOD] += 4;
+            p.achievements[ach::EAT_PLANT] += 1;
         }
         Kind::Zombie { .. } | Kind::Skeleton { .. } | Kind::Cow => {
             let o = world.obj_mut(id);
@@ -362,9 +384,21 @@ fn place(world: &mut World, action: usize, target: Pos) {
         return;
     };
     let (uses, allowed, achievement): ((usize, i32), &[u8], usize) = match action {
-        7 => ((item::STONE, 1), &[mat::GRASS, mat::SAND, mat::PATH, mat::WATER, mat::LAVA], ach::PLACE_STONE),
-        8 => ((item::WOOD, 2), &[mat::GRASS, mat::SAND, mat::PATH], ach::PLACE_TABLE),
-        9 => ((item::STONE, 4), &[mat::GRASS, mat::SAND, mat::PATH], ach::PLACE_FURNACE),
+        7 => (
+            (item::STONE, 1),
+            &[mat::GRASS, mat::SAND, mat::PATH, mat::WATER, mat::LAVA],
+            ach::PLACE_STONE,
+        ),
+        8 => (
+            (item::WOOD, 2),
+            &[mat::GRASS, mat::SAND, mat::PATH],
+            ach::PLACE_TABLE,
+        ),
+        9 => (
+            (item::STONE, 4),
+            &[mat::GRASS, mat::SAND, mat::PATH],
+            ach::PLACE_FURNACE,
+        ),
         _ => ((item::SAPLING, 1), &[mat::GRASS], ach::PLACE_PLANT),
     };
     if !allowed.contains(&m) || player_ref(world).1.inventory[uses.0] < uses.1 {
@@ -392,7 +426,8 @@ fn make(world: &mut World, action: usize) {
         _ => &data::MAKE_IRON_SWORD,
     };
     let pos = world.obj(PLAYER_ID).pos;
-    if !world.nearby_has(pos, mat::TABLE) || (rule.furnace && !world.nearby_has(pos, mat::FURNACE)) {
+    if !world.nearby_has(pos, mat::TABLE) || (rule.furnace && !world.nearby_has(pos, mat::FURNACE))
+    {
         return;
     }
     let inv = player_ref(world).1.inventory;
@@ -444,7 +479,9 @@ fn update_zombie(world: &mut World, id: u32) {
             _ => 0,
         };
         if cooldown > 0 {
-            world.obj_mut(id).kind = Kind::Zombie { cooldown: cooldown - 1 };
+            world.obj_mut(id).kind = Kind::Zombie {
+                cooldown: cooldown - 1,
+            };
         } else {
             let sleeping = player_ref(world).1.sleeping;
             damage_player(world, if sleeping { 7 } else { 2 });
@@ -484,7 +521,12 @@ fn update_skeleton(world: &mut World, id: u32) {
         }
         let at = add(pos, dir);
         if is_free(world, at, data::arrow_passes) {
-            world.add(Obj { pos: at, health: 0, removed: false, kind: Kind::Arrow { facing: dir } });
+            world.add(Obj {
+                pos: at,
+                health: 0,
+                removed: false,
+                kind: Kind::Arrow { facing: dir },
+            });
             world.obj_mut(id).kind = Kind::Skeleton { reload: 4 };
         }
     } else if dist <= 8 && world.rng.uniform01() < 0.3 {
@@ -524,7 +566,10 @@ fn update_plant(world: &mut World, id: u32) {
     let pos = world.obj(id).pos;
     let near_creature = DIRS.iter().any(|&d| {
         world.obj_at(add(pos, d)).is_some_and(|o| {
-            matches!(world.obj(o).kind, Kind::Zombie { .. } | Kind::Skeleton { .. } | Kind::Cow)
+            matches!(
+                world.obj(o).kind,
+                Kind::Zombie { .. } | Kind::Skeleton { .. } | Kind::Cow
+            )
         })
     });
     if near_creature {
@@ -545,12 +590,12 @@ pub fn update_objects(world: &mut World) {
         if l1(player, world.obj(id).pos) >= UPDATE_RADIUS {
             continue;
         }
-        match world.obj(id).kind.clone() {
+        match &world.obj(id).kind {
             Kind::Player(_) => update_player(world),
             Kind::Cow => update_cow(world, id),
             Kind::Zombie { .. } => update_zombie(world, id),
             Kind::Skeleton { .. } => update_skeleton(world, id),
-            Kind::Arrow { facing } => update_arrow(world, id, facing),
+            &Kind::Arrow { facing } => update_arrow(world, id, facing),
             Kind::Plant { .. } => update_plant(world, id),
         }
         world.purge(id);
@@ -565,7 +610,10 @@ pub fn balance(world: &mut World) {
     for ci in 0..world.chunks.len() {
         // Zombie, skeleton, cow (spawn dist, despawn dist, p spawn, p despawn).
         balance_kind(world, ci, 0, mat::GRASS, 6, 0, 0.3, 0.4, |space| {
-            (if space < 50 { 0.0 } else { 3.5 - 3.0 * light }, 3.5 - 3.0 * light)
+            (
+                if space < 50 { 0.0 } else { 3.5 - 3.0 * light },
+                3.5 - 3.0 * light,
+            )
         });
         balance_kind(world, ci, 1, mat::PATH, 7, 7, 0.1, 0.1, |space| {
             (if space < 6 { 0.0 } else { 1.0 }, 2.0)
@@ -636,8 +684,4 @@ fn balance_kind(
             world.purge(victim);
         }
     }
-}
-
-pub fn inside_view(p: Pos) -> bool {
-    inside(p)
 }

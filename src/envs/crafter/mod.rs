@@ -28,7 +28,11 @@ pub struct CrafterConfig {
 
 impl Default for CrafterConfig {
     fn default() -> Self {
-        CrafterConfig { seed: 0, length: Some(10_000), reward: true }
+        CrafterConfig {
+            seed: 0,
+            length: Some(10_000),
+            reward: true,
+        }
     }
 }
 
@@ -148,14 +152,18 @@ impl Env for Crafter {
 
     fn step(&mut self, action: usize) -> Transition<'_> {
         // Out-of-range actions are refused by `VecEnv::step`; here they act as noop.
-        let action = if action < data::NUM_ACTIONS { action } else { 0 };
+        let action = if action < data::NUM_ACTIONS {
+            action
+        } else {
+            0
+        };
         self.step += 1;
         self.world.daylight = daylight(self.step);
         if let world::Kind::Player(p) = &mut self.world.obj_mut(game::PLAYER_ID).kind {
             p.action = action;
         }
         game::update_objects(&mut self.world);
-        if self.balancing && self.step % 10 == 0 {
+        if self.balancing && self.step.is_multiple_of(10) {
             game::balance(&mut self.world);
         }
         self.render();

@@ -8,10 +8,9 @@ const SQUISH3: f64 = 1.0 / 3.0;
 const NORM3: f64 = 103.0;
 
 const GRADIENTS3: [i64; 72] = [
-    -11, 4, 4, -4, 11, 4, -4, 4, 11, 11, 4, 4, 4, 11, 4, 4, 4, 11, -11, -4, 4, -4, -11, 4, -4,
-    -4, 11, 11, -4, 4, 4, -11, 4, 4, -4, 11, -11, 4, -4, -4, 11, -4, -4, 4, -11, 11, 4, -4, 4,
-    11, -4, 4, 4, -11, -11, -4, -4, -4, -11, -4, -4, -4, -11, 11, -4, -4, 4, -11, -4, 4, -4,
-    -11,
+    -11, 4, 4, -4, 11, 4, -4, 4, 11, 11, 4, 4, 4, 11, 4, 4, 4, 11, -11, -4, 4, -4, -11, 4, -4, -4,
+    11, 11, -4, 4, 4, -11, 4, 4, -4, 11, -11, 4, -4, -4, 11, -4, -4, 4, -11, 11, 4, -4, 4, 11, -4,
+    4, 4, -11, -11, -4, -4, -4, -11, -4, -4, -4, -11, 11, -4, -4, 4, -11, -4, 4, -4, -11,
 ];
 
 pub struct OpenSimplex {
@@ -21,7 +20,10 @@ pub struct OpenSimplex {
 
 impl OpenSimplex {
     pub fn new(seed: i64) -> OpenSimplex {
-        let lcg = |s: i64| s.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        let lcg = |s: i64| {
+            s.wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407)
+        };
         let mut perm = [0i64; 256];
         let mut grad_index = [0i64; 256];
         let mut source: [i64; 256] = std::array::from_fn(|i| i as i64);
@@ -44,7 +46,11 @@ impl OpenSimplex {
         let a = p[(xsb & 0xFF) as usize];
         let b = p[((a + ysb) & 0xFF) as usize];
         let index = self.grad_index[((b + zsb) & 0xFF) as usize] as usize;
-        let (g1, g2, g3) = (GRADIENTS3[index], GRADIENTS3[index + 1], GRADIENTS3[index + 2]);
+        let (g1, g2, g3) = (
+            GRADIENTS3[index],
+            GRADIENTS3[index + 1],
+            GRADIENTS3[index + 2],
+        );
         g1 as f64 * dx + g2 as f64 * dy + g3 as f64 * dz
     }
 
@@ -415,7 +421,11 @@ impl OpenSimplex {
                     }
                 }
             } else {
-                let (c1, c2) = if a_further { (a_point, b_point) } else { (b_point, a_point) };
+                let (c1, c2) = if a_further {
+                    (a_point, b_point)
+                } else {
+                    (b_point, a_point)
+                };
                 if c1 & 0x01 == 0 {
                     dx_ext0 = dx0 + 1.0 - SQUISH3;
                     dy_ext0 = dy0 - 1.0 - SQUISH3;
@@ -490,8 +500,12 @@ impl OpenSimplex {
             let dz6 = dz5;
             self.contrib(&mut value, xsb, ysb + 1, zsb + 1, dx6, dy6, dz6);
         }
-        self.contrib(&mut value, xsv_ext0, ysv_ext0, zsv_ext0, dx_ext0, dy_ext0, dz_ext0);
-        self.contrib(&mut value, xsv_ext1, ysv_ext1, zsv_ext1, dx_ext1, dy_ext1, dz_ext1);
+        self.contrib(
+            &mut value, xsv_ext0, ysv_ext0, zsv_ext0, dx_ext0, dy_ext0, dz_ext0,
+        );
+        self.contrib(
+            &mut value, xsv_ext1, ysv_ext1, zsv_ext1, dx_ext1, dy_ext1, dz_ext1,
+        );
         value / NORM3
     }
 }
@@ -507,7 +521,13 @@ mod tests {
         assert_eq!(n.noise3(0.5, 1.5, 3.0), 0.06257990730752334);
         assert_eq!(n.noise3(-2.25, 7.5, 8.0), -0.015163974425896575);
         assert_eq!(n.noise3(0.0, 0.0, 0.0), 1.1984697154842467e-66);
-        assert_eq!(OpenSimplex::new(1_234_567).noise3(1.0 / 3.0, 2.0 / 7.0, 6.0), -0.501596901845218);
-        assert_eq!(OpenSimplex::new(487_388_145).noise3(10.0 / 15.0, 20.0 / 15.0, 3.0), -0.006974132228836679);
+        assert_eq!(
+            OpenSimplex::new(1_234_567).noise3(1.0 / 3.0, 2.0 / 7.0, 6.0),
+            -0.501596901845218
+        );
+        assert_eq!(
+            OpenSimplex::new(487_388_145).noise3(10.0 / 15.0, 20.0 / 15.0, 3.0),
+            -0.006974132228836679
+        );
     }
 }

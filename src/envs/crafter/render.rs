@@ -3,7 +3,7 @@
 //! RNG, the sleeping tint, and the inventory rows.
 
 use super::assets::Textures;
-use super::data::{self, MATERIAL_NAMES};
+use super::data;
 use super::game::player_ref;
 use super::world::{Kind, World, inside};
 
@@ -25,18 +25,63 @@ fn vignette() -> &'static [f64] {
     })
 }
 
-/// Pillow's `ImageEnhance.Color(img).enhance(f)` of one pixel.
-fn color_enhance(px: [u8; 3], f: f32) -> [u8; 3] {
-    let g = ((19595 * px[0] as u32 + 38470 * px[1] as u32 + 7471 * px[2] as u32 + 32768) >> 16) as i32;
-    let mut out = [0u8; 3];
-    for c in 0..3 {
-        out[c] = (g as f32 + f * (px[c] as i32 - g) as f32) as u8;
+const COVERED: u8 = 255;
+
+/// One pixel through the daylight and sleep transforms: `c` the canvas colour, `n0` the
+/// night-noised one (= c by day).
+#[inline]
+fn lit(c: [u8; 3], n0: [u8; 3], d: f64, sleeping: bool) -> [u8; 3] {
+    const TINT: [f64; 3] = [0.0, 16.0, 64.0];
+    let g = luma(n0);
+    let mut out = [0f64; 3];
+    for k in 0..3 {
+        // Pillow's Color(0.4): g + 0.4·(v − g) in f32, truncated.
+        let n1 = trunc_u8_f32(g as f32 + 0.4f32 * (n0[k] as i32 - g) as f32);
+        let n2 = (1.0 - 0.5) * n1 as f64 + 0.5 * TINT[k];
+        out[k] = d * c[k] as f64 + (1.0 - d) * n2;
     }
-    out
+    if sleeping {
+        // Color(0.0) of the truncated image is its luma; then the dark-blue tint.
+        let g = luma(out.map(trunc_u8)) as f64;
+        out = [
+            (1.0 - 0.5) * g,
+            (1.0 - 0.5) * g,
+            (1.0 - 0.5) * g + 0.5 * 16.0,
+        ];
+    }
+    out.map(trunc_u8)
+}
+
+/// Pillow's RGB → L: (19595 R + 38470 G + 7471 B + 2^15) >> 16.
+fn luma(p: [u8; 3]) -> i32 {
+    ((19595 * p[0] as u32 + 38470 * p[1] as u32 + 7471 * p[2] as u32 + 32768) >> 16) as i32
+}
+
+/// Truncation of a value known to lie in [0, 255] (numpy's and C's float → uint8 cast).
+#[inline]
+fn trunc_u8(x: f64) -> u8 {
+    debug_assert!((0.0..256.0).contains(&x), "{x}");
+    // SAFETY: every caller passes a convex combination of values in [0, 255].
+    unsafe { x.to_int_unchecked::<i32>() as u8 }
+}
+
+#[inline]
+fn trunc_u8_f32(x: f32) -> u8 {
+    debug_assert!((0.0..256.0).contains(&x), "{x}");
+    // SAFETY: g + 0.4·(v − g) lies between the bytes g and v.
+    unsafe { x.to_int_unchecked::<i32>() as u8 }
 }
 
 /// `_draw_alpha`: RGBA textures blend in f32; RGB ones are copied.
-fn draw_alpha(canvas: &mut [u8], cw: usize, ox: usize, oy: usize, tex: &[u8], n: usize, rgba: bool) {
+fn draw_alpha(
+    canvas: &mut [u8],
+    cw: usize,
+    ox: usize,
+    oy: usize,
+    tex: &[u8],
+    n: usize,
+    rgba: bool,
+) {
     for x in 0..n {
         for y in 0..n {
             let t = &tex[(x * n + y) * 4..(x * n + y) * 4 + 4];
@@ -67,13 +112,16 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
         inv[data::item::HEALTH] = player.health;
         inv
     };
-    // Local view, [x][y] with y fastest, 63×49.
+    // Local view, [x][y] with y fastest, 63×49. `tile_key`: what each tile shows (its
+    // material, 13 outside the map, COVERED once an object is drawn on it).
     let mut canvas = vec![127u8; LW * LH * 3];
+    let mut tile_key = [13u8; VIEW_W * VIEW_H];
     for tx in 0..VIEW_W {
         for ty in 0..VIEW_H {
             let p = (center.0 + tx as i32 - 4, center.1 + ty as i32 - 3);
             let Some(m) = world.material(p) else { continue };
-            let t = tex.get(MATERIAL_NAMES[m as usize], UNIT);
+            tile_key[tx * VIEW_H + ty] = m.min(12);
+            let t = tex.material(m);
             for x in 0..UNIT {
                 for y in 0..UNIT {
                     let s = &t.px[(x * UNIT + y) * 4..(x * UNIT + y) * 4 + 3];
@@ -122,38 +170,65 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
             }
         };
         let t = tex.get(name, UNIT);
-        draw_alpha(&mut canvas, LH, vx as usize * UNIT, vy as usize * UNIT, &t.px, UNIT, t.rgba);
+        draw_alpha(
+            &mut canvas,
+            LH,
+            vx as usize * UNIT,
+            vy as usize * UNIT,
+            &t.px,
+            UNIT,
+            t.rgba,
+        );
+        tile_key[vx as usize * VIEW_H + vy as usize] = COVERED;
     }
-    // Daylight (float64), then the sleeping tint.
+    // Daylight (float64), then the sleeping tint: the package's IEEE operations in its order,
+    // per pixel. By day no noise is drawn, so a pixel's result depends on its colour alone:
+    // a tile no object covers is lit once per material and copied.
+    const N: usize = LW * LH;
     let d = world.daylight;
-    let night_noise: Option<Vec<f64>> = (d < 0.5).then(|| (0..LW * LH).map(|_| world.rng.uniform(32.0, 127.0)).collect());
-    let vig = vignette();
-    let mut light = vec![0f64; LW * LH * 3];
-    for i in 0..LW * LH {
-        let c = [canvas[i * 3], canvas[i * 3 + 1], canvas[i * 3 + 2]];
-        let n0 = match &night_noise {
-            Some(noise) => {
-                let m = 2.0 * (0.5 - d) * vig[i];
-                let mut v = [0u8; 3];
-                for k in 0..3 {
-                    v[k] = ((1.0 - m) * c[k] as f64 + m * noise[i]) as u8;
-                }
-                v
-            }
-            None => c,
-        };
-        let n1 = color_enhance(n0, 0.4);
-        let tint = [0.0, 16.0, 64.0];
-        for k in 0..3 {
-            let n2 = (1.0 - 0.5) * n1[k] as f64 + 0.5 * tint[k];
-            light[i * 3 + k] = d * c[k] as f64 + (1.0 - d) * n2;
+    if d < 0.5 {
+        let vig = vignette();
+        let amount = 2.0 * (0.5 - d);
+        for i in 0..N {
+            let noise = world.rng.uniform(32.0, 127.0);
+            let m = amount * vig[i];
+            let px = &mut canvas[i * 3..i * 3 + 3];
+            let c = [px[0], px[1], px[2]];
+            let n0 = c.map(|v| trunc_u8((1.0 - m) * v as f64 + m * noise));
+            px.copy_from_slice(&lit(c, n0, d, sleeping));
         }
-        if sleeping {
-            let px = [light[i * 3] as u8, light[i * 3 + 1] as u8, light[i * 3 + 2] as u8];
-            let g = color_enhance(px, 0.0);
-            let tint = [0.0, 0.0, 16.0];
-            for k in 0..3 {
-                light[i * 3 + k] = (1.0 - 0.5) * g[k] as f64 + 0.5 * tint[k];
+    } else {
+        let mut cache: [Option<[u8; UNIT * UNIT * 3]>; 14] = [None; 14];
+        for tx in 0..VIEW_W {
+            for ty in 0..VIEW_H {
+                let key = tile_key[tx * VIEW_H + ty];
+                if key == COVERED {
+                    for x in tx * UNIT..tx * UNIT + UNIT {
+                        for y in ty * UNIT..ty * UNIT + UNIT {
+                            let px = &mut canvas[(x * LH + y) * 3..(x * LH + y) * 3 + 3];
+                            let c = [px[0], px[1], px[2]];
+                            px.copy_from_slice(&lit(c, c, d, sleeping));
+                        }
+                    }
+                    continue;
+                }
+                let tile = cache[key as usize].get_or_insert_with(|| {
+                    let mut t = [0u8; UNIT * UNIT * 3];
+                    for x in 0..UNIT {
+                        for y in 0..UNIT {
+                            let o = ((tx * UNIT + x) * LH + ty * UNIT + y) * 3;
+                            let c = [canvas[o], canvas[o + 1], canvas[o + 2]];
+                            t[(x * UNIT + y) * 3..(x * UNIT + y) * 3 + 3]
+                                .copy_from_slice(&lit(c, c, d, sleeping));
+                        }
+                    }
+                    t
+                });
+                for x in 0..UNIT {
+                    let o = ((tx * UNIT + x) * LH + ty * UNIT) * 3;
+                    canvas[o..o + UNIT * 3]
+                        .copy_from_slice(&tile[x * UNIT * 3..(x + 1) * UNIT * 3]);
+                }
             }
         }
     }
@@ -168,13 +243,21 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
         let icon = tex.get(data::ITEM_NAMES[index], 5);
         draw_alpha(&mut items, IH, sx * UNIT, sy * UNIT, &icon.px, 5, icon.rgba);
         let digit = tex.get(DIGITS[amount as usize], 4);
-        draw_alpha(&mut items, IH, sx * UNIT + 2, sy * UNIT + 2, &digit.px, 4, digit.rgba);
+        draw_alpha(
+            &mut items,
+            IH,
+            sx * UNIT + 2,
+            sy * UNIT + 2,
+            &digit.px,
+            4,
+            digit.rgba,
+        );
     }
     out.fill(0);
     for x in 0..LW {
         for y in 0..LH {
             for k in 0..3 {
-                out[(y * SIZE + x) * 3 + k] = light[(x * LH + y) * 3 + k] as u8;
+                out[(y * SIZE + x) * 3 + k] = canvas[(x * LH + y) * 3 + k];
             }
         }
         for y in 0..IH {

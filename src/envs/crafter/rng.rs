@@ -68,7 +68,7 @@ impl Mt19937 {
 
     /// `randint(0, n)` for n ≥ 1: masked rejection on 32-bit outputs; n = 1 draws nothing.
     pub fn randint(&mut self, n: u64) -> u64 {
-        debug_assert!(n >= 1 && n <= 1 << 32);
+        debug_assert!((1..=1 << 32).contains(&n));
         let r = n - 1;
         if r == 0 {
             return 0;

@@ -80,7 +80,12 @@ fn cell(p: Pos) -> usize {
 pub fn chunk_key(p: Pos) -> (i32, i32, i32, i32) {
     let xmin = p.0.div_euclid(CHUNK) * CHUNK;
     let ymin = p.1.div_euclid(CHUNK) * CHUNK;
-    (xmin, (xmin + CHUNK).min(AREA), ymin, (ymin + CHUNK).min(AREA))
+    (
+        xmin,
+        (xmin + CHUNK).min(AREA),
+        ymin,
+        (ymin + CHUNK).min(AREA),
+    )
 }
 
 impl World {
@@ -128,7 +133,10 @@ impl World {
         let slot = (key.0 / CHUNK) as usize * CHUNKS_PER_AXIS + (key.2 / CHUNK) as usize;
         if self.chunk_slot[slot] < 0 {
             self.chunk_slot[slot] = self.chunks.len() as i16;
-            self.chunks.push(Chunk { key, members: Vec::new() });
+            self.chunks.push(Chunk {
+                key,
+                members: Vec::new(),
+            });
         }
         let i = self.chunk_slot[slot] as usize;
         &mut self.chunks[i]
@@ -165,7 +173,10 @@ impl World {
     }
 
     pub fn purge(&mut self, id: u32) {
-        if self.objects[id as usize].as_ref().is_some_and(|o| o.removed) {
+        if self.objects[id as usize]
+            .as_ref()
+            .is_some_and(|o| o.removed)
+        {
             self.objects[id as usize] = None;
         }
     }
