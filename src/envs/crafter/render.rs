@@ -27,29 +27,71 @@ fn vignette() -> &'static [f64] {
 
 const COVERED: u8 = 255;
 
-/// One pixel through the daylight and sleep transforms: `c` the canvas colour, `n0` the
-/// night-noised one (= c by day).
-#[inline]
-fn lit(c: [u8; 3], n0: [u8; 3], d: f64, sleeping: bool) -> [u8; 3] {
-    const TINT: [f64; 3] = [0.0, 16.0, 64.0];
-    let g = luma(n0);
-    let mut out = [0f64; 3];
-    for k in 0..3 {
-        // Pillow's Color(0.4): g + 0.4·(v − g) in f32, truncated.
-        let n1 = trunc_u8_f32(g as f32 + 0.4f32 * (n0[k] as i32 - g) as f32);
-        let n2 = (1.0 - 0.5) * n1 as f64 + 0.5 * TINT[k];
-        out[k] = d * c[k] as f64 + (1.0 - d) * n2;
+/// Pillow's Color(0.4) of one channel, g + 0.4·(v − g) in f32 truncated, for every
+/// (luma g, value v): the same for every step, so computed once.
+fn color04() -> &'static [u8] {
+    static T: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let mut t = vec![0u8; 256 * 256];
+        for g in 0..256i32 {
+            for v in 0..256i32 {
+                t[(g * 256 + v) as usize] = trunc_u8_f32(g as f32 + 0.4f32 * (v - g) as f32);
+            }
+        }
+        t
+    })
+}
+
+/// The daylight blend of one step as tables: `d·c` for every byte c, and
+/// `(1 − d)·(0.5·n1 + 0.5·tint_k)` for every byte n1 and channel k. Each entry is the very
+/// product the package computes, so a lookup and one addition give its exact result.
+struct Light {
+    day: [f64; 256],
+    night: [[f64; 256]; 3],
+    color: &'static [u8],
+    sleeping: bool,
+}
+
+impl Light {
+    fn new(d: f64, sleeping: bool) -> Light {
+        const TINT: [f64; 3] = [0.0, 16.0, 64.0];
+        let mut l = Light {
+            day: [0.0; 256],
+            night: [[0.0; 256]; 3],
+            color: color04(),
+            sleeping,
+        };
+        for v in 0..256 {
+            l.day[v] = d * v as f64;
+            for (row, tint) in l.night.iter_mut().zip(TINT) {
+                let n2 = (1.0 - 0.5) * v as f64 + 0.5 * tint;
+                row[v] = (1.0 - d) * n2;
+            }
+        }
+        l
     }
-    if sleeping {
-        // Color(0.0) of the truncated image is its luma; then the dark-blue tint.
-        let g = luma(out.map(trunc_u8)) as f64;
-        out = [
-            (1.0 - 0.5) * g,
-            (1.0 - 0.5) * g,
-            (1.0 - 0.5) * g + 0.5 * 16.0,
-        ];
+
+    /// One pixel: `c` the canvas colour, `n0` the night-noised one (= c by day).
+    #[inline]
+    fn pixel(&self, c: [u8; 3], n0: [u8; 3]) -> [u8; 3] {
+        let t = self.color;
+        let g = luma(n0) as usize * 256;
+        let mut out = [0f64; 3];
+        for k in 0..3 {
+            let n1 = t[g + n0[k] as usize] as usize;
+            out[k] = self.day[c[k] as usize] + self.night[k][n1];
+        }
+        if self.sleeping {
+            // Color(0.0) of the truncated image is its luma; then the dark-blue tint.
+            let g = luma(out.map(trunc_u8)) as f64;
+            out = [
+                (1.0 - 0.5) * g,
+                (1.0 - 0.5) * g,
+                (1.0 - 0.5) * g + 0.5 * 16.0,
+            ];
+        }
+        out.map(trunc_u8)
     }
-    out.map(trunc_u8)
 }
 
 /// Pillow's RGB → L: (19595 R + 38470 G + 7471 B + 2^15) >> 16.
@@ -72,20 +114,19 @@ fn trunc_u8_f32(x: f32) -> u8 {
     unsafe { x.to_int_unchecked::<i32>() as u8 }
 }
 
-/// `_draw_alpha`: RGBA textures blend in f32; RGB ones are copied.
-fn draw_alpha(
-    canvas: &mut [u8],
-    cw: usize,
-    ox: usize,
-    oy: usize,
-    tex: &[u8],
-    n: usize,
-    rgba: bool,
-) {
+/// Byte offset of pixel (x, y) in the 64×64×3 observation (row = y).
+#[inline]
+fn at(x: usize, y: usize) -> usize {
+    (y * SIZE + x) * 3
+}
+
+/// `_draw_alpha` at pixel (ox, oy): RGBA textures blend in f32; RGB ones are copied.
+fn draw_alpha(canvas: &mut [u8], ox: usize, oy: usize, tex: &[u8], n: usize, rgba: bool) {
     for x in 0..n {
         for y in 0..n {
             let t = &tex[(x * n + y) * 4..(x * n + y) * 4 + 4];
-            let c = &mut canvas[((ox + x) * cw + oy + y) * 3..((ox + x) * cw + oy + y) * 3 + 3];
+            let o = at(ox + x, oy + y);
+            let c = &mut canvas[o..o + 3];
             if rgba {
                 let a = t[3] as f32 / 255.0;
                 for k in 0..3 {
@@ -112,9 +153,13 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
         inv[data::item::HEALTH] = player.health;
         inv
     };
-    // Local view, [x][y] with y fastest, 63×49. `tile_key`: what each tile shows (its
-    // material, 13 outside the map, COVERED once an object is drawn on it).
-    let mut canvas = vec![127u8; LW * LH * 3];
+    // Drawn straight into `out` (row = y): the local view in rows 0–48, columns 0–62, the
+    // inventory in rows 49–62; row 63 and column 63 stay black. `tile_key`: what each view
+    // tile shows (its material, 13 outside the map, COVERED once an object is drawn on it).
+    out.fill(0);
+    for y in 0..LH {
+        out[at(0, y)..at(LW, y)].fill(127);
+    }
     let mut tile_key = [13u8; VIEW_W * VIEW_H];
     for tx in 0..VIEW_W {
         for ty in 0..VIEW_H {
@@ -125,8 +170,8 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
             for x in 0..UNIT {
                 for y in 0..UNIT {
                     let s = &t.px[(x * UNIT + y) * 4..(x * UNIT + y) * 4 + 3];
-                    let o = ((tx * UNIT + x) * LH + ty * UNIT + y) * 3;
-                    canvas[o..o + 3].copy_from_slice(s);
+                    let o = at(tx * UNIT + x, ty * UNIT + y);
+                    out[o..o + 3].copy_from_slice(s);
                 }
             }
         }
@@ -139,40 +184,9 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
         if !(0..VIEW_W as i32).contains(&vx) || !(0..VIEW_H as i32).contains(&vy) {
             continue;
         }
-        let name = match &o.kind {
-            Kind::Player(p) => {
-                if p.sleeping {
-                    "player-sleep"
-                } else {
-                    match p.facing {
-                        (-1, 0) => "player-left",
-                        (1, 0) => "player-right",
-                        (0, -1) => "player-up",
-                        _ => "player-down",
-                    }
-                }
-            }
-            Kind::Cow => "cow",
-            Kind::Zombie { .. } => "zombie",
-            Kind::Skeleton { .. } => "skeleton",
-            Kind::Arrow { facing } => match facing {
-                (-1, 0) => "arrow-left",
-                (1, 0) => "arrow-right",
-                (0, -1) => "arrow-up",
-                _ => "arrow-down",
-            },
-            Kind::Plant { grown } => {
-                if *grown > 300 {
-                    "plant-ripe"
-                } else {
-                    "plant"
-                }
-            }
-        };
-        let t = tex.get(name, UNIT);
+        let t = tex.get(texture_name(&o.kind), UNIT);
         draw_alpha(
-            &mut canvas,
-            LH,
+            out,
             vx as usize * UNIT,
             vy as usize * UNIT,
             &t.px,
@@ -184,85 +198,98 @@ pub fn render(world: &mut World, tex: &Textures, out: &mut [u8]) {
     // Daylight (float64), then the sleeping tint: the package's IEEE operations in its order,
     // per pixel. By day no noise is drawn, so a pixel's result depends on its colour alone:
     // a tile no object covers is lit once per material and copied.
-    const N: usize = LW * LH;
     let d = world.daylight;
+    let light = Light::new(d, sleeping);
     if d < 0.5 {
+        // Noise drawn x-major over (63, 49), as numpy fills `uniform(32, 127, (63, 49))`.
         let vig = vignette();
         let amount = 2.0 * (0.5 - d);
-        for i in 0..N {
-            let noise = world.rng.uniform(32.0, 127.0);
-            let m = amount * vig[i];
-            let px = &mut canvas[i * 3..i * 3 + 3];
-            let c = [px[0], px[1], px[2]];
-            let n0 = c.map(|v| trunc_u8((1.0 - m) * v as f64 + m * noise));
-            px.copy_from_slice(&lit(c, n0, d, sleeping));
+        for x in 0..LW {
+            for y in 0..LH {
+                let noise = world.rng.uniform(32.0, 127.0);
+                let m = amount * vig[x * LH + y];
+                let o = at(x, y);
+                let c = [out[o], out[o + 1], out[o + 2]];
+                let n0 = c.map(|v| trunc_u8((1.0 - m) * v as f64 + m * noise));
+                out[o..o + 3].copy_from_slice(&light.pixel(c, n0));
+            }
         }
     } else {
+        // Tiles by material, row-major [y][x].
         let mut cache: [Option<[u8; UNIT * UNIT * 3]>; 14] = [None; 14];
         for tx in 0..VIEW_W {
             for ty in 0..VIEW_H {
                 let key = tile_key[tx * VIEW_H + ty];
                 if key == COVERED {
-                    for x in tx * UNIT..tx * UNIT + UNIT {
-                        for y in ty * UNIT..ty * UNIT + UNIT {
-                            let px = &mut canvas[(x * LH + y) * 3..(x * LH + y) * 3 + 3];
-                            let c = [px[0], px[1], px[2]];
-                            px.copy_from_slice(&lit(c, c, d, sleeping));
+                    for y in ty * UNIT..ty * UNIT + UNIT {
+                        for x in tx * UNIT..tx * UNIT + UNIT {
+                            let o = at(x, y);
+                            let c = [out[o], out[o + 1], out[o + 2]];
+                            out[o..o + 3].copy_from_slice(&light.pixel(c, c));
                         }
                     }
                     continue;
                 }
                 let tile = cache[key as usize].get_or_insert_with(|| {
                     let mut t = [0u8; UNIT * UNIT * 3];
-                    for x in 0..UNIT {
-                        for y in 0..UNIT {
-                            let o = ((tx * UNIT + x) * LH + ty * UNIT + y) * 3;
-                            let c = [canvas[o], canvas[o + 1], canvas[o + 2]];
-                            t[(x * UNIT + y) * 3..(x * UNIT + y) * 3 + 3]
-                                .copy_from_slice(&lit(c, c, d, sleeping));
+                    for y in 0..UNIT {
+                        for x in 0..UNIT {
+                            let o = at(tx * UNIT + x, ty * UNIT + y);
+                            let c = [out[o], out[o + 1], out[o + 2]];
+                            t[(y * UNIT + x) * 3..(y * UNIT + x) * 3 + 3]
+                                .copy_from_slice(&light.pixel(c, c));
                         }
                     }
                     t
                 });
-                for x in 0..UNIT {
-                    let o = ((tx * UNIT + x) * LH + ty * UNIT) * 3;
-                    canvas[o..o + UNIT * 3]
-                        .copy_from_slice(&tile[x * UNIT * 3..(x + 1) * UNIT * 3]);
+                for y in 0..UNIT {
+                    let o = at(tx * UNIT, ty * UNIT + y);
+                    out[o..o + UNIT * 3].copy_from_slice(&tile[y * UNIT * 3..(y + 1) * UNIT * 3]);
                 }
             }
         }
     }
-    // Inventory (9×2 slots of 7 px) under the view.
-    const IH: usize = 2 * UNIT;
-    let mut items = vec![0u8; LW * IH * 3];
+    // Inventory (9×2 slots of 7 px) under the view, on black, untouched by daylight.
     for (index, &amount) in inventory.iter().enumerate() {
         if amount < 1 {
             continue;
         }
-        let (sx, sy) = (index % VIEW_W, index / VIEW_W);
+        let (ox, oy) = ((index % VIEW_W) * UNIT, LH + (index / VIEW_W) * UNIT);
         let icon = tex.get(data::ITEM_NAMES[index], 5);
-        draw_alpha(&mut items, IH, sx * UNIT, sy * UNIT, &icon.px, 5, icon.rgba);
+        draw_alpha(out, ox, oy, &icon.px, 5, icon.rgba);
         let digit = tex.get(DIGITS[amount as usize], 4);
-        draw_alpha(
-            &mut items,
-            IH,
-            sx * UNIT + 2,
-            sy * UNIT + 2,
-            &digit.px,
-            4,
-            digit.rgba,
-        );
+        draw_alpha(out, ox + 2, oy + 2, &digit.px, 4, digit.rgba);
     }
-    out.fill(0);
-    for x in 0..LW {
-        for y in 0..LH {
-            for k in 0..3 {
-                out[(y * SIZE + x) * 3 + k] = canvas[(x * LH + y) * 3 + k];
+}
+
+fn texture_name(kind: &Kind) -> &'static str {
+    match kind {
+        Kind::Player(p) => {
+            if p.sleeping {
+                "player-sleep"
+            } else {
+                match p.facing {
+                    (-1, 0) => "player-left",
+                    (1, 0) => "player-right",
+                    (0, -1) => "player-up",
+                    _ => "player-down",
+                }
             }
         }
-        for y in 0..IH {
-            for k in 0..3 {
-                out[((LH + y) * SIZE + x) * 3 + k] = items[(x * IH + y) * 3 + k];
+        Kind::Cow => "cow",
+        Kind::Zombie { .. } => "zombie",
+        Kind::Skeleton { .. } => "skeleton",
+        Kind::Arrow { facing } => match facing {
+            (-1, 0) => "arrow-left",
+            (1, 0) => "arrow-right",
+            (0, -1) => "arrow-up",
+            _ => "arrow-down",
+        },
+        Kind::Plant { grown } => {
+            if *grown > 300 {
+                "plant-ripe"
+            } else {
+                "plant"
             }
         }
     }
