@@ -91,7 +91,7 @@ fn replay(tex: &Arc<Textures>, text: &str) -> usize {
                     "seed {seed}: observation after reset at step {t}"
                 );
                 assert_eq!(
-                    hex(&e.semantic()),
+                    hex(&e.semantic().expect("crafter has a semantic map")),
                     f[2],
                     "seed {seed}: semantic map after reset at step {t}"
                 );
@@ -129,7 +129,11 @@ fn replay(tex: &Arc<Textures>, text: &str) -> usize {
                     f[8],
                     "{what}: position"
                 );
-                assert_eq!(hex(&e.semantic()), f[5], "{what}: semantic map");
+                assert_eq!(
+                    hex(&e.semantic().expect("crafter has a semantic map")),
+                    f[5],
+                    "{what}: semantic map"
+                );
                 assert_eq!(obs, f[4], "{what}: observation");
             }
             other => panic!("unexpected harness line `{other}`"),

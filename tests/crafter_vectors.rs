@@ -80,3 +80,14 @@ fn seed_zero_world_counts_match_the_spec() {
     assert_eq!((cows, zombies, skeletons), (44, 18, 7));
     assert_eq!(w.chunks.len(), 28, "registered chunks");
 }
+
+#[test]
+fn a_bad_assets_folder_is_a_clear_error() {
+    let dir = std::env::temp_dir().join("emerald-no-textures-here");
+    let _ = std::fs::create_dir_all(&dir);
+    let e = emerald_wgpu::envs::crafter::assets::find_assets(Some(&dir)).expect_err("no textures");
+    assert!(
+        e.contains("no Crafter textures there") && e.contains("grass.png"),
+        "{e}"
+    );
+}

@@ -35,4 +35,9 @@ pub trait Env: Send {
     fn obs(&self) -> &[u8];
     fn obs_shape(&self) -> [usize; 3];
     fn num_actions(&self) -> usize;
+    /// The semantic map (Crafter's `info["semantic"]`: material and object ids, [x][y]),
+    /// for envs that have one.
+    fn semantic(&self) -> Option<Vec<u8>> {
+        None
+    }
 }

@@ -111,13 +111,6 @@ impl Crafter {
         render::render(&mut self.world, &self.textures, &mut self.obs);
     }
 
-    /// `info["semantic"]`, 64×64 [x][y].
-    pub fn semantic(&self) -> Vec<u8> {
-        let mut out = vec![0; 64 * 64];
-        render::semantic(&self.world, &mut out);
-        out
-    }
-
     fn info(&self, reward: f64, dead: bool) -> StepInfo {
         let (p, ps) = game::player_ref(&self.world);
         let mut inventory = ps.inventory;
@@ -202,5 +195,12 @@ impl Env for Crafter {
 
     fn num_actions(&self) -> usize {
         data::NUM_ACTIONS
+    }
+
+    /// `info["semantic"]`, 64×64 [x][y].
+    fn semantic(&self) -> Option<Vec<u8>> {
+        let mut out = vec![0; 64 * 64];
+        render::semantic(&self.world, &mut out);
+        Some(out)
     }
 }
