@@ -13,6 +13,17 @@ if ! command -v "$PY" >/dev/null 2>&1; then
     exit 1
 fi
 echo "setup-python: creating .venv with crafter==1.8.3 (reference for the Crafter tests)."
-"$PY" -m venv .venv
+if ! "$PY" -m venv .venv 2>/dev/null; then
+    # Debian's system Python ships venv separately.
+    if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" -eq 0 ]; then
+        echo "setup-python: $PY has no venv module; installing python3-venv."
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >/dev/null
+        rm -rf .venv
+        "$PY" -m venv .venv
+    else
+        echo "setup-python: $PY cannot create a venv; install python3-venv (Debian/Ubuntu) and rerun." >&2
+        exit 1
+    fi
+fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check "crafter==1.8.3"
 .venv/bin/python -c "import crafter" && echo "setup-python: done."
