@@ -14,7 +14,7 @@ struct Idx {
 
 // llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
 // loop limiter counts all loops of the invocation together), so no invocation here loops
-// over more than `CHUNK` (16384, `engine::ops::LOOP_CHUNK`) elements: the embedding backward writes
+// over more than 16384 elements (`engine::ops::LOOP_CHUNK`): the embedding backward writes
 // one partial table per chunk of indices, summed afterwards.
 
 

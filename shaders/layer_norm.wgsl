@@ -15,7 +15,7 @@ struct Ln {
 
 // llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
 // loop limiter counts all loops of the invocation together), so no invocation here loops
-// over more than `CHUNK` (16384, `engine::ops::LOOP_CHUNK`) elements: rows are at most `CHUNK` long
+// over more than 16384 elements (`engine::ops::LOOP_CHUNK`): rows are at most 16384 long
 // (checked on the host) and the parameter gradient is summed over chunks of rows.
 
 

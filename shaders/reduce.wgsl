@@ -2,10 +2,10 @@
 // elements of the middle axis, one invocation per (outer, chunk, inner) output, so an
 // output has shape (outer, ⌈len/chunk⌉, inner); the host repeats it until one chunk is
 // left. Mean sums and divides by `div` in the last stage. `max_backward` routes the
-// gradient to the first maximum (len ≤ `CHUNK`, checked on the host).
+// gradient to the first maximum (len ≤ 16384, checked on the host).
 // llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
 // loop limiter counts all loops of the invocation together), so no invocation here loops
-// over more than `CHUNK` (16384, `engine::ops::LOOP_CHUNK`) elements: longer axes are reduced in stages (see ops/reduce.rs).
+// over more than 16384 elements (`engine::ops::LOOP_CHUNK`): longer axes are reduced in stages (see ops/reduce.rs).
 
 // 0 sum, 1 mean, 2 max.
 override OP: u32 = 0u;

@@ -1,5 +1,5 @@
 //! Unary, scalar, broadcasting binary and select ops (`shaders/elementwise.wgsl`), plus the
-//! broadcast-reduction `sum_to` (`shaders/reduce.wgsl`) their backward needs.
+//! broadcast-reduction `sum_to` (staged `reduce` calls) their backward needs.
 
 use super::{broadcast_shapes, broadcast_strides, check_rank, output, same_gpu};
 use crate::engine::gpu::groups_1d;
