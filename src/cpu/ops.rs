@@ -619,3 +619,67 @@ impl CpuAdam {
         norm
     }
 }
+
+/// symlog(x) = sign(x)·ln(1 + |x|).
+pub fn symlog(x: f64) -> f64 {
+    // f64::signum(0.0) is 1, numpy's sign(0) is 0; ln(1) is 0 either way.
+    if x == 0.0 {
+        0.0
+    } else {
+        x.signum() * (1.0 + x.abs()).ln()
+    }
+}
+
+/// The twohot encoding of symlog(x) over linspace(−20, 20, 255) (spec emerald.md §6.1).
+pub fn twohot(x: f64) -> Vec<f64> {
+    let n = 255;
+    let bins: Vec<f64> = (0..n)
+        .map(|i| {
+            if i == n - 1 {
+                20.0
+            } else {
+                -20.0 + i as f64 * (40.0 / 254.0)
+            }
+        })
+        .collect();
+    let y = symlog(x);
+    let below = (bins.iter().filter(|&&b| b <= y).count() as i64 - 1).clamp(0, 254) as usize;
+    let above = (n as i64 - bins.iter().filter(|&&b| b > y).count() as i64).clamp(0, 254) as usize;
+    let mut t = vec![0.0; n];
+    if below == above {
+        t[below] = 1.0;
+    } else {
+        let (db, da) = ((bins[below] - y).abs(), (bins[above] - y).abs());
+        t[below] = da / (db + da);
+        t[above] = 1.0 - t[below];
+    }
+    t
+}
+
+/// Per-row −Σ twohot(target)·log_softmax(logits); logits (…, 255), target (…).
+pub fn symlog_twohot_loss(logits: &CpuTensor, target: &CpuTensor) -> CpuTensor {
+    let lp = softmax(logits, true);
+    let data = target
+        .data
+        .iter()
+        .enumerate()
+        .map(|(r, &x)| {
+            let t = twohot(x);
+            -(0..255).map(|k| t[k] * lp.data[r * 255 + k]).sum::<f64>()
+        })
+        .collect();
+    CpuTensor::new(&target.shape, data)
+}
+
+/// d loss / d logits for upstream gradient g (…): g·(softmax − twohot).
+pub fn symlog_twohot_backward(logits: &CpuTensor, target: &CpuTensor, g: &CpuTensor) -> CpuTensor {
+    let p = softmax(logits, false);
+    let mut d = p.clone();
+    for (r, &x) in target.data.iter().enumerate() {
+        let t = twohot(x);
+        for k in 0..255 {
+            d.data[r * 255 + k] = g.data[r] * (p.data[r * 255 + k] - t[k]);
+        }
+    }
+    d
+}

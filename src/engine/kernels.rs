@@ -20,6 +20,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("index", include_str!("../../shaders/index.wgsl")),
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),
+    (
+        "symlog_twohot",
+        include_str!("../../shaders/symlog_twohot.wgsl"),
+    ),
 ];
 
 pub(crate) fn source(name: &str) -> Option<&'static str> {

@@ -12,6 +12,7 @@ mod random;
 mod reduce;
 mod shape;
 mod softmax;
+mod symlog_twohot;
 
 pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
@@ -24,6 +25,7 @@ pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
 pub use shape::{broadcast_to, concat, permute, reshape, slice, split};
 pub use softmax::{log_softmax, softmax};
+pub use symlog_twohot::{TWOHOT_BINS, symlog_twohot_loss};
 
 use super::gpu::Gpu;
 use super::tensor::Tensor;
