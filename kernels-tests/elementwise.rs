@@ -11,7 +11,7 @@ use common::*;
 use emerald_wgpu::cpu::{self, CpuTensor};
 use emerald_wgpu::engine::ops::{self, BinaryOp, UnaryOp};
 
-const UNARY: [(UnaryOp, f32, f32); 14] = [
+const UNARY: [(UnaryOp, f32, f32); 17] = [
     (UnaryOp::Exp, -3.0, 3.0),
     (UnaryOp::Log, 0.1, 3.0),
     (UnaryOp::Tanh, -3.0, 3.0),
@@ -26,6 +26,9 @@ const UNARY: [(UnaryOp, f32, f32); 14] = [
     (UnaryOp::Clamp(-0.5, 1.0), -3.0, 3.0),
     (UnaryOp::Powf(1.7), 0.1, 3.0),
     (UnaryOp::Recip, 0.2, 3.0),
+    (UnaryOp::Softplus, -30.0, 30.0),
+    (UnaryOp::Symlog, -50.0, 50.0),
+    (UnaryOp::Symexp, -5.0, 5.0),
 ];
 
 #[test]

@@ -5,7 +5,8 @@
 // more than 65535 workgroups fit.
 
 // Unary ops (OP): 0 exp, 1 log, 2 tanh, 3 sigmoid, 4 relu, 5 silu, 6 square, 7 sqrt, 8 abs,
-// 9 sign, 10 affine a·x+b, 11 clamp(x, a, b), 12 powf x^a (x > 0), 13 recip 1/x.
+// 9 sign, 10 affine a·x+b, 11 clamp(x, a, b), 12 powf x^a (x > 0), 13 recip 1/x,
+// 14 softplus ln(1 + eˣ), 15 symlog sign(x)·ln(1 + |x|), 16 symexp sign(x)·(e^|x| − 1).
 override OP: u32 = 0u;
 // Binary ops (BOP): 0 add, 1 sub, 2 mul, 3 div, 4 maximum, 5 minimum.
 override BOP: u32 = 0u;
@@ -64,7 +65,11 @@ fn unary_f(x: f32, a: f32, b: f32) -> f32 {
         case 10u: { return a * x + b; }
         case 11u: { return clamp(x, a, b); }
         case 12u: { return pow(x, a); }
-        default: { return 1.0 / x; }
+        case 13u: { return 1.0 / x; }
+        // Stable for large |x|: max(x, 0) + ln(1 + e^−|x|).
+        case 14u: { return max(x, 0.0) + log(1.0 + exp(-abs(x))); }
+        case 15u: { return sign(x) * log(1.0 + abs(x)); }
+        default: { return sign(x) * (exp(abs(x)) - 1.0); }
     }
 }
 
@@ -84,7 +89,10 @@ fn unary_df(x: f32, y: f32, a: f32, b: f32) -> f32 {
         case 10u: { return a; }
         case 11u: { return select(0.0, 1.0, x >= a && x <= b); }
         case 12u: { return a * pow(x, a - 1.0); }
-        default: { return -y * y; }
+        case 13u: { return -y * y; }
+        case 14u: { return sigmoid(x); }
+        case 15u: { return 1.0 / (1.0 + abs(x)); }
+        default: { return exp(abs(x)); }
     }
 }
 

@@ -33,6 +33,15 @@ pub fn unary(x: &CpuTensor, op: UnaryOp) -> CpuTensor {
             UnaryOp::Clamp(a, b) => v.max(a as f64).min(b as f64),
             UnaryOp::Powf(a) => v.powf(a as f64),
             UnaryOp::Recip => 1.0 / v,
+            UnaryOp::Softplus => (1.0 + v.exp()).ln(),
+            UnaryOp::Symlog => symlog(v),
+            UnaryOp::Symexp => {
+                if v == 0.0 {
+                    0.0
+                } else {
+                    v.signum() * (v.abs().exp() - 1.0)
+                }
+            }
         }
     };
     CpuTensor::new(&x.shape, x.data.iter().map(|&v| f(v)).collect())
@@ -67,6 +76,9 @@ pub fn unary_backward(x: &CpuTensor, g: &CpuTensor, op: UnaryOp) -> CpuTensor {
             }
             UnaryOp::Powf(a) => a as f64 * v.powf(a as f64 - 1.0),
             UnaryOp::Recip => -1.0 / (v * v),
+            UnaryOp::Softplus => sigmoid(v),
+            UnaryOp::Symlog => 1.0 / (1.0 + v.abs()),
+            UnaryOp::Symexp => v.abs().exp(),
         }
     };
     CpuTensor::new(

@@ -29,6 +29,12 @@ pub enum UnaryOp {
     Powf(f32),
     /// 1/x
     Recip,
+    /// ln(1 + eˣ), computed stably
+    Softplus,
+    /// sign(x)·ln(1 + |x|)
+    Symlog,
+    /// sign(x)·(e^|x| − 1), the inverse of symlog
+    Symexp,
 }
 
 impl UnaryOp {
@@ -49,6 +55,9 @@ impl UnaryOp {
             UnaryOp::Clamp(a, b) => (11, a, b),
             UnaryOp::Powf(a) => (12, a, 0.0),
             UnaryOp::Recip => (13, 0.0, 0.0),
+            UnaryOp::Softplus => (14, 0.0, 0.0),
+            UnaryOp::Symlog => (15, 0.0, 0.0),
+            UnaryOp::Symexp => (16, 0.0, 0.0),
         }
     }
 }
