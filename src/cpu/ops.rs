@@ -695,3 +695,72 @@ pub fn symlog_twohot_backward(logits: &CpuTensor, target: &CpuTensor, g: &CpuTen
     }
     d
 }
+
+/// Unimixed probabilities of one row: (1 − mix)·softmax + mix/K.
+fn unimix_row(l: &[f64], mix: f64) -> Vec<f64> {
+    let m = l.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let s: f64 = l.iter().map(|v| (v - m).exp()).sum();
+    l.iter()
+        .map(|v| (1.0 - mix) * (v - m).exp() / s + mix / l.len() as f64)
+        .collect()
+}
+
+/// Per-token mask · KL(unimix(la) ‖ unimix(lb)); la, lb (…, K), mask (…).
+pub fn categorical_kl(
+    la: &CpuTensor,
+    lb: &CpuTensor,
+    mask: Option<&CpuTensor>,
+    mix: f64,
+) -> CpuTensor {
+    let k = *la.shape.last().expect("rank ≥ 1");
+    let n = la.numel() / k;
+    let data = (0..n)
+        .map(|t| {
+            let a = unimix_row(&la.data[t * k..(t + 1) * k], mix);
+            let b = unimix_row(&lb.data[t * k..(t + 1) * k], mix);
+            let kl: f64 = (0..k).map(|j| a[j] * (a[j].ln() - b[j].ln())).sum();
+            kl * mask.map_or(1.0, |m| m.data[t])
+        })
+        .collect();
+    CpuTensor::new(&la.shape[..la.shape.len() - 1], data)
+}
+
+/// Gradient of Σ_t g_t · KL_t with respect to la (`to_a`) or lb, by the chain rule through
+/// the unimix and softmax Jacobians written out in full.
+pub fn categorical_kl_backward(
+    la: &CpuTensor,
+    lb: &CpuTensor,
+    mask: Option<&CpuTensor>,
+    mix: f64,
+    g: &CpuTensor,
+    to_a: bool,
+) -> CpuTensor {
+    let k = *la.shape.last().expect("rank ≥ 1");
+    let n = la.numel() / k;
+    let mut d = CpuTensor::zeros(&la.shape);
+    for t in 0..n {
+        let w = g.data[t] * mask.map_or(1.0, |m| m.data[t]);
+        let (ra, rb) = (&la.data[t * k..(t + 1) * k], &lb.data[t * k..(t + 1) * k]);
+        let a = unimix_row(ra, mix);
+        let b = unimix_row(rb, mix);
+        let side = if to_a { ra } else { rb };
+        let m = side.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let z: f64 = side.iter().map(|v| (v - m).exp()).sum();
+        let s: Vec<f64> = side.iter().map(|v| (v - m).exp() / z).collect();
+        for j in 0..k {
+            let mut acc = 0.0;
+            for i in 0..k {
+                // d p_i / d l_j of the unimixed softmax.
+                let dp = (1.0 - mix) * s[i] * (if i == j { 1.0 } else { 0.0 } - s[j]);
+                let dkl = if to_a {
+                    a[i].ln() - b[i].ln() + 1.0
+                } else {
+                    -a[i] / b[i]
+                };
+                acc += dkl * dp;
+            }
+            d.data[t * k + j] = w * acc;
+        }
+    }
+    d
+}

@@ -21,6 +21,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),
     (
+        "categorical_kl",
+        include_str!("../../shaders/categorical_kl.wgsl"),
+    ),
+    (
         "symlog_twohot",
         include_str!("../../shaders/symlog_twohot.wgsl"),
     ),

@@ -4,6 +4,7 @@
 //! Family per file, each with its kernel in `shaders/` of the same name and its CPU
 //! reference in `src/cpu/`.
 
+mod categorical_kl;
 mod elementwise;
 mod index;
 mod layer_norm;
@@ -14,6 +15,7 @@ mod shape;
 mod softmax;
 mod symlog_twohot;
 
+pub use categorical_kl::{KlGrad, categorical_kl, kl_loss};
 pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
     where_select,
