@@ -112,7 +112,8 @@ pub fn cpu_rand(r: &mut StdRng, shape: &[usize], lo: f32, hi: f32) -> CpuTensor 
     CpuTensor::from_f32(shape, &rand_vec(r, shape.iter().product(), lo, hi))
 }
 
-/// The gradient of Σ w·f(x) at parameter x, through the GPU tape.
+/// The gradient of Σ w·f(x) at parameter x, through the GPU tape (added to any gradient x
+/// already holds: use a fresh parameter per call).
 pub fn gpu_grad(g: &Gpu, x: &Tensor, w: &CpuTensor, f: impl Fn(&Tensor) -> Tensor) -> Vec<f32> {
     let tape = g.tape().expect("tape");
     let y = f(x);

@@ -764,3 +764,72 @@ pub fn categorical_kl_backward(
     }
     d
 }
+
+/// One-hot inverse-CDF samples of the unimixed rows, with row r's uniform
+/// `rng::uniform(rng::stream_key(seed, stream), r)` (f32 CDF, as the kernel sums it).
+pub fn categorical_sample(l: &CpuTensor, mix: f64, seed: u64, stream: u64) -> CpuTensor {
+    let k = *l.shape.last().expect("rank ≥ 1");
+    let key = rng::stream_key(seed, stream);
+    let mut out = CpuTensor::zeros(&l.shape);
+    for r in 0..l.numel() / k {
+        let p = unimix_row(&l.data[r * k..(r + 1) * k], mix);
+        let u = rng::uniform(key, r as u64) as f64;
+        let mut cdf = 0.0;
+        let mut idx = 0;
+        for pk in &p[..k - 1] {
+            cdf += pk;
+            idx += (u > cdf) as usize;
+        }
+        out.data[r * k + idx] = 1.0;
+    }
+    out
+}
+
+/// Entropy of each unimixed row.
+pub fn categorical_entropy(l: &CpuTensor, mix: f64) -> CpuTensor {
+    let k = *l.shape.last().expect("rank ≥ 1");
+    let data = (0..l.numel() / k)
+        .map(|r| {
+            -unimix_row(&l.data[r * k..(r + 1) * k], mix)
+                .iter()
+                .map(|p| p * p.ln())
+                .sum::<f64>()
+        })
+        .collect();
+    CpuTensor::new(&l.shape[..l.shape.len() - 1], data)
+}
+
+/// Σ_k a_k ln p_k per row.
+pub fn categorical_log_prob(l: &CpuTensor, a: &CpuTensor, mix: f64) -> CpuTensor {
+    let k = *l.shape.last().expect("rank ≥ 1");
+    let data = (0..l.numel() / k)
+        .map(|r| {
+            let p = unimix_row(&l.data[r * k..(r + 1) * k], mix);
+            (0..k).map(|j| a.data[r * k + j] * p[j].ln()).sum::<f64>()
+        })
+        .collect();
+    CpuTensor::new(&l.shape[..l.shape.len() - 1], data)
+}
+
+/// Gradient through the unimixed probabilities: for each row, Σ_i dL/dp_i · dp_i/dl_j with
+/// `dl_dp(row, p)` giving dL/dp (the full Jacobian, written out).
+pub fn through_unimix(
+    l: &CpuTensor,
+    mix: f64,
+    dl_dp: impl Fn(usize, &[f64]) -> Vec<f64>,
+) -> CpuTensor {
+    let k = *l.shape.last().expect("rank ≥ 1");
+    let mut d = CpuTensor::zeros(&l.shape);
+    for r in 0..l.numel() / k {
+        let row = &l.data[r * k..(r + 1) * k];
+        let p = unimix_row(row, mix);
+        let s = softmax(&CpuTensor::new(&[k], row.to_vec()), false).data;
+        let gp = dl_dp(r, &p);
+        for j in 0..k {
+            d.data[r * k + j] = (0..k)
+                .map(|i| gp[i] * (1.0 - mix) * s[i] * (if i == j { 1.0 } else { 0.0 } - s[j]))
+                .sum();
+        }
+    }
+    d
+}

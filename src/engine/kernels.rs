@@ -21,6 +21,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),
     (
+        "categorical",
+        include_str!("../../shaders/categorical.wgsl"),
+    ),
+    (
         "categorical_kl",
         include_str!("../../shaders/categorical_kl.wgsl"),
     ),

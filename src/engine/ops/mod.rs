@@ -4,6 +4,7 @@
 //! Family per file, each with its kernel in `shaders/` of the same name and its CPU
 //! reference in `src/cpu/`.
 
+mod categorical;
 mod categorical_kl;
 mod elementwise;
 mod index;
@@ -15,6 +16,9 @@ mod shape;
 mod softmax;
 mod symlog_twohot;
 
+pub use categorical::{
+    categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample,
+};
 pub use categorical_kl::{KlGrad, categorical_kl, kl_loss};
 pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,

@@ -1,0 +1,166 @@
+// Categorical distributions over the last axis with unimix (spec emerald.md §2):
+// p = (1 − mix)·softmax(l) + mix/K, one invocation per row of K logits.
+//   `categorical_sample`: one-hot of the inverse-CDF sample idx = Σ_{k<K−1} [u > cdf_k], with
+//     u the row's counter-based uniform (Threefry, as random.wgsl);
+//   `categorical_entropy`: H = −Σ p ln p, and `categorical_log_prob`: Σ a_k ln p_k for a
+//     one-hot (or any weight) row a;
+//   `categorical_backward`: the gradients, by MODE: 0 straight-through (g through p),
+//     1 entropy, 2 log-prob.
+// Every entry point uses the same four bindings (phony reads keep the unused ones in the
+// automatic layout, which the host's binding order relies on).
+
+override MODE: u32 = 0u;
+
+struct P {
+    rows: u32,
+    k: u32,
+    off_l: u32,
+    off_a: u32,
+    off_g: u32,
+    off_out: u32,
+    key0: u32,
+    key1: u32,
+    mix: f32,
+}
+
+fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * 256u;
+}
+
+fn rotl(x: u32, r: u32) -> u32 {
+    return (x << r) | (x >> (32u - r));
+}
+
+fn threefry(k0: u32, k1: u32, c0: u32, c1: u32) -> vec2<u32> {
+    let ks = array<u32, 3>(k0, k1, k0 ^ k1 ^ 0x1BD11BDAu);
+    let rot = array<u32, 8>(13u, 15u, 26u, 6u, 17u, 29u, 16u, 24u);
+    var x0 = c0 + ks[0];
+    var x1 = c1 + ks[1];
+    for (var blk = 0u; blk < 5u; blk = blk + 1u) {
+        for (var r = 0u; r < 4u; r = r + 1u) {
+            x0 = x0 + x1;
+            x1 = rotl(x1, rot[(blk % 2u) * 4u + r]) ^ x0;
+        }
+        let s = blk + 1u;
+        x0 = x0 + ks[s % 3u];
+        x1 = x1 + ks[(s + 1u) % 3u] + s;
+    }
+    return vec2<u32>(x0, x1);
+}
+
+@group(0) @binding(0) var<uniform> p: P;
+@group(0) @binding(1) var<storage, read> l: array<f32>;
+@group(0) @binding(2) var<storage, read> a: array<f32>;
+@group(0) @binding(3) var<storage, read> g: array<f32>;
+@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+
+// (max, ln Σ exp(l − max)) of row r.
+fn stats(base: u32) -> vec2<f32> {
+    var m = l[base];
+    for (var k = 1u; k < p.k; k = k + 1u) { m = max(m, l[base + k]); }
+    var s = 0.0;
+    for (var k = 0u; k < p.k; k = k + 1u) { s = s + exp(l[base + k] - m); }
+    return vec2<f32>(m, log(s));
+}
+
+fn soft(base: u32, k: u32, st: vec2<f32>) -> f32 {
+    return exp(l[base + k] - st.x - st.y);
+}
+
+@compute @workgroup_size(256)
+fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = a[0];
+    _ = g[0];
+    _ = l[0];
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let base = p.off_l + r * p.k;
+    let st = stats(base);
+    let u = f32(threefry(p.key0, p.key1, r, 0u).x >> 8u) * (1.0 / 16777216.0);
+    let um = p.mix / f32(p.k);
+    var cdf = 0.0;
+    var idx = 0u;
+    for (var k = 0u; k + 1u < p.k; k = k + 1u) {
+        cdf = cdf + (1.0 - p.mix) * soft(base, k, st) + um;
+        idx = idx + select(0u, 1u, u > cdf);
+    }
+    for (var k = 0u; k < p.k; k = k + 1u) {
+        out[p.off_out + r * p.k + k] = select(0.0, 1.0, k == idx);
+    }
+}
+
+@compute @workgroup_size(256)
+fn categorical_entropy(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = a[0];
+    _ = g[0];
+    _ = l[0];
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let base = p.off_l + r * p.k;
+    let st = stats(base);
+    let um = p.mix / f32(p.k);
+    var h = 0.0;
+    for (var k = 0u; k < p.k; k = k + 1u) {
+        let q = (1.0 - p.mix) * soft(base, k, st) + um;
+        h = h - q * log(q);
+    }
+    out[p.off_out + r] = h;
+}
+
+@compute @workgroup_size(256)
+fn categorical_log_prob(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = a[0];
+    _ = g[0];
+    _ = l[0];
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let base = p.off_l + r * p.k;
+    let st = stats(base);
+    let um = p.mix / f32(p.k);
+    var lp = 0.0;
+    for (var k = 0u; k < p.k; k = k + 1u) {
+        let w = a[p.off_a + r * p.k + k];
+        if (w != 0.0) { lp = lp + w * log((1.0 - p.mix) * soft(base, k, st) + um); }
+    }
+    out[p.off_out + r] = lp;
+}
+
+// MODE 0 (straight-through, g per element):   dl_j = (1 − mix)·s_j·(g_j − Σ_k g_k s_k)
+// MODE 1 (entropy, g per row):                 dl_j = g·(1 − mix)·s_j·(Σ_k s_k ln p_k − ln p_j)
+// MODE 2 (log-prob of a, g per row):           dl_j = g·(1 − mix)·s_j·(a_j/p_j − Σ_k a_k s_k/p_k)
+@compute @workgroup_size(256)
+fn categorical_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = a[0];
+    _ = g[0];
+    _ = l[0];
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let base = p.off_l + r * p.k;
+    let st = stats(base);
+    let um = p.mix / f32(p.k);
+    var mean = 0.0;
+    for (var k = 0u; k < p.k; k = k + 1u) {
+        let s = soft(base, k, st);
+        let q = (1.0 - p.mix) * s + um;
+        if (MODE == 0u) {
+            mean = mean + g[p.off_g + r * p.k + k] * s;
+        } else if (MODE == 1u) {
+            mean = mean + s * log(q);
+        } else {
+            mean = mean + a[p.off_a + r * p.k + k] * s / q;
+        }
+    }
+    for (var k = 0u; k < p.k; k = k + 1u) {
+        let s = soft(base, k, st);
+        let q = (1.0 - p.mix) * s + um;
+        var d = 0.0;
+        if (MODE == 0u) {
+            d = g[p.off_g + r * p.k + k] - mean;
+        } else if (MODE == 1u) {
+            d = g[p.off_g + r] * (mean - log(q));
+        } else {
+            d = g[p.off_g + r] * (a[p.off_a + r * p.k + k] / q - mean);
+        }
+        out[r * p.k + k] = (1.0 - p.mix) * s * d;
+    }
+}
