@@ -833,3 +833,185 @@ pub fn through_unimix(
     }
     d
 }
+
+/// Convolution NHWC, weights (K, K, Cin, Cout), padding (top, bottom, left, right).
+pub fn conv2d(
+    x: &CpuTensor,
+    w: &CpuTensor,
+    bias: Option<&CpuTensor>,
+    k: usize,
+    s: usize,
+    pad: [usize; 4],
+) -> CpuTensor {
+    let (b, h, wd, cin) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
+    let cout = w.shape[3];
+    let ho = (h + pad[0] + pad[1] - k) / s + 1;
+    let wo = (wd + pad[2] + pad[3] - k) / s + 1;
+    let mut y = CpuTensor::zeros(&[b, ho, wo, cout]);
+    for bi in 0..b {
+        for i in 0..ho {
+            for j in 0..wo {
+                for o in 0..cout {
+                    let mut acc = bias.map_or(0.0, |bb| bb.data[o]);
+                    for kh in 0..k {
+                        for kw in 0..k {
+                            let (yy, xx) = (
+                                (i * s + kh) as i64 - pad[0] as i64,
+                                (j * s + kw) as i64 - pad[2] as i64,
+                            );
+                            if yy < 0 || xx < 0 || yy >= h as i64 || xx >= wd as i64 {
+                                continue;
+                            }
+                            for c in 0..cin {
+                                acc += x.data[ravel(&[bi, yy as usize, xx as usize, c], &x.shape)]
+                                    * w.data[ravel(&[kh, kw, c, o], &w.shape)];
+                            }
+                        }
+                    }
+                    y.data[ravel(&[bi, i, j, o], &y.shape)] = acc;
+                }
+            }
+        }
+    }
+    y
+}
+
+/// (dx, dw, dbias) of `conv2d` for upstream g, by scattering each output's gradient.
+pub fn conv2d_backward(
+    x: &CpuTensor,
+    w: &CpuTensor,
+    g: &CpuTensor,
+    k: usize,
+    s: usize,
+    pad: [usize; 4],
+) -> (CpuTensor, CpuTensor, CpuTensor) {
+    let (b, h, wd, cin) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
+    let (ho, wo, cout) = (g.shape[1], g.shape[2], g.shape[3]);
+    let mut dx = CpuTensor::zeros(&x.shape);
+    let mut dw = CpuTensor::zeros(&w.shape);
+    let mut db = CpuTensor::zeros(&[cout]);
+    for bi in 0..b {
+        for i in 0..ho {
+            for j in 0..wo {
+                for o in 0..cout {
+                    let gv = g.data[ravel(&[bi, i, j, o], &g.shape)];
+                    db.data[o] += gv;
+                    for kh in 0..k {
+                        for kw in 0..k {
+                            let (yy, xx) = (
+                                (i * s + kh) as i64 - pad[0] as i64,
+                                (j * s + kw) as i64 - pad[2] as i64,
+                            );
+                            if yy < 0 || xx < 0 || yy >= h as i64 || xx >= wd as i64 {
+                                continue;
+                            }
+                            for c in 0..cin {
+                                let xi = ravel(&[bi, yy as usize, xx as usize, c], &x.shape);
+                                let wi = ravel(&[kh, kw, c, o], &w.shape);
+                                dx.data[xi] += gv * w.data[wi];
+                                dw.data[wi] += gv * x.data[xi];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (dx, dw, db)
+}
+
+/// Transposed convolution: every input pixel scatters x·W into the output at i·s − p + kh.
+pub fn conv_transpose2d(
+    x: &CpuTensor,
+    w: &CpuTensor,
+    bias: Option<&CpuTensor>,
+    k: usize,
+    s: usize,
+    p: usize,
+) -> CpuTensor {
+    let (b, h, wd, cin) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
+    let cout = w.shape[3];
+    let (ho, wo) = ((h - 1) * s + k - 2 * p, (wd - 1) * s + k - 2 * p);
+    let mut y = CpuTensor::zeros(&[b, ho, wo, cout]);
+    for bi in 0..b {
+        for i in 0..ho {
+            for j in 0..wo {
+                for o in 0..cout {
+                    y.data[ravel(&[bi, i, j, o], &y.shape)] = bias.map_or(0.0, |bb| bb.data[o]);
+                }
+            }
+        }
+        for i in 0..h {
+            for j in 0..wd {
+                for kh in 0..k {
+                    for kw in 0..k {
+                        let (yy, xx) = (
+                            (i * s + kh) as i64 - p as i64,
+                            (j * s + kw) as i64 - p as i64,
+                        );
+                        if yy < 0 || xx < 0 || yy >= ho as i64 || xx >= wo as i64 {
+                            continue;
+                        }
+                        for c in 0..cin {
+                            let xv = x.data[ravel(&[bi, i, j, c], &x.shape)];
+                            for o in 0..cout {
+                                y.data[ravel(&[bi, yy as usize, xx as usize, o], &y.shape)] +=
+                                    xv * w.data[ravel(&[kh, kw, c, o], &w.shape)];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    y
+}
+
+/// (dx, dw, dbias) of `conv_transpose2d`.
+pub fn conv_transpose2d_backward(
+    x: &CpuTensor,
+    w: &CpuTensor,
+    g: &CpuTensor,
+    k: usize,
+    s: usize,
+    p: usize,
+) -> (CpuTensor, CpuTensor, CpuTensor) {
+    let (b, h, wd, cin) = (x.shape[0], x.shape[1], x.shape[2], x.shape[3]);
+    let (ho, wo, cout) = (g.shape[1], g.shape[2], g.shape[3]);
+    let mut dx = CpuTensor::zeros(&x.shape);
+    let mut dw = CpuTensor::zeros(&w.shape);
+    let mut db = CpuTensor::zeros(&[cout]);
+    for v in g.data.chunks(cout) {
+        for o in 0..cout {
+            db.data[o] += v[o];
+        }
+    }
+    for bi in 0..b {
+        for i in 0..h {
+            for j in 0..wd {
+                for kh in 0..k {
+                    for kw in 0..k {
+                        let (yy, xx) = (
+                            (i * s + kh) as i64 - p as i64,
+                            (j * s + kw) as i64 - p as i64,
+                        );
+                        if yy < 0 || xx < 0 || yy >= ho as i64 || xx >= wo as i64 {
+                            continue;
+                        }
+                        for c in 0..cin {
+                            let xi = ravel(&[bi, i, j, c], &x.shape);
+                            for o in 0..cout {
+                                let gv =
+                                    g.data[ravel(&[bi, yy as usize, xx as usize, o], &g.shape)];
+                                let wi = ravel(&[kh, kw, c, o], &w.shape);
+                                dx.data[xi] += gv * w.data[wi];
+                                dw.data[wi] += gv * x.data[xi];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (dx, dw, db)
+}

@@ -20,6 +20,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("index", include_str!("../../shaders/index.wgsl")),
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),
+    ("conv2d", include_str!("../../shaders/conv2d.wgsl")),
     (
         "categorical",
         include_str!("../../shaders/categorical.wgsl"),

@@ -6,6 +6,7 @@
 
 mod categorical;
 mod categorical_kl;
+mod conv2d;
 mod elementwise;
 mod index;
 mod layer_norm;
@@ -20,6 +21,7 @@ pub use categorical::{
     categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample,
 };
 pub use categorical_kl::{KlGrad, categorical_kl, kl_loss};
+pub use conv2d::{ConvSpec, conv_transpose2d, conv2d};
 pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
     where_select,

@@ -1,0 +1,196 @@
+//! conv2d (symmetric and "same" padding, strides, 1×1) and conv_transpose2d: GPU vs CPU
+//! forward, input/weight/bias gradients vs CPU and finite differences, over awkward shapes.
+//!
+//! Tolerance: each output is a K·K·Cin-term f32 dot product of values in [−1, 1]:
+//! 1e-5·(1 + terms/64) absolute + 1e-5 relative; weight gradients sum over all positions
+//! too, so their terms count B·Ho·Wo more.
+
+mod common;
+use common::*;
+use emerald_wgpu::cpu;
+use emerald_wgpu::engine::ops::{self, ConvSpec};
+
+fn tol(terms: usize) -> f64 {
+    1e-5 * (1.0 + terms as f64 / 64.0)
+}
+
+/// (B, H, W, Cin, Cout, spec)
+fn cases() -> Vec<(usize, usize, usize, usize, usize, ConvSpec)> {
+    vec![
+        (1, 1, 1, 1, 1, ConvSpec::new(1, 1, 0)),
+        (2, 5, 3, 3, 4, ConvSpec::new(3, 1, 1)),
+        (1, 8, 8, 3, 5, ConvSpec::new(4, 2, 1)),
+        (3, 7, 9, 2, 3, ConvSpec::same(4, 2)),
+        (1, 17, 17, 3, 2, ConvSpec::new(3, 2, 0)),
+        (2, 4, 4, 17, 9, ConvSpec::new(1, 1, 0)),
+        (
+            1,
+            6,
+            5,
+            4,
+            3,
+            ConvSpec {
+                k: 2,
+                stride: 1,
+                pad: [0, 1, 1, 0],
+            },
+        ),
+    ]
+}
+
+#[test]
+fn conv2d_matches_cpu_forward_and_backward() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(120);
+    for (b, h, w, cin, cout, spec) in cases() {
+        let (x, xc) = param_pair(&g, &mut r, &[b, h, w, cin], -1.0, 1.0);
+        let (wt, wc) = param_pair(&g, &mut r, &[spec.k, spec.k, cin, cout], -1.0, 1.0);
+        let (bs, bc) = param_pair(&g, &mut r, &[cout], -1.0, 1.0);
+        let tape = g.tape().expect("tape");
+        let y = ops::conv2d(&x, &wt, Some(&bs), spec).expect("conv2d");
+        let want = cpu::conv2d(&xc, &wc, Some(&bc), spec.k, spec.stride, spec.pad);
+        assert_eq!(y.shape(), want.shape.as_slice(), "{spec:?}");
+        let what = format!("conv2d x {:?} {spec:?}", [b, h, w, cin]);
+        assert_close(&what, &read(&y), &want, tol(spec.k * spec.k * cin), 1e-5);
+        let gw = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
+        let gt = g.upload("g", &gw.shape, &gw.to_f32()).expect("g");
+        tape.backward(&ops::sum_all(&y.mul(&gt).expect("m")).expect("s"))
+            .expect("backward");
+        let (dx, dw, db) = cpu::conv2d_backward(&xc, &wc, &gw, spec.k, spec.stride, spec.pad);
+        let positions = want.numel() / cout;
+        assert_close(
+            &format!("dx {what}"),
+            &read(&x.grad().expect("dx")),
+            &dx,
+            tol(spec.k * spec.k * cout),
+            1e-5,
+        );
+        assert_close(
+            &format!("dw {what}"),
+            &read(&wt.grad().expect("dw")),
+            &dw,
+            tol(positions),
+            1e-5,
+        );
+        assert_close(
+            &format!("db {what}"),
+            &read(&bs.grad().expect("db")),
+            &db,
+            tol(positions),
+            1e-5,
+        );
+        if xc.numel() <= 64 {
+            let f = |x: &cpu::CpuTensor| {
+                dot(
+                    &cpu::conv2d(x, &wc, Some(&bc), spec.k, spec.stride, spec.pad),
+                    &gw,
+                )
+            };
+            check_fd(&format!("dx {what}"), &xc, &dx, f);
+            let fw = |w: &cpu::CpuTensor| {
+                dot(
+                    &cpu::conv2d(&xc, w, Some(&bc), spec.k, spec.stride, spec.pad),
+                    &gw,
+                )
+            };
+            check_fd(&format!("dw {what}"), &wc, &dw, fw);
+        }
+    }
+}
+
+#[test]
+fn conv_transpose2d_matches_cpu_forward_and_backward() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(121);
+    for (b, h, w, cin, cout, k, s, p) in [
+        (1, 1, 1, 1, 1, 1, 1, 0),
+        (1, 4, 4, 3, 2, 4, 2, 1),
+        (2, 3, 5, 2, 3, 4, 2, 1),
+        (1, 2, 3, 5, 4, 3, 1, 1),
+        (1, 5, 5, 3, 3, 3, 2, 0),
+    ] {
+        let (x, xc) = param_pair(&g, &mut r, &[b, h, w, cin], -1.0, 1.0);
+        let (wt, wc) = param_pair(&g, &mut r, &[k, k, cin, cout], -1.0, 1.0);
+        let (bs, bc) = param_pair(&g, &mut r, &[cout], -1.0, 1.0);
+        let tape = g.tape().expect("tape");
+        let y = ops::conv_transpose2d(&x, &wt, Some(&bs), k, s, p).expect("convT");
+        let want = cpu::conv_transpose2d(&xc, &wc, Some(&bc), k, s, p);
+        let what = format!("conv_transpose2d x {:?} k{k} s{s} p{p}", [b, h, w, cin]);
+        assert_eq!(y.shape(), want.shape.as_slice(), "{what}");
+        assert_close(&what, &read(&y), &want, tol(k * k * cin), 1e-5);
+        let gw = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
+        let gt = g.upload("g", &gw.shape, &gw.to_f32()).expect("g");
+        tape.backward(&ops::sum_all(&y.mul(&gt).expect("m")).expect("s"))
+            .expect("backward");
+        let (dx, dw, db) = cpu::conv_transpose2d_backward(&xc, &wc, &gw, k, s, p);
+        assert_close(
+            &format!("dx {what}"),
+            &read(&x.grad().expect("dx")),
+            &dx,
+            tol(k * k * cout),
+            1e-5,
+        );
+        assert_close(
+            &format!("dw {what}"),
+            &read(&wt.grad().expect("dw")),
+            &dw,
+            tol(want.numel()),
+            1e-5,
+        );
+        assert_close(
+            &format!("db {what}"),
+            &read(&bs.grad().expect("db")),
+            &db,
+            tol(want.numel()),
+            1e-5,
+        );
+        if xc.numel() <= 64 {
+            let f =
+                |x: &cpu::CpuTensor| dot(&cpu::conv_transpose2d(x, &wc, Some(&bc), k, s, p), &gw);
+            check_fd(&format!("dx {what}"), &xc, &dx, f);
+            let fw =
+                |w: &cpu::CpuTensor| dot(&cpu::conv_transpose2d(&xc, w, Some(&bc), k, s, p), &gw);
+            check_fd(&format!("dw {what}"), &wc, &dw, fw);
+        }
+    }
+}
+
+#[test]
+fn encoder_sized_conv_with_more_positions_than_one_chunk() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(122);
+    // 8 frames of 64×64×3 → 32×32×8: 8192 output positions, weight gradient in one chunk;
+    // 20 frames: 20480 positions, two chunks.
+    for frames in [8, 20] {
+        let (x, xc) = param_pair(&g, &mut r, &[frames, 64, 64, 3], -0.5, 0.5);
+        let (wt, wc) = param_pair(&g, &mut r, &[4, 4, 3, 8], -0.5, 0.5);
+        let tape = g.tape().expect("tape");
+        let y = ops::conv2d(&x, &wt, None, ConvSpec::new(4, 2, 1)).expect("conv");
+        let want = cpu::conv2d(&xc, &wc, None, 4, 2, [1; 4]);
+        assert_close("encoder conv", &read(&y), &want, tol(48), 1e-5);
+        let gw = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
+        let gt = g.upload("g", &gw.shape, &gw.to_f32()).expect("g");
+        tape.backward(&ops::sum_all(&y.mul(&gt).expect("m")).expect("s"))
+            .expect("backward");
+        let (_, dw, _) = cpu::conv2d_backward(&xc, &wc, &gw, 4, 2, [1; 4]);
+        assert_close(
+            "encoder dw",
+            &read(&wt.grad().expect("dw")),
+            &dw,
+            tol(frames * 1024),
+            1e-4,
+        );
+    }
+}
+
+#[test]
+fn conv_shape_errors_are_clear() {
+    let Some(g) = gpu() else { return };
+    let x = g.zeros(&[1, 8, 8, 3]).expect("x");
+    let w = g.zeros(&[4, 4, 5, 8]).expect("w");
+    let e = ops::conv2d(&x, &w, None, ConvSpec::new(4, 2, 1)).expect_err("cin mismatch");
+    assert!(e.to_string().contains("(B, H, W, Cin)"), "{e}");
+    let w = g.zeros(&[9, 9, 3, 8]).expect("w");
+    let e = ops::conv2d(&x, &w, None, ConvSpec::new(9, 1, 0)).expect_err("too small");
+    assert!(e.to_string().contains("smaller than the kernel"), "{e}");
+}
