@@ -1015,3 +1015,170 @@ pub fn conv_transpose2d_backward(
     }
     (dx, dw, db)
 }
+
+/// Visibility of key j from query i of batch row `flags` (S flags), spec §4.3: window
+/// [a − C, a] (a = S − T + i) and the latest flagged key f in it hiding keys < f (shifted:
+/// keys ≤ f except the query itself).
+pub fn attention_visible(
+    flags: &[f64],
+    t: usize,
+    i: usize,
+    j: usize,
+    ctx: usize,
+    shifted: bool,
+) -> bool {
+    let s = flags.len();
+    let a = s - t + i;
+    if j > a || j + ctx < a {
+        return false;
+    }
+    let start = a.saturating_sub(ctx);
+    match (start..=a).rev().find(|&f| flags[f] != 0.0) {
+        None => true,
+        Some(f) if shifted => j > f || j == a,
+        Some(f) => j >= f,
+    }
+}
+
+/// Dropout keep factor of attention element ((b·H + h)·T + i)·S + j.
+fn attention_keep(key: [u32; 2], drop: f64, idx: usize) -> f64 {
+    if drop <= 0.0 {
+        return 1.0;
+    }
+    if rng::uniform(key, idx as u64) as f64 >= drop {
+        1.0 / (1.0 - drop)
+    } else {
+        0.0
+    }
+}
+
+/// Relative-position attention, spec §4.2: q (B, T, H·D), k, v (B, S, H·D), pos (S, H·D),
+/// u, vb (H·D), flags (B, S). Returns (out, probabilities after dropout (B, H, T, S)).
+#[allow(clippy::too_many_arguments)]
+pub fn rel_pos_attention(
+    q: &CpuTensor,
+    k: &CpuTensor,
+    v: &CpuTensor,
+    pos: &CpuTensor,
+    u: &CpuTensor,
+    vb: &CpuTensor,
+    flags: &CpuTensor,
+    heads: usize,
+    ctx: usize,
+    shifted: bool,
+    drop: f64,
+    key: [u32; 2],
+) -> (CpuTensor, CpuTensor) {
+    let (b, t, hd) = (q.shape[0], q.shape[1], q.shape[2]);
+    let s = k.shape[1];
+    let d = hd / heads;
+    let scale = 1.0 / (d as f64).sqrt();
+    let mut out = CpuTensor::zeros(&q.shape);
+    let mut probs = CpuTensor::zeros(&[b, heads, t, s]);
+    for bi in 0..b {
+        let fl = &flags.data[bi * s..(bi + 1) * s];
+        for h in 0..heads {
+            for i in 0..t {
+                let a = s - t + i;
+                let mut sc = vec![f64::NEG_INFINITY; s];
+                for (j, scj) in sc.iter_mut().enumerate() {
+                    if !attention_visible(fl, t, i, j, ctx, shifted) {
+                        continue;
+                    }
+                    let mut acc = 0.0;
+                    for e in 0..d {
+                        let c = h * d + e;
+                        let qe = q.data[(bi * t + i) * hd + c];
+                        acc += (qe + u.data[c]) * k.data[(bi * s + j) * hd + c]
+                            + (qe + vb.data[c]) * pos.data[(a - j) * hd + c];
+                    }
+                    *scj = acc * scale;
+                }
+                let m = sc.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                let z: f64 = sc.iter().map(|x| (x - m).exp()).sum();
+                for j in 0..s {
+                    let p = (sc[j] - m).exp() / z
+                        * attention_keep(key, drop, ((bi * heads + h) * t + i) * s + j);
+                    probs.data[((bi * heads + h) * t + i) * s + j] = p;
+                    for e in 0..d {
+                        out.data[(bi * t + i) * hd + h * d + e] +=
+                            p * v.data[(bi * s + j) * hd + h * d + e];
+                    }
+                }
+            }
+        }
+    }
+    (out, probs)
+}
+
+/// Gradients (dq, dk, dv, dpos, du, dvb) of Σ g·out for `rel_pos_attention`.
+#[allow(clippy::too_many_arguments)]
+pub fn rel_pos_attention_backward(
+    q: &CpuTensor,
+    k: &CpuTensor,
+    v: &CpuTensor,
+    pos: &CpuTensor,
+    u: &CpuTensor,
+    vb: &CpuTensor,
+    flags: &CpuTensor,
+    heads: usize,
+    ctx: usize,
+    shifted: bool,
+    drop: f64,
+    key: [u32; 2],
+    g: &CpuTensor,
+) -> [CpuTensor; 6] {
+    let (b, t, hd) = (q.shape[0], q.shape[1], q.shape[2]);
+    let s = k.shape[1];
+    let d = hd / heads;
+    let scale = 1.0 / (d as f64).sqrt();
+    let (_, probs) = rel_pos_attention(q, k, v, pos, u, vb, flags, heads, ctx, shifted, 0.0, key);
+    let mut dq = CpuTensor::zeros(&q.shape);
+    let mut dk = CpuTensor::zeros(&k.shape);
+    let mut dv = CpuTensor::zeros(&v.shape);
+    let mut dpos = CpuTensor::zeros(&pos.shape);
+    let mut du = CpuTensor::zeros(&u.shape);
+    let mut dvb = CpuTensor::zeros(&vb.shape);
+    for bi in 0..b {
+        for h in 0..heads {
+            for i in 0..t {
+                let a = s - t + i;
+                let row = ((bi * heads + h) * t + i) * s;
+                let gi = |e: usize| g.data[(bi * t + i) * hd + h * d + e];
+                // dA (before dropout) and the softmax backward.
+                let mut da = vec![0.0; s];
+                for (j, daj) in da.iter_mut().enumerate() {
+                    let keep = attention_keep(key, drop, row + j);
+                    let dot: f64 = (0..d)
+                        .map(|e| gi(e) * v.data[(bi * s + j) * hd + h * d + e])
+                        .sum();
+                    *daj = dot * keep;
+                    let p_after = probs.data[row + j] * keep;
+                    for e in 0..d {
+                        dv.data[(bi * s + j) * hd + h * d + e] += p_after * gi(e);
+                    }
+                }
+                let mean: f64 = (0..s).map(|j| probs.data[row + j] * da[j]).sum();
+                for j in 0..s {
+                    let p = probs.data[row + j];
+                    if p == 0.0 {
+                        continue;
+                    }
+                    let dsr = p * (da[j] - mean) * scale;
+                    for e in 0..d {
+                        let c = h * d + e;
+                        let qe = q.data[(bi * t + i) * hd + c];
+                        let kj = k.data[(bi * s + j) * hd + c];
+                        let pj = pos.data[(a - j) * hd + c];
+                        dq.data[(bi * t + i) * hd + c] += dsr * (kj + pj);
+                        du.data[c] += dsr * kj;
+                        dvb.data[c] += dsr * pj;
+                        dk.data[(bi * s + j) * hd + c] += dsr * (qe + u.data[c]);
+                        dpos.data[(a - j) * hd + c] += dsr * (qe + vb.data[c]);
+                    }
+                }
+            }
+        }
+    }
+    [dq, dk, dv, dpos, du, dvb]
+}

@@ -20,6 +20,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("index", include_str!("../../shaders/index.wgsl")),
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),
+    (
+        "rel_pos_attention",
+        include_str!("../../shaders/rel_pos_attention.wgsl"),
+    ),
     ("conv2d", include_str!("../../shaders/conv2d.wgsl")),
     (
         "categorical",

@@ -1,0 +1,293 @@
+//! Relative-position attention (spec emerald.md §4.2–4.4): GPU vs CPU forward with the
+//! context window, is_first flags (both variants), cached keys and dropout; all six gradients
+//! vs the CPU and finite differences; the imagination shape (T = 1 over N caches); a
+//! full-size training segment.
+//!
+//! Tolerance: scores are 2·D-term f32 dot products, then a softmax and a (C + 1)-term
+//! weighted sum: 1e-5 absolute + 1e-4 relative on outputs; gradients sum over up to B·T
+//! queries: 1e-5·(1 + n/64) absolute + 1e-4 relative.
+
+mod common;
+use common::*;
+use emerald_wgpu::cpu::{self, CpuTensor};
+use emerald_wgpu::engine::ops::{self, RelAttention};
+use emerald_wgpu::engine::rng;
+use emerald_wgpu::{Gpu, Tensor};
+
+struct Case {
+    b: usize,
+    t: usize,
+    th: usize,
+    heads: usize,
+    d: usize,
+    ctx: usize,
+    shifted: bool,
+    drop: f32,
+}
+
+type Inputs = (Vec<(Tensor, CpuTensor)>, Tensor, CpuTensor);
+
+fn inputs(g: &Gpu, r: &mut rand::rngs::StdRng, c: &Case) -> Inputs {
+    let (s, hd) = (c.th + c.t, c.heads * c.d);
+    let shapes = [
+        vec![c.b, c.t, hd],
+        vec![c.b, s, hd],
+        vec![c.b, s, hd],
+        vec![s, hd],
+        vec![hd],
+        vec![hd],
+    ];
+    let ts = shapes
+        .iter()
+        .map(|sh| param_pair(g, r, sh, -1.0, 1.0))
+        .collect();
+    let fv: Vec<f32> = rand_vec(r, c.b * s, 0.0, 1.0)
+        .into_iter()
+        .map(|x| if x < 0.1 { 1.0 } else { 0.0 })
+        .collect();
+    (
+        ts,
+        g.upload("flags", &[c.b, s], &fv).expect("flags"),
+        CpuTensor::from_f32(&[c.b, s], &fv),
+    )
+}
+
+fn cfg(c: &Case) -> RelAttention {
+    RelAttention {
+        heads: c.heads,
+        context: c.ctx,
+        shifted: c.shifted,
+        dropout: c.drop,
+        seed: 4,
+        stream: 2,
+    }
+}
+
+fn cases() -> Vec<Case> {
+    let c = |b, t, th, heads, d, ctx, shifted, drop| Case {
+        b,
+        t,
+        th,
+        heads,
+        d,
+        ctx,
+        shifted,
+        drop,
+    };
+    vec![
+        c(1, 1, 0, 1, 1, 0, false, 0.0),
+        c(2, 3, 0, 2, 3, 2, false, 0.0),
+        c(1, 5, 4, 1, 4, 3, true, 0.0),
+        c(2, 17, 8, 2, 4, 64, false, 0.0),
+        c(2, 9, 5, 3, 2, 4, false, 0.3),
+        c(3, 1, 17, 2, 4, 8, true, 0.0),
+    ]
+}
+
+#[test]
+fn forward_matches_cpu() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(130);
+    for c in cases() {
+        let (ts, fl, flc) = inputs(&g, &mut r, &c);
+        let y = ops::rel_pos_attention(
+            &ts[0].0,
+            &ts[1].0,
+            &ts[2].0,
+            &ts[3].0,
+            &ts[4].0,
+            &ts[5].0,
+            &fl,
+            &cfg(&c),
+        )
+        .expect("attn");
+        let key = rng::stream_key(4, 2);
+        let (want, _) = cpu::rel_pos_attention(
+            &ts[0].1,
+            &ts[1].1,
+            &ts[2].1,
+            &ts[3].1,
+            &ts[4].1,
+            &ts[5].1,
+            &flc,
+            c.heads,
+            c.ctx,
+            c.shifted,
+            c.drop as f64,
+            key,
+        );
+        let what = format!(
+            "B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
+            c.b, c.t, c.th, c.heads, c.d, c.ctx, c.shifted, c.drop
+        );
+        assert_close(&what, &read(&y), &want, 1e-5, 1e-4);
+    }
+}
+
+#[test]
+fn gradients_match_cpu_and_finite_differences() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(131);
+    let names = ["dq", "dk", "dv", "dpos", "du", "dvb"];
+    for c in cases() {
+        let (ts, fl, flc) = inputs(&g, &mut r, &c);
+        let tape = g.tape().expect("tape");
+        let y = ops::rel_pos_attention(
+            &ts[0].0,
+            &ts[1].0,
+            &ts[2].0,
+            &ts[3].0,
+            &ts[4].0,
+            &ts[5].0,
+            &fl,
+            &cfg(&c),
+        )
+        .expect("attn");
+        let w = cpu_rand(&mut r, y.shape(), -1.0, 1.0);
+        let wt = g.upload("w", &w.shape, &w.to_f32()).expect("w");
+        tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s"))
+            .expect("backward");
+        let key = rng::stream_key(4, 2);
+        let cpu_in: Vec<&CpuTensor> = ts.iter().map(|t| &t.1).collect();
+        let want = cpu::rel_pos_attention_backward(
+            cpu_in[0],
+            cpu_in[1],
+            cpu_in[2],
+            cpu_in[3],
+            cpu_in[4],
+            cpu_in[5],
+            &flc,
+            c.heads,
+            c.ctx,
+            c.shifted,
+            c.drop as f64,
+            key,
+            &w,
+        );
+        let what = format!(
+            "B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
+            c.b, c.t, c.th, c.heads, c.d, c.ctx, c.shifted, c.drop
+        );
+        let n = c.b * c.t;
+        for (idx, name) in names.iter().enumerate() {
+            let got = read(&ts[idx].0.grad().expect("gradient"));
+            assert_close(
+                &format!("{name} {what}"),
+                &got,
+                &want[idx],
+                1e-5 * (1.0 + n as f64 / 64.0),
+                1e-4,
+            );
+        }
+        if c.b * (c.th + c.t) * c.heads * c.d <= 60 {
+            for idx in 0..6 {
+                check_fd(
+                    &format!("{} {what}", names[idx]),
+                    cpu_in[idx],
+                    &want[idx],
+                    |x| {
+                        let mut args: Vec<&CpuTensor> = cpu_in.clone();
+                        args[idx] = x;
+                        let (y, _) = cpu::rel_pos_attention(
+                            args[0],
+                            args[1],
+                            args[2],
+                            args[3],
+                            args[4],
+                            args[5],
+                            &flc,
+                            c.heads,
+                            c.ctx,
+                            c.shifted,
+                            c.drop as f64,
+                            key,
+                        );
+                        dot(&y, &w)
+                    },
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn training_segment_at_model_size_matches_cpu() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(132);
+    // B 16 × T 64 queries over a 64-step memory, 8 heads of 64, context 64.
+    let c = Case {
+        b: 16,
+        t: 64,
+        th: 64,
+        heads: 8,
+        d: 64,
+        ctx: 64,
+        shifted: false,
+        drop: 0.0,
+    };
+    let (ts, fl, flc) = inputs(&g, &mut r, &c);
+    let y = ops::rel_pos_attention(
+        &ts[0].0,
+        &ts[1].0,
+        &ts[2].0,
+        &ts[3].0,
+        &ts[4].0,
+        &ts[5].0,
+        &fl,
+        &cfg(&c),
+    )
+    .expect("attn");
+    let (want, _) = cpu::rel_pos_attention(
+        &ts[0].1,
+        &ts[1].1,
+        &ts[2].1,
+        &ts[3].1,
+        &ts[4].1,
+        &ts[5].1,
+        &flc,
+        8,
+        64,
+        false,
+        0.0,
+        rng::stream_key(4, 2),
+    );
+    assert_close("model-size attention", &read(&y), &want, 2e-5, 1e-4);
+}
+
+#[test]
+fn bad_shapes_and_settings_are_refused() {
+    let Some(g) = gpu() else { return };
+    let z = |s: &[usize]| g.zeros(s).expect("z");
+    let (q, k, pos, u, fl) = (
+        z(&[1, 2, 8]),
+        z(&[1, 3, 8]),
+        z(&[3, 8]),
+        z(&[8]),
+        z(&[1, 3]),
+    );
+    let c = RelAttention {
+        heads: 3,
+        context: 4,
+        shifted: false,
+        dropout: 0.0,
+        seed: 0,
+        stream: 0,
+    };
+    assert!(
+        ops::rel_pos_attention(&q, &k, &k, &pos, &u, &u, &fl, &c).is_err(),
+        "8 is not divisible by 3 heads"
+    );
+    let c = RelAttention {
+        heads: 2,
+        context: 300,
+        ..c
+    };
+    assert!(
+        ops::rel_pos_attention(&q, &k, &k, &pos, &u, &u, &fl, &c).is_err(),
+        "context above 255"
+    );
+    let c = RelAttention { context: 4, ..c };
+    let bad_pos = z(&[2, 8]);
+    let e = ops::rel_pos_attention(&q, &k, &k, &bad_pos, &u, &u, &fl, &c).expect_err("pos rows");
+    assert!(e.to_string().contains("pos must be (S, H·D)"), "{e}");
+}

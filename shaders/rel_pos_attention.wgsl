@@ -1,0 +1,304 @@
+// Relative-position multi-head attention (Transformer-XL; spec emerald.md §4.2–4.4), fused,
+// one invocation per (batch, query, head). Shapes: q (B, T, H·D); k, v (B, S, H·D) with
+// S = Th + T (Th cached keys first); pos (S, H·D), row d the projected sinusoid of distance d;
+// u, vb (H·D) the content and position biases. Query i sits at absolute position a = Th + i
+// and sees keys j in [lo(b, i), a] (the left context C and the is_first flags, computed by
+// `attn_bounds`):
+//   s_j = ((q_i + u)·k_j + (q_i + vb)·pos_{a−j}) · scale,   A = softmax_j(s),
+//   A'_j = A_j · keep_j / (1 − drop)  (dropout on the probabilities, keep_j from Threefry),
+//   out_i = Σ_j A'_j v_j.
+// Window slots: key j of query i is slot j − (a − C) in [0, C], so per-(b, h, i) rows of
+// W = C + 1 values hold probabilities and score gradients for the backward kernels.
+
+override SHIFTED: bool = false;
+
+struct P {
+    b: u32,
+    t: u32,
+    s: u32,
+    h: u32,
+    d: u32,
+    ctx: u32,
+    off_q: u32,
+    off_k: u32,
+    off_v: u32,
+    off_pos: u32,
+    off_u: u32,
+    off_vb: u32,
+    off_lo: u32,
+    off_out: u32,
+    off_g: u32,
+    key0: u32,
+    key1: u32,
+    scale: f32,
+    drop: f32,
+}
+
+fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
+    return gid.x + gid.y * nwg.x * 256u;
+}
+
+fn rotl(x: u32, r: u32) -> u32 {
+    return (x << r) | (x >> (32u - r));
+}
+
+fn threefry(k0: u32, k1: u32, c0: u32, c1: u32) -> vec2<u32> {
+    let ks = array<u32, 3>(k0, k1, k0 ^ k1 ^ 0x1BD11BDAu);
+    let rot = array<u32, 8>(13u, 15u, 26u, 6u, 17u, 29u, 16u, 24u);
+    var x0 = c0 + ks[0];
+    var x1 = c1 + ks[1];
+    for (var blk = 0u; blk < 5u; blk = blk + 1u) {
+        for (var r = 0u; r < 4u; r = r + 1u) {
+            x0 = x0 + x1;
+            x1 = rotl(x1, rot[(blk % 2u) * 4u + r]) ^ x0;
+        }
+        let s = blk + 1u;
+        x0 = x0 + ks[s % 3u];
+        x1 = x1 + ks[(s + 1u) % 3u] + s;
+    }
+    return vec2<u32>(x0, x1);
+}
+
+// 1/(1 − drop) for kept probabilities, 0 for dropped: element ((b·H + h)·T + i)·S + j.
+fn keep(pp: P, bi: u32, hh: u32, i: u32, j: u32) -> f32 {
+    if (pp.drop <= 0.0) { return 1.0; }
+    let idx = ((bi * pp.h + hh) * pp.t + i) * pp.s + j;
+    let u = f32(threefry(pp.key0, pp.key1, idx, 0u).x >> 8u) * (1.0 / 16777216.0);
+    return select(0.0, 1.0 / (1.0 - pp.drop), u >= pp.drop);
+}
+
+// ---- bounds: lo[b, i] from the flags (B, S): the latest flagged key f in [a − C, a] hides
+// the keys before it (SHIFTED: up to and including it, except the query itself).
+@group(0) @binding(0) var<uniform> pb: P;
+@group(0) @binding(1) var<storage, read> flags: array<f32>;
+@group(0) @binding(2) var<storage, read_write> lo_out: array<f32>;
+
+@compute @workgroup_size(256)
+fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= pb.b * pb.t) { return; }
+    let bi = r / pb.t;
+    let i = r % pb.t;
+    let a = pb.s - pb.t + i;
+    var lo = select(0u, a - pb.ctx, a >= pb.ctx);
+    for (var f = a + 1u; f > lo; f = f - 1u) {
+        if (flags[pb.off_g + bi * pb.s + f - 1u] != 0.0) {
+            lo = select(f - 1u, min(f, a), SHIFTED);
+            break;
+        }
+    }
+    lo_out[r] = f32(lo);
+}
+
+// ---- forward
+@group(0) @binding(0) var<uniform> p: P;
+@group(0) @binding(1) var<storage, read> q: array<f32>;
+@group(0) @binding(2) var<storage, read> k: array<f32>;
+@group(0) @binding(3) var<storage, read> v: array<f32>;
+@group(0) @binding(4) var<storage, read> pos: array<f32>;
+@group(0) @binding(5) var<storage, read> bu: array<f32>;
+@group(0) @binding(6) var<storage, read> bv: array<f32>;
+@group(0) @binding(7) var<storage, read> lob: array<f32>;
+@group(0) @binding(8) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(256)
+fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= p.b * p.t * p.h) { return; }
+    let hh = r % p.h;
+    let i = (r / p.h) % p.t;
+    let bi = r / (p.h * p.t);
+    let hd = p.h * p.d;
+    let a = p.s - p.t + i;
+    let lo = u32(lob[p.off_lo + bi * p.t + i]);
+    let qb = p.off_q + (bi * p.t + i) * hd + hh * p.d;
+    var sc: array<f32, 256>;
+    var m = -3.0e38;
+    for (var j = lo; j <= a; j = j + 1u) {
+        let kb = p.off_k + (bi * p.s + j) * hd + hh * p.d;
+        let pbase = p.off_pos + (a - j) * hd + hh * p.d;
+        var s = 0.0;
+        for (var e = 0u; e < p.d; e = e + 1u) {
+            let qe = q[qb + e];
+            s = s + (qe + bu[p.off_u + hh * p.d + e]) * k[kb + e] + (qe + bv[p.off_vb + hh * p.d + e]) * pos[pbase + e];
+        }
+        s = s * p.scale;
+        sc[j - lo] = s;
+        m = max(m, s);
+    }
+    var z = 0.0;
+    for (var j = lo; j <= a; j = j + 1u) {
+        let e = exp(sc[j - lo] - m);
+        sc[j - lo] = e;
+        z = z + e;
+    }
+    for (var j = lo; j <= a; j = j + 1u) {
+        sc[j - lo] = sc[j - lo] / z * keep(p, bi, hh, i, j);
+    }
+    let ob = p.off_out + (bi * p.t + i) * hd + hh * p.d;
+    for (var e = 0u; e < p.d; e = e + 1u) {
+        var acc = 0.0;
+        for (var j = lo; j <= a; j = j + 1u) {
+            acc = acc + sc[j - lo] * v[p.off_v + (bi * p.s + j) * hd + hh * p.d + e];
+        }
+        out[ob + e] = acc;
+    }
+}
+
+// ---- backward, per (b, i, h): score gradients (times scale) and post-dropout probabilities
+// into window rows, and the query gradient split into its content part Σ ds·k and its
+// position part Σ ds·pos (their sums over queries are the gradients of u and vb).
+@group(0) @binding(0) var<uniform> pq: P;
+@group(0) @binding(1) var<storage, read> bq: array<f32>;
+@group(0) @binding(2) var<storage, read> bk: array<f32>;
+@group(0) @binding(3) var<storage, read> bvv: array<f32>;
+@group(0) @binding(4) var<storage, read> bpos: array<f32>;
+@group(0) @binding(5) var<storage, read> bbu: array<f32>;
+@group(0) @binding(6) var<storage, read> bbv: array<f32>;
+@group(0) @binding(7) var<storage, read> blo: array<f32>;
+@group(0) @binding(8) var<storage, read> bg: array<f32>;
+// (B, H, T, C + 1) each.
+@group(0) @binding(9) var<storage, read_write> ds_rows: array<f32>;
+@group(0) @binding(10) var<storage, read_write> pa_rows: array<f32>;
+// (B, T, H·D) each.
+@group(0) @binding(11) var<storage, read_write> dq_content: array<f32>;
+@group(0) @binding(12) var<storage, read_write> dq_pos: array<f32>;
+
+@compute @workgroup_size(256)
+fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= pq.b * pq.t * pq.h) { return; }
+    let hh = r % pq.h;
+    let i = (r / pq.h) % pq.t;
+    let bi = r / (pq.h * pq.t);
+    let hd = pq.h * pq.d;
+    let a = pq.s - pq.t + i;
+    let lo = u32(blo[pq.off_lo + bi * pq.t + i]);
+    let qb = pq.off_q + (bi * pq.t + i) * hd + hh * pq.d;
+    let gb = pq.off_g + (bi * pq.t + i) * hd + hh * pq.d;
+    var pr: array<f32, 256>;
+    var da: array<f32, 256>;
+    var m = -3.0e38;
+    for (var j = lo; j <= a; j = j + 1u) {
+        let kb = pq.off_k + (bi * pq.s + j) * hd + hh * pq.d;
+        let pbase = pq.off_pos + (a - j) * hd + hh * pq.d;
+        let vb0 = pq.off_v + (bi * pq.s + j) * hd + hh * pq.d;
+        var s = 0.0;
+        var dot_gv = 0.0;
+        for (var e = 0u; e < pq.d; e = e + 1u) {
+            let qe = bq[qb + e];
+            s = s + (qe + bbu[pq.off_u + hh * pq.d + e]) * bk[kb + e] + (qe + bbv[pq.off_vb + hh * pq.d + e]) * bpos[pbase + e];
+            dot_gv = dot_gv + bg[gb + e] * bvv[vb0 + e];
+        }
+        pr[j - lo] = s * pq.scale;
+        da[j - lo] = dot_gv * keep(pq, bi, hh, i, j);
+        m = max(m, s * pq.scale);
+    }
+    var z = 0.0;
+    for (var j = lo; j <= a; j = j + 1u) {
+        let e = exp(pr[j - lo] - m);
+        pr[j - lo] = e;
+        z = z + e;
+    }
+    var mean = 0.0;
+    for (var j = lo; j <= a; j = j + 1u) {
+        pr[j - lo] = pr[j - lo] / z;
+        mean = mean + pr[j - lo] * da[j - lo];
+    }
+    let w = pq.ctx + 1u;
+    let row = ((bi * pq.h + hh) * pq.t + i) * w;
+    // Slot of key j: j − (a − C); slots before `lo` (and before key 0) hold 0.
+    for (var sl = 0u; sl < w; sl = sl + 1u) {
+        ds_rows[row + sl] = 0.0;
+        pa_rows[row + sl] = 0.0;
+    }
+    for (var j = lo; j <= a; j = j + 1u) {
+        let sl = j + pq.ctx - a;
+        let ds = pr[j - lo] * (da[j - lo] - mean) * pq.scale;
+        ds_rows[row + sl] = ds;
+        pa_rows[row + sl] = pr[j - lo] * keep(pq, bi, hh, i, j);
+        // Reuse `da` for the scaled score gradient.
+        da[j - lo] = ds;
+    }
+    let ob = (bi * pq.t + i) * hd + hh * pq.d;
+    for (var e = 0u; e < pq.d; e = e + 1u) {
+        var c = 0.0;
+        var ps = 0.0;
+        for (var j = lo; j <= a; j = j + 1u) {
+            c = c + da[j - lo] * bk[pq.off_k + (bi * pq.s + j) * hd + hh * pq.d + e];
+            ps = ps + da[j - lo] * bpos[pq.off_pos + (a - j) * hd + hh * pq.d + e];
+        }
+        dq_content[ob + e] = c;
+        dq_pos[ob + e] = ps;
+    }
+}
+
+// ---- backward, per (b, j, h): dk_j = Σ_i ds_ij (q_i + u), dv_j = Σ_i A'_ij g_i over the
+// queries whose window holds key j.
+@group(0) @binding(0) var<uniform> pk: P;
+@group(0) @binding(1) var<storage, read> kq: array<f32>;
+@group(0) @binding(2) var<storage, read> ku: array<f32>;
+@group(0) @binding(3) var<storage, read> kg: array<f32>;
+@group(0) @binding(4) var<storage, read> kds: array<f32>;
+@group(0) @binding(5) var<storage, read> kpa: array<f32>;
+@group(0) @binding(6) var<storage, read_write> dk: array<f32>;
+@group(0) @binding(7) var<storage, read_write> dv: array<f32>;
+
+@compute @workgroup_size(256)
+fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= pk.b * pk.s * pk.h) { return; }
+    let hh = r % pk.h;
+    let j = (r / pk.h) % pk.s;
+    let bi = r / (pk.h * pk.s);
+    let hd = pk.h * pk.d;
+    let th = pk.s - pk.t;
+    let w = pk.ctx + 1u;
+    // Queries i with a_i = th + i in [j, j + C].
+    let i0 = select(0u, j - th, j >= th);
+    let i1 = min(pk.t, j + pk.ctx + 1u - min(j + pk.ctx + 1u, th));
+    let ob = (bi * pk.s + j) * hd + hh * pk.d;
+    for (var e = 0u; e < pk.d; e = e + 1u) {
+        var ak = 0.0;
+        var av = 0.0;
+        for (var i = i0; i < i1; i = i + 1u) {
+            let sl = j + pk.ctx - (th + i);
+            let row = ((bi * pk.h + hh) * pk.t + i) * w;
+            let qi = kq[pk.off_q + (bi * pk.t + i) * hd + hh * pk.d + e] + ku[pk.off_u + hh * pk.d + e];
+            ak = ak + kds[row + sl] * qi;
+            av = av + kpa[row + sl] * kg[pk.off_g + (bi * pk.t + i) * hd + hh * pk.d + e];
+        }
+        dk[ob + e] = ak;
+        dv[ob + e] = av;
+    }
+}
+
+// ---- backward, per (distance d, h, e): dpos_d = Σ_{b, i} ds_{i, a_i − d} (q_i + vb); slot
+// C − d, so distances above C get 0.
+@group(0) @binding(0) var<uniform> pp: P;
+@group(0) @binding(1) var<storage, read> pq2: array<f32>;
+@group(0) @binding(2) var<storage, read> pvb: array<f32>;
+@group(0) @binding(3) var<storage, read> pds: array<f32>;
+@group(0) @binding(4) var<storage, read_write> dpos: array<f32>;
+
+@compute @workgroup_size(256)
+fn attn_backward_pos(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    let hd = pp.h * pp.d;
+    if (r >= pp.s * hd) { return; }
+    let col = r % hd;
+    let hh = col / pp.d;
+    let dist = r / hd;
+    var acc = 0.0;
+    if (dist <= pp.ctx) {
+        let w = pp.ctx + 1u;
+        let sl = pp.ctx - dist;
+        for (var bi = 0u; bi < pp.b; bi = bi + 1u) {
+            for (var i = 0u; i < pp.t; i = i + 1u) {
+                let row = ((bi * pp.h + hh) * pp.t + i) * w;
+                acc = acc + pds[row + sl] * (pq2[pp.off_q + (bi * pp.t + i) * hd + col] + pvb[pp.off_vb + col]);
+            }
+        }
+    }
+    dpos[r] = acc;
+}

@@ -1,0 +1,284 @@
+//! Relative-position multi-head attention with a left context window, `is_first` masking and
+//! a key/value cache (`shaders/rel_pos_attention.wgsl`; spec emerald.md §4.2–4.4), fused
+//! forward and backward. The projections (W_q, W_k, W_v, W_o, and W_pos over the sinusoid
+//! table) are ordinary matmuls around it.
+//!
+//! Two uses, one kernel: training over a (B, T) segment whose keys are the cached memory
+//! (B, Th) followed by the segment (S = Th + T), gradient through the segment's inputs; and one
+//! imagination query step for N caches at once (B = N, T = 1), no tape.
+
+use super::same_gpu;
+use crate::engine::gpu::groups_1d;
+use crate::engine::params::Params;
+use crate::engine::rng;
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+
+/// What the attention sees and how.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelAttention {
+    pub heads: usize,
+    /// Left context C: a query sees itself and the C keys before it (64 in the model).
+    pub context: usize,
+    /// Imagination's variant of the flags (spec §7.2): a flag at key f hides keys ≤ f
+    /// (the query itself always stays visible); otherwise keys < f.
+    pub shifted: bool,
+    /// Dropout on the attention probabilities (0.1 in training, 0 when acting/imagining).
+    pub dropout: f32,
+    pub seed: u64,
+    pub stream: u64,
+}
+
+/// Sinusoidal table of spec §4.2: row d (distance 0..n) holds sin/cos(d / 10000^(2m/dim)).
+pub fn sinusoid_table(n: usize, dim: usize) -> Vec<f32> {
+    let mut t = vec![0f32; n * dim];
+    for d in 0..n {
+        for m in 0..dim / 2 {
+            let f = (d as f64) / 10000f64.powf(2.0 * m as f64 / dim as f64);
+            t[d * dim + 2 * m] = f.sin() as f32;
+            t[d * dim + 2 * m + 1] = f.cos() as f32;
+        }
+    }
+    t
+}
+
+/// Softmax attention of q (B, T, H·D) over k, v (B, S, H·D) with relative positions `pos`
+/// (S, H·D, row d = distance d), biases u, vb (H·D), and key flags (B, S) (1 where an episode
+/// starts). Returns (B, T, H·D). Scale 1/√D.
+#[allow(clippy::too_many_arguments)]
+pub fn rel_pos_attention(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    pos: &Tensor,
+    u: &Tensor,
+    vb: &Tensor,
+    flags: &Tensor,
+    cfg: &RelAttention,
+) -> Result<Tensor> {
+    for t in [k, v, pos, u, vb, flags] {
+        same_gpu("rel_pos_attention", q, t)?;
+    }
+    let bad = |why: &str| {
+        Error::Shape(format!(
+            "rel_pos_attention: {why} (q {:?}, k {:?}, v {:?}, pos {:?}, u {:?}, vb {:?}, flags {:?}, heads {})",
+            q.shape(),
+            k.shape(),
+            v.shape(),
+            pos.shape(),
+            u.shape(),
+            vb.shape(),
+            flags.shape(),
+            cfg.heads
+        ))
+    };
+    if q.rank() != 3 || k.rank() != 3 || k.shape() != v.shape() {
+        return Err(bad("q must be (B, T, H·D) and k, v equal (B, S, H·D)"));
+    }
+    let (b, t, hd) = (q.shape()[0], q.shape()[1], q.shape()[2]);
+    let s = k.shape()[1];
+    if cfg.heads == 0
+        || !hd.is_multiple_of(cfg.heads)
+        || k.shape()[0] != b
+        || k.shape()[2] != hd
+        || s < t
+    {
+        return Err(bad(
+            "batch and width must agree, H·D divisible by heads, S ≥ T",
+        ));
+    }
+    if pos.shape() != [s, hd] || u.shape() != [hd] || vb.shape() != [hd] || flags.shape() != [b, s]
+    {
+        return Err(bad("pos must be (S, H·D), u and vb (H·D), flags (B, S)"));
+    }
+    if cfg.context > 255 {
+        return Err(Error::Invalid(format!(
+            "rel_pos_attention: context {} is above the kernel's 255",
+            cfg.context
+        )));
+    }
+    if !(0.0..1.0).contains(&cfg.dropout) {
+        return Err(Error::Invalid(format!(
+            "rel_pos_attention: dropout {} must be in [0, 1)",
+            cfg.dropout
+        )));
+    }
+    let d = hd / cfg.heads;
+    let gpu = q.gpu();
+    let key = rng::stream_key(cfg.seed, cfg.stream);
+    let lo = gpu.empty("attention bounds", &[b, t], false)?;
+    let shifted = [("SHIFTED", if cfg.shifted { 1.0 } else { 0.0 })];
+    let params = |off_lo: usize, off_out: usize, off_g: usize| {
+        Params::new()
+            .u(b)
+            .u(t)
+            .u(s)
+            .u(cfg.heads)
+            .u(d)
+            .u(cfg.context)
+            .u(q.off())
+            .u(k.off())
+            .u(v.off())
+            .u(pos.off())
+            .u(u.off())
+            .u(vb.off())
+            .u(off_lo)
+            .u(off_out)
+            .u(off_g)
+            .u(key[0] as usize)
+            .u(key[1] as usize)
+            .f(1.0 / (d as f32).sqrt())
+            .f(cfg.dropout)
+    };
+    gpu.dispatch(
+        "rel_pos_attention",
+        "attn_bounds",
+        &shifted,
+        &[flags.buf(), lo.buf()],
+        &params(0, 0, flags.off()),
+        groups_1d(b * t),
+    )?;
+    let wants = gpu.wants_grad(&[q, k, v, pos, u, vb]);
+    let out = gpu.empty("rel_pos_attention", &[b, t, hd], wants)?;
+    gpu.dispatch(
+        "rel_pos_attention",
+        "attn_forward",
+        &shifted,
+        &[
+            q.buf(),
+            k.buf(),
+            v.buf(),
+            pos.buf(),
+            u.buf(),
+            vb.buf(),
+            lo.buf(),
+            out.buf(),
+        ],
+        &params(lo.off(), out.off(), 0),
+        groups_1d(b * t * cfg.heads),
+    )?;
+    if wants {
+        if b * t > super::LOOP_CHUNK {
+            return Err(Error::Shape(format!(
+                "rel_pos_attention: the position gradient loops over B·T = {} queries, above {}",
+                b * t,
+                super::LOOP_CHUNK
+            )));
+        }
+        let (qd, kd, vd, pd, ud, vbd) = (
+            q.detach(),
+            k.detach(),
+            v.detach(),
+            pos.detach(),
+            u.detach(),
+            vb.detach(),
+        );
+        let cfg = *cfg;
+        gpu.record(
+            &out,
+            vec![
+                q.clone(),
+                k.clone(),
+                v.clone(),
+                pos.clone(),
+                u.clone(),
+                vb.clone(),
+            ],
+            Box::new(move |g, needs| {
+                let gpu = g.gpu();
+                let w = cfg.context + 1;
+                let ds = gpu.empty("attention score grads", &[b, cfg.heads, t, w], false)?;
+                let pa = gpu.empty("attention probabilities", &[b, cfg.heads, t, w], false)?;
+                let dqc = gpu.empty("attention dq content", &[b, t, hd], false)?;
+                let dqp = gpu.empty("attention dq position", &[b, t, hd], false)?;
+                let p = Params::new()
+                    .u(b)
+                    .u(t)
+                    .u(s)
+                    .u(cfg.heads)
+                    .u(d)
+                    .u(cfg.context)
+                    .u(qd.off())
+                    .u(kd.off())
+                    .u(vd.off())
+                    .u(pd.off())
+                    .u(ud.off())
+                    .u(vbd.off())
+                    .u(lo.off())
+                    .u(0)
+                    .u(g.off())
+                    .u(key[0] as usize)
+                    .u(key[1] as usize)
+                    .f(1.0 / (d as f32).sqrt())
+                    .f(cfg.dropout);
+                gpu.dispatch(
+                    "rel_pos_attention",
+                    "attn_backward_q",
+                    &[],
+                    &[
+                        qd.buf(),
+                        kd.buf(),
+                        vd.buf(),
+                        pd.buf(),
+                        ud.buf(),
+                        vbd.buf(),
+                        lo.buf(),
+                        g.buf(),
+                        ds.buf(),
+                        pa.buf(),
+                        dqc.buf(),
+                        dqp.buf(),
+                    ],
+                    &p,
+                    groups_1d(b * t * cfg.heads),
+                )?;
+                let mut r = vec![None; 6];
+                if needs[1] || needs[2] {
+                    let dk = gpu.empty("attention dk", &[b, s, hd], false)?;
+                    let dv = gpu.empty("attention dv", &[b, s, hd], false)?;
+                    gpu.dispatch(
+                        "rel_pos_attention",
+                        "attn_backward_kv",
+                        &[],
+                        &[
+                            qd.buf(),
+                            ud.buf(),
+                            g.buf(),
+                            ds.buf(),
+                            pa.buf(),
+                            dk.buf(),
+                            dv.buf(),
+                        ],
+                        &p,
+                        groups_1d(b * s * cfg.heads),
+                    )?;
+                    r[1] = Some(dk);
+                    r[2] = Some(dv);
+                }
+                if needs[3] {
+                    let dpos = gpu.empty("attention dpos", &[s, hd], false)?;
+                    gpu.dispatch(
+                        "rel_pos_attention",
+                        "attn_backward_pos",
+                        &[],
+                        &[qd.buf(), vbd.buf(), ds.buf(), dpos.buf()],
+                        &p,
+                        groups_1d(s * hd),
+                    )?;
+                    r[3] = Some(dpos);
+                }
+                if needs[4] {
+                    r[4] = Some(dqc.reshape(&[b * t, hd])?.sum(0, false)?);
+                }
+                if needs[5] {
+                    r[5] = Some(dqp.reshape(&[b * t, hd])?.sum(0, false)?);
+                }
+                if needs[0] {
+                    r[0] = Some(super::add(&dqc, &dqp)?);
+                }
+                Ok(r)
+            }),
+        );
+    }
+    Ok(out)
+}
