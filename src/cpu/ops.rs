@@ -1182,3 +1182,46 @@ pub fn rel_pos_attention_backward(
     }
     [dq, dk, dv, dpos, du, dvb]
 }
+
+/// Mask of the n_i lowest confidences of each row of conf (N, L), ties to the lower index.
+pub fn maskgit_select(conf: &CpuTensor, counts: &[usize]) -> CpuTensor {
+    let (n, l) = (conf.shape[0], conf.shape[1]);
+    let mut mask = CpuTensor::zeros(&[n, l]);
+    for r in 0..n {
+        let row = &conf.data[r * l..(r + 1) * l];
+        let mut order: Vec<usize> = (0..l).collect();
+        order.sort_by(|&a, &b| row[a].total_cmp(&row[b]).then(a.cmp(&b)));
+        for &t in &order[..counts[r].min(l)] {
+            mask.data[r * l + t] = 1.0;
+        }
+    }
+    mask
+}
+
+/// ln(Σ softmax(logits)·stoch) + Gumbel per token, 3e38 where `prev` is 0.
+pub fn maskgit_confidence(
+    logits: &CpuTensor,
+    stoch: &CpuTensor,
+    prev: Option<&CpuTensor>,
+    seed: u64,
+    stream: u64,
+) -> CpuTensor {
+    let k = logits.shape[2];
+    let tokens = logits.numel() / k;
+    let key = rng::stream_key(seed, stream);
+    let data = (0..tokens)
+        .map(|t| {
+            if prev.is_some_and(|p| p.data[t] == 0.0) {
+                return 3.0e38;
+            }
+            let p = softmax(
+                &CpuTensor::new(&[k], logits.data[t * k..(t + 1) * k].to_vec()),
+                false,
+            )
+            .data;
+            let sel: f64 = (0..k).map(|j| p[j] * stoch.data[t * k + j]).sum();
+            sel.ln() - (-(rng::uniform_open(key, t as u64) as f64).ln()).ln()
+        })
+        .collect();
+    CpuTensor::new(&logits.shape[..2], data)
+}

@@ -20,6 +20,7 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("index", include_str!("../../shaders/index.wgsl")),
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),
+    ("maskgit", include_str!("../../shaders/maskgit.wgsl")),
     (
         "rel_pos_attention",
         include_str!("../../shaders/rel_pos_attention.wgsl"),

@@ -10,6 +10,7 @@ mod conv2d;
 mod elementwise;
 mod index;
 mod layer_norm;
+mod maskgit;
 mod matmul;
 mod random;
 mod reduce;
@@ -29,6 +30,10 @@ pub use elementwise::{
 };
 pub use index::{argmax, embedding, one_hot};
 pub use layer_norm::layer_norm;
+pub use maskgit::{
+    Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_train_counts,
+    maskgit_train_mask,
+};
 pub use matmul::matmul;
 pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};

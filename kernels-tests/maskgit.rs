@@ -1,0 +1,127 @@
+//! MaskGIT (spec emerald.md §5): the schedule, the batched lowest-n selection (exact, ties to
+//! the lower index), confidences vs CPU, and the training mask's counts and uniformity.
+
+mod common;
+use common::*;
+use emerald_wgpu::cpu::{self, CpuTensor};
+use emerald_wgpu::engine::ops::{self, Count};
+
+#[test]
+fn schedule_is_the_cosine_one() {
+    assert_eq!(ops::maskgit_schedule(3, 512), vec![512, 443, 256]);
+    assert_eq!(ops::maskgit_schedule(1, 512), vec![512]);
+    let s8 = ops::maskgit_schedule(8, 512);
+    assert_eq!(s8[0], 512);
+    assert!(s8.windows(2).all(|w| w[0] > w[1]) && s8[7] >= 1, "{s8:?}");
+}
+
+#[test]
+fn selection_matches_cpu_with_ties_and_fixed_tokens() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(140);
+    for (n, l) in [(1, 1), (3, 17), (17, 3), (257, 512), (1024, 512), (5, 1000)] {
+        // Quantised confidences make ties common; some tokens fixed at +∞.
+        let cv: Vec<f32> = rand_vec(&mut r, n * l, 0.0, 1.0)
+            .into_iter()
+            .map(|u| if u > 0.9 { 3.0e38 } else { (u * 20.0).floor() })
+            .collect();
+        let conf = g.upload("conf", &[n, l], &cv).expect("conf");
+        let cc = CpuTensor::from_f32(&[n, l], &cv);
+        for fixed in [1, l / 2, l] {
+            let m = ops::maskgit_select(&conf, Count::Fixed(fixed)).expect("select");
+            assert_close(
+                &format!("select n={n} l={l} fixed {fixed}"),
+                &read(&m),
+                &cpu::maskgit_select(&cc, &vec![fixed; n]),
+                0.0,
+                0.0,
+            );
+        }
+        let counts: Vec<usize> = rand_vec(&mut r, n, 1.0, l as f32 + 1.0)
+            .into_iter()
+            .map(|v| (v as usize).min(l))
+            .collect();
+        let ct = g
+            .upload(
+                "counts",
+                &[n],
+                &counts.iter().map(|&c| c as f32).collect::<Vec<_>>(),
+            )
+            .expect("counts");
+        let m = ops::maskgit_select(&conf, Count::PerSample(&ct)).expect("select");
+        assert_close(
+            &format!("select n={n} l={l} per-sample"),
+            &read(&m),
+            &cpu::maskgit_select(&cc, &counts),
+            0.0,
+            0.0,
+        );
+    }
+}
+
+#[test]
+fn confidence_matches_cpu() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(141);
+    for (n, l, k) in [(1, 1, 32), (3, 17, 32), (4, 512, 32)] {
+        let (lg, lc) = pair(&g, &mut r, &[n, l, k], -3.0, 3.0);
+        let idx: Vec<f32> = rand_vec(&mut r, n * l, 0.0, k as f32)
+            .into_iter()
+            .map(|v| v.floor().min(k as f32 - 1.0))
+            .collect();
+        let sc = cpu::one_hot(&CpuTensor::from_f32(&[n, l], &idx), k);
+        let st = g.upload("stoch", &[n, l, k], &sc.to_f32()).expect("stoch");
+        let pv: Vec<f32> = rand_vec(&mut r, n * l, 0.0, 1.0)
+            .into_iter()
+            .map(|u| if u < 0.3 { 0.0 } else { 1.0 })
+            .collect();
+        let prev = g.upload("prev", &[n, l], &pv).expect("prev");
+        let pc = CpuTensor::from_f32(&[n, l], &pv);
+        let got = read(&ops::maskgit_confidence(&lg, &st, Some(&prev), 7, 3).expect("conf"));
+        let want = cpu::maskgit_confidence(&lc, &sc, Some(&pc), 7, 3);
+        for (i, (&gv, &w)) in got.iter().zip(&want.data).enumerate() {
+            if w >= 3.0e38 {
+                assert_eq!(gv, 3.0e38, "fixed token {i}");
+                continue;
+            }
+            // ln p is a K-term f32 softmax; the Gumbel term is ill-conditioned as u → 1
+            // (see random.rs): 1e-5 + 4·ulp(1)·e^gumbel.
+            let gum = w
+                - (cpu::softmax(
+                    &CpuTensor::new(&[k], lc.data[i * k..(i + 1) * k].to_vec()),
+                    false,
+                )
+                .data)
+                    .iter()
+                    .zip(&sc.data[i * k..(i + 1) * k])
+                    .map(|(p, s)| p * s)
+                    .sum::<f64>()
+                    .ln();
+            let tol = 2e-5 + 4.0 * f32::EPSILON as f64 * gum.exp();
+            assert!((gv as f64 - w).abs() <= tol, "token {i}: {gv} vs {w}");
+        }
+    }
+}
+
+#[test]
+fn training_mask_counts_and_uniformity() {
+    let Some(g) = gpu() else { return };
+    let (samples, l) = (2048, 512);
+    let m = read(&ops::maskgit_train_mask(&g, samples, l, 11, 20).expect("mask"));
+    let counts = ops::maskgit_train_counts(samples, l, 11, 20);
+    for (i, &c) in counts.iter().enumerate() {
+        let n: f32 = m[i * l..(i + 1) * l].iter().sum();
+        assert_eq!(n, c, "sample {i}");
+        assert!((1.0..=l as f32).contains(&c));
+    }
+    // E[n]/L = E[cos(π/2·r)] = 2/π; every token's masking frequency near it.
+    let mean = counts.iter().sum::<f32>() as f64 / (samples * l) as f64;
+    assert!(
+        (mean - 2.0 / std::f64::consts::PI).abs() < 0.02,
+        "mean masked fraction {mean}"
+    );
+    for t in [0, 1, 255, 511] {
+        let f = (0..samples).filter(|&i| m[i * l + t] == 1.0).count() as f64 / samples as f64;
+        assert!((f - mean).abs() < 0.05, "token {t}: {f} vs {mean}");
+    }
+}

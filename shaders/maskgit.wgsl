@@ -1,0 +1,136 @@
+// MaskGIT (spec emerald.md §5): token confidences and the batched lowest-n selection.
+//
+// `maskgit_confidence`, one invocation per token (N·L tokens of K classes):
+//   conf = ln(Σ_k softmax(logits)_k · stoch_k) + Gumbel,  or +∞ (3e38) for a token that was
+//   not masked in the previous pass (`prev_mask` 0): fixed tokens are never re-masked.
+// `maskgit_select`, one workgroup per sample: mask = 1 on the n lowest confidences of the
+//   sample's L tokens (L ≤ 1024), ties broken by the lower token index, via a bitonic sort
+//   of (conf, index) pairs in workgroup memory. n comes from `counts` (per sample, from the
+//   host) or, without counts, from the uniform.
+
+const MAXL: u32 = 1024u;
+
+struct C {
+    tokens: u32,
+    k: u32,
+    off_l: u32,
+    off_s: u32,
+    off_prev: u32,
+    has_prev: u32,
+    key0: u32,
+    key1: u32,
+}
+
+fn rotl(x: u32, r: u32) -> u32 {
+    return (x << r) | (x >> (32u - r));
+}
+
+fn threefry(k0: u32, k1: u32, c0: u32, c1: u32) -> vec2<u32> {
+    let ks = array<u32, 3>(k0, k1, k0 ^ k1 ^ 0x1BD11BDAu);
+    let rot = array<u32, 8>(13u, 15u, 26u, 6u, 17u, 29u, 16u, 24u);
+    var x0 = c0 + ks[0];
+    var x1 = c1 + ks[1];
+    for (var blk = 0u; blk < 5u; blk = blk + 1u) {
+        for (var r = 0u; r < 4u; r = r + 1u) {
+            x0 = x0 + x1;
+            x1 = rotl(x1, rot[(blk % 2u) * 4u + r]) ^ x0;
+        }
+        let s = blk + 1u;
+        x0 = x0 + ks[s % 3u];
+        x1 = x1 + ks[(s + 1u) % 3u] + s;
+    }
+    return vec2<u32>(x0, x1);
+}
+
+@group(0) @binding(0) var<uniform> pc: C;
+@group(0) @binding(1) var<storage, read> logits: array<f32>;
+@group(0) @binding(2) var<storage, read> stoch: array<f32>;
+@group(0) @binding(3) var<storage, read> prev: array<f32>;
+@group(0) @binding(4) var<storage, read_write> conf: array<f32>;
+
+@compute @workgroup_size(256)
+fn maskgit_confidence(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = prev[0];
+    let t = gid.x + gid.y * nwg.x * 256u;
+    if (t >= pc.tokens) { return; }
+    if (pc.has_prev == 1u && prev[pc.off_prev + t] == 0.0) {
+        conf[t] = 3.0e38;
+        return;
+    }
+    let lb = pc.off_l + t * pc.k;
+    let sb = pc.off_s + t * pc.k;
+    var m = logits[lb];
+    for (var k = 1u; k < pc.k; k = k + 1u) { m = max(m, logits[lb + k]); }
+    var z = 0.0;
+    var sel = 0.0;
+    for (var k = 0u; k < pc.k; k = k + 1u) {
+        let e = exp(logits[lb + k] - m);
+        z = z + e;
+        sel = sel + e * stoch[sb + k];
+    }
+    let u = (f32(threefry(pc.key0, pc.key1, t, 0u).x >> 8u) + 0.5) * (1.0 / 16777216.0);
+    conf[t] = log(sel / z) - log(-log(u));
+}
+
+struct S {
+    samples: u32,
+    len: u32,
+    pow2: u32,
+    has_counts: u32,
+    fixed_n: u32,
+    off_conf: u32,
+    off_counts: u32,
+}
+
+@group(0) @binding(0) var<uniform> ps: S;
+@group(0) @binding(1) var<storage, read> sconf: array<f32>;
+@group(0) @binding(2) var<storage, read> counts: array<f32>;
+@group(0) @binding(3) var<storage, read_write> mask: array<f32>;
+
+var<workgroup> keys: array<f32, 1024>;
+var<workgroup> ids: array<u32, 1024>;
+
+@compute @workgroup_size(256)
+fn maskgit_select(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    _ = counts[0];
+    let smp = wg.x + wg.y * 65535u;
+    // Every invocation of the workgroup runs the same barriers; only the writes are guarded.
+    let live = smp < ps.samples;
+    let base = ps.off_conf + smp * ps.len;
+    for (var e = li.x; e < ps.pow2; e = e + 256u) {
+        var c = 3.4e38;
+        if (live && e < ps.len) { c = sconf[base + e]; }
+        keys[e] = c;
+        ids[e] = e;
+    }
+    workgroupBarrier();
+    for (var size = 2u; size <= ps.pow2; size = size * 2u) {
+        for (var stride = size / 2u; stride > 0u; stride = stride / 2u) {
+            for (var e = li.x; e < ps.pow2; e = e + 256u) {
+                let partner = e ^ stride;
+                if (partner > e) {
+                    let up = (e & size) == 0u;
+                    let ke = keys[e];
+                    let kp = keys[partner];
+                    // (conf, index) order: the smaller index first on equal confidence.
+                    let greater = ke > kp || (ke == kp && ids[e] > ids[partner]);
+                    if (greater == up) {
+                        keys[e] = kp;
+                        keys[partner] = ke;
+                        let t = ids[e];
+                        ids[e] = ids[partner];
+                        ids[partner] = t;
+                    }
+                }
+            }
+            workgroupBarrier();
+        }
+    }
+    var n = ps.fixed_n;
+    if (ps.has_counts == 1u && live) { n = u32(counts[ps.off_counts + smp]); }
+    for (var e = li.x; e < ps.pow2; e = e + 256u) {
+        if (live && ids[e] < ps.len) {
+            mask[smp * ps.len + ids[e]] = select(0.0, 1.0, e < n);
+        }
+    }
+}
