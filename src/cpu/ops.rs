@@ -1225,3 +1225,40 @@ pub fn maskgit_confidence(
         .collect();
     CpuTensor::new(&logits.shape[..2], data)
 }
+
+/// Bidirectional multi-head attention without dropout: q (B, T, H·D), k, v (B, S, H·D).
+pub fn multi_head_attention(
+    q: &CpuTensor,
+    k: &CpuTensor,
+    v: &CpuTensor,
+    heads: usize,
+) -> CpuTensor {
+    let (b, t, hd) = (q.shape[0], q.shape[1], q.shape[2]);
+    let s = k.shape[1];
+    let d = hd / heads;
+    let mut out = CpuTensor::zeros(&q.shape);
+    for bi in 0..b {
+        for h in 0..heads {
+            for i in 0..t {
+                let sc: Vec<f64> = (0..s)
+                    .map(|j| {
+                        (0..d)
+                            .map(|e| {
+                                q.data[(bi * t + i) * hd + h * d + e]
+                                    * k.data[(bi * s + j) * hd + h * d + e]
+                            })
+                            .sum::<f64>()
+                            / (d as f64).sqrt()
+                    })
+                    .collect();
+                let p = softmax(&CpuTensor::new(&[s], sc), false).data;
+                for e in 0..d {
+                    out.data[(bi * t + i) * hd + h * d + e] = (0..s)
+                        .map(|j| p[j] * v.data[(bi * s + j) * hd + h * d + e])
+                        .sum();
+                }
+            }
+        }
+    }
+    out
+}

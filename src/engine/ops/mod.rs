@@ -8,6 +8,7 @@ mod categorical;
 mod categorical_kl;
 mod conv2d;
 mod elementwise;
+mod heads;
 mod index;
 mod layer_norm;
 mod maskgit;
@@ -28,6 +29,7 @@ pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
     where_select,
 };
+pub use heads::{bernoulli_nll, multi_head_attention, twohot_mean};
 pub use index::{argmax, embedding, one_hot};
 pub use layer_norm::layer_norm;
 pub use maskgit::{

@@ -1,0 +1,130 @@
+//! Compositions for the heads and the MaskGIT predictor: bidirectional multi-head attention,
+//! the Bernoulli NLL with logits, the symexp twohot prediction. GPU vs CPU, and the GPU
+//! gradients (through the composed kernels) vs central finite differences of the CPU forward.
+//! Tolerances: attention 1e-5 + 1e-4 relative (as the fused attention); the others are a few
+//! f32 ops: 1e-5 + 1e-5 relative; gradients vs finite differences 1e-4 (f32 backward vs f64).
+
+mod common;
+use common::*;
+use emerald_wgpu::cpu::{self, CpuTensor};
+use emerald_wgpu::engine::ops::{self, BinaryOp, UnaryOp};
+
+fn fd_close(what: &str, got: &[f32], x: &CpuTensor, f: impl Fn(&CpuTensor) -> f64) {
+    let num = finite_diff(x, 1e-5, f);
+    assert_close(what, got, &num, 1e-4, 1e-3);
+}
+
+#[test]
+fn multi_head_attention_matches_cpu_and_finite_differences() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(150);
+    for (b, t, s, heads, d) in [
+        (1, 1, 1, 1, 1),
+        (2, 3, 5, 2, 3),
+        (3, 16, 16, 8, 4),
+        (2, 16, 16, 8, 32),
+    ] {
+        let (q, qc) = param_pair(&g, &mut r, &[b, t, heads * d], -1.0, 1.0);
+        let (k, kc) = param_pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
+        let (v, vc) = param_pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
+        let want = cpu::multi_head_attention(&qc, &kc, &vc, heads);
+        let w = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
+        let tape = g.tape().expect("tape");
+        let y = ops::multi_head_attention(&q, &k, &v, heads, 0.0, 0, 0).expect("mha");
+        assert_close(
+            &format!("mha {b} {t} {s} {heads} {d}"),
+            &read(&y),
+            &want,
+            1e-5,
+            1e-4,
+        );
+        let wt = g.upload("w", &w.shape, &w.to_f32()).expect("w");
+        tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s"))
+            .expect("backward");
+        if qc.numel() <= 200 {
+            fd_close("mha dq", &read(&q.grad().expect("dq")), &qc, |x| {
+                dot(&cpu::multi_head_attention(x, &kc, &vc, heads), &w)
+            });
+            fd_close("mha dk", &read(&k.grad().expect("dk")), &kc, |x| {
+                dot(&cpu::multi_head_attention(&qc, x, &vc, heads), &w)
+            });
+            fd_close("mha dv", &read(&v.grad().expect("dv")), &vc, |x| {
+                dot(&cpu::multi_head_attention(&qc, &kc, x, heads), &w)
+            });
+        }
+    }
+}
+
+#[test]
+fn bernoulli_nll_matches_cpu_and_its_gradient_is_sigmoid_minus_target() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(151);
+    for n in [1usize, 3, 17, 257, 1 << 20] {
+        let (l, lc) = param_pair(&g, &mut r, &[n], -20.0, 20.0);
+        let cv: Vec<f32> = rand_vec(&mut r, n, 0.0, 1.0)
+            .into_iter()
+            .map(|u| if u < 0.5 { 0.0 } else { 1.0 })
+            .collect();
+        let c = g.upload("c", &[n], &cv).expect("c");
+        let cc = CpuTensor::from_f32(&[n], &cv);
+        let want = cpu::binary(
+            &cpu::unary(&lc, UnaryOp::Softplus),
+            &cpu::binary(&lc, &cc, BinaryOp::Mul),
+            BinaryOp::Sub,
+        );
+        let y = ops::bernoulli_nll(&l, &c).expect("nll");
+        assert_close("bernoulli nll", &read(&y), &want, 1e-5, 1e-5);
+        if n <= 257 {
+            let ones = CpuTensor::new(&[n], vec![1.0; n]);
+            let got = gpu_grad(&g, &l, &ones, |l| ops::bernoulli_nll(l, &c).expect("nll"));
+            let sig = cpu::unary(&lc, UnaryOp::Sigmoid);
+            assert_close(
+                "d nll",
+                &got,
+                &cpu::binary(&sig, &cc, BinaryOp::Sub),
+                1e-6,
+                1e-5,
+            );
+        }
+    }
+}
+
+#[test]
+fn twohot_mean_is_symexp_of_the_expected_bin() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(152);
+    for rows in [1usize, 3, 17, 1024] {
+        let (l, lc) = pair(&g, &mut r, &[rows, 255], -2.0, 2.0);
+        let got = read(&ops::twohot_mean(&l).expect("mean"));
+        let p = cpu::softmax(&lc, false);
+        for i in 0..rows {
+            let e: f64 = (0..255)
+                .map(|k| {
+                    p.data[i * 255 + k]
+                        * if k == 254 {
+                            20.0
+                        } else {
+                            -20.0 + k as f64 * 40.0 / 254.0
+                        }
+                })
+                .sum();
+            let want = if e == 0.0 {
+                0.0
+            } else {
+                e.signum() * (e.abs().exp() - 1.0)
+            };
+            assert!(
+                (got[i] as f64 - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                "row {i}: {} vs {want}",
+                got[i]
+            );
+        }
+    }
+    // Zero logits predict ≈ 0 (up to the rounding of the plain sum).
+    let z = g.zeros(&[2, 255]).expect("z");
+    assert!(
+        read(&ops::twohot_mean(&z).expect("mean"))
+            .iter()
+            .all(|v| v.abs() < 1e-4)
+    );
+}

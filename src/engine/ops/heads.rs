@@ -1,0 +1,85 @@
+//! Small compositions of the kernels that the model's heads and the MaskGIT predictor use:
+//! plain bidirectional multi-head attention, the Bernoulli negative log-likelihood with
+//! logits, and the symexp twohot prediction. Each is differentiable through its parts.
+
+use super::{TWOHOT_BINS, UnaryOp};
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+
+/// Bidirectional multi-head attention (the MaskGIT predictor's: 16 tokens, width 256,
+/// 8 heads): q (B, T, H·D), k, v (B, S, H·D) → (B, T, H·D), softmax(q·kᵀ/√D)·v per head,
+/// dropout `drop` on the probabilities (0 to disable) from the (seed, stream) uniforms.
+pub fn multi_head_attention(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    heads: usize,
+    drop: f32,
+    seed: u64,
+    stream: u64,
+) -> Result<Tensor> {
+    if q.rank() != 3
+        || k.rank() != 3
+        || k.shape() != v.shape()
+        || q.shape()[0] != k.shape()[0]
+        || q.shape()[2] != k.shape()[2]
+    {
+        return Err(Error::Shape(format!(
+            "multi_head_attention: q {:?} must be (B, T, H·D) and k, v equal (B, S, H·D), got k {:?} v {:?}",
+            q.shape(),
+            k.shape(),
+            v.shape()
+        )));
+    }
+    let (b, t, hd) = (q.shape()[0], q.shape()[1], q.shape()[2]);
+    let s = k.shape()[1];
+    if heads == 0 || !hd.is_multiple_of(heads) {
+        return Err(Error::Shape(format!(
+            "multi_head_attention: width {hd} is not divisible by {heads} heads"
+        )));
+    }
+    let d = hd / heads;
+    let split = |x: &Tensor, n: usize| x.reshape(&[b, n, heads, d])?.permute(&[0, 2, 1, 3]);
+    let (qh, kh, vh) = (split(q, t)?, split(k, s)?, split(v, s)?);
+    let scores = super::matmul(&qh, &kh, false, true)?.mul_scalar(1.0 / (d as f32).sqrt())?;
+    let mut a = super::softmax(&scores)?;
+    if drop > 0.0 {
+        a = super::dropout(&a, drop, seed, stream)?;
+    }
+    super::matmul(&a, &vh, false, false)?
+        .permute(&[0, 2, 1, 3])?
+        .reshape(&[b, t, hd])
+}
+
+/// −[c·ln σ(l) + (1 − c)·ln σ(−l)] = softplus(l) − c·l, elementwise (the continue head's
+/// loss, c = 1 − done).
+pub fn bernoulli_nll(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
+    super::unary(logits, UnaryOp::Softplus)?.sub(&logits.mul(target)?)
+}
+
+/// symexp(Σ_k softmax(l)_k · bin_k) over the last axis of (…, 255) logits, the bins
+/// linspace(−20, 20, 255) (spec §6.1: a plain sum, not DreamerV3's symmetric one).
+pub fn twohot_mean(logits: &Tensor) -> Result<Tensor> {
+    let s = logits.shape();
+    if s.last() != Some(&TWOHOT_BINS) {
+        return Err(Error::Shape(format!(
+            "twohot_mean: logits {s:?} must end in {TWOHOT_BINS} bins"
+        )));
+    }
+    let bins: Vec<f32> = (0..TWOHOT_BINS)
+        .map(|i| {
+            if i == TWOHOT_BINS - 1 {
+                20.0
+            } else {
+                -20.0 + i as f32 * (40.0 / 254.0)
+            }
+        })
+        .collect();
+    let bins = logits
+        .gpu()
+        .upload("twohot bins", &[TWOHOT_BINS, 1], &bins)?;
+    let rows = logits.numel() / TWOHOT_BINS;
+    let p = super::softmax(logits)?.reshape(&[rows, TWOHOT_BINS])?;
+    let e = p.matmul(&bins)?.reshape(&s[..s.len() - 1])?;
+    super::unary(&e, UnaryOp::Symexp)
+}
