@@ -97,7 +97,7 @@ fn twohot_mean_is_symexp_of_the_expected_bin() {
         let (l, lc) = pair(&g, &mut r, &[rows, 255], -2.0, 2.0);
         let got = read(&ops::twohot_mean(&l).expect("mean"));
         let p = cpu::softmax(&lc, false);
-        for i in 0..rows {
+        for (i, &gv) in got.iter().enumerate() {
             let e: f64 = (0..255)
                 .map(|k| {
                     p.data[i * 255 + k]
