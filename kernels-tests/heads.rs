@@ -114,9 +114,8 @@ fn twohot_mean_is_symexp_of_the_expected_bin() {
                 e.signum() * (e.abs().exp() - 1.0)
             };
             assert!(
-                (got[i] as f64 - want).abs() <= 1e-4 * (1.0 + want.abs()),
-                "row {i}: {} vs {want}",
-                got[i]
+                (gv as f64 - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                "row {i}: {gv} vs {want}"
             );
         }
     }
