@@ -291,3 +291,30 @@ fn bad_shapes_and_settings_are_refused() {
     let e = ops::rel_pos_attention(&q, &k, &k, &bad_pos, &u, &u, &fl, &c).expect_err("pos rows");
     assert!(e.to_string().contains("pos must be (S, H·D)"), "{e}");
 }
+
+#[test]
+fn cache_append_keeps_the_last_entries_detached() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(133);
+    let (b, hd, ctx) = (2, 8, 4);
+    let mut cache: Option<Tensor> = None;
+    let mut all = Vec::new();
+    for step in 0..7 {
+        let (kv, kvc) = pair(&g, &mut r, &[b, 1, hd], -1.0, 1.0);
+        all.push(kvc);
+        let c = ops::kv_cache_append(cache.as_ref(), &kv, ctx).expect("append");
+        let n = (step + 1).min(ctx);
+        assert_eq!(c.shape(), [b, n, hd]);
+        // The cache holds the last n entries in order.
+        let got = read(&c);
+        for bi in 0..b {
+            for (slot, src) in all[all.len() - n..].iter().enumerate() {
+                for e in 0..hd {
+                    assert_eq!(got[(bi * n + slot) * hd + e], src.data[bi * hd + e] as f32);
+                }
+            }
+        }
+        assert!(!c.requires_grad(), "the cache is stored detached");
+        cache = Some(c);
+    }
+}

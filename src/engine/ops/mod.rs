@@ -10,6 +10,7 @@ mod conv2d;
 mod elementwise;
 mod heads;
 mod index;
+mod kv_cache;
 mod layer_norm;
 mod maskgit;
 mod matmul;
@@ -31,6 +32,7 @@ pub use elementwise::{
 };
 pub use heads::{bernoulli_nll, multi_head_attention, twohot_mean};
 pub use index::{argmax, embedding, one_hot};
+pub use kv_cache::kv_cache_append;
 pub use layer_norm::layer_norm;
 pub use maskgit::{
     Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_train_counts,
