@@ -3,8 +3,12 @@
 #[test]
 fn every_shader_validates_with_naga() {
     let mut failures = Vec::new();
-    for (name, src) in emerald_wgpu::engine::kernels::SHADERS {
-        if let Err(e) = emerald_wgpu::engine::kernels::validate_wgsl(name, src) {
+    for (name, _) in emerald_wgpu::engine::kernels::SHADERS {
+        let Some(src) = emerald_wgpu::engine::kernels::expanded(name) else {
+            failures.push(format!("{name}.wgsl: an include is unknown"));
+            continue;
+        };
+        if let Err(e) = emerald_wgpu::engine::kernels::validate_wgsl(name, &src) {
             failures.push(format!("{name}.wgsl:\n{e}"));
         }
     }

@@ -201,8 +201,11 @@ impl Gpu {
         if let Some(m) = self.0.modules.borrow().get(name) {
             return Ok(m.clone());
         }
-        let src = kernels::source(name)
-            .ok_or_else(|| Error::Gpu(format!("no shader named `{name}` in shaders/")))?;
+        let src = kernels::expanded(name).ok_or_else(|| {
+            Error::Gpu(format!(
+                "no shader named `{name}` in shaders/ (or an unknown include)"
+            ))
+        })?;
         let desc = wgpu::ShaderModuleDescriptor {
             label: Some(name),
             source: wgpu::ShaderSource::Wgsl(src.into()),

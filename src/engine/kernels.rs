@@ -40,8 +40,30 @@ pub const SHADERS: &[(&str, &str)] = &[
     ),
 ];
 
-pub(crate) fn source(name: &str) -> Option<&'static str> {
-    SHADERS.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+/// Snippets shared by several kernels, pulled in by a `//! include NAME` line (WGSL has no
+/// includes of its own).
+pub const INCLUDES: &[(&str, &str)] = &[(
+    "threefry",
+    include_str!("../../shaders/include/threefry.wgsl"),
+)];
+
+/// The source of kernel file `name` with its includes expanded.
+pub fn expanded(name: &str) -> Option<String> {
+    let raw = SHADERS.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)?;
+    let mut out = String::with_capacity(raw.len());
+    for line in raw.lines() {
+        match line.strip_prefix("//! include ") {
+            Some(inc) => out.push_str(
+                INCLUDES
+                    .iter()
+                    .find(|(n, _)| *n == inc.trim())
+                    .map(|(_, s)| *s)?,
+            ),
+            None => out.push_str(line),
+        }
+        out.push('\n');
+    }
+    Some(out)
 }
 
 /// Parses and validates one WGSL source with naga, as wgpu would; no device needed.
