@@ -1,0 +1,341 @@
+//! Layers on the tape. Each declares its parameters in a `ParamBuilder` when built and reads
+//! them from the finished `Params` when run, so building (host) and running (device) are
+//! apart and every parameter has one stable dotted name.
+
+use super::init::Init;
+use super::params::{ParamBuilder, Params};
+use crate::engine::ops::{self, ConvSpec, RelAttention};
+use crate::engine::tensor::Tensor;
+use crate::error::Result;
+
+/// y = x·W (+ b), W (in, out): x (…, in) → (…, out).
+pub struct Linear {
+    w: String,
+    b: Option<String>,
+    pub out: usize,
+}
+
+impl Linear {
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        inp: usize,
+        out: usize,
+        bias: bool,
+        init: Init,
+    ) -> Linear {
+        pb.scope(name, |pb| Linear {
+            w: pb.declare("weight", &[inp, out], init),
+            b: bias.then(|| pb.declare("bias", &[out], Init::Zeros)),
+            out,
+        })
+    }
+    /// With PyTorch's default init (weights and bias U(±1/√in)).
+    pub fn torch(pb: &mut ParamBuilder, name: &str, inp: usize, out: usize) -> Linear {
+        pb.scope(name, |pb| Linear {
+            w: pb.declare("weight", &[inp, out], Init::TorchDefault { fan_in: inp }),
+            b: Some(pb.declare("bias", &[out], Init::TorchDefault { fan_in: inp })),
+            out,
+        })
+    }
+    pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        let y = x.matmul(p.get(&self.w)?)?;
+        match &self.b {
+            Some(b) => y.add(p.get(b)?),
+            None => Ok(y),
+        }
+    }
+}
+
+/// Affine layer norm over the last axis.
+pub struct LayerNorm {
+    gamma: String,
+    beta: String,
+    eps: f32,
+}
+
+impl LayerNorm {
+    pub fn new(pb: &mut ParamBuilder, name: &str, dim: usize, eps: f32) -> LayerNorm {
+        pb.scope(name, |pb| LayerNorm {
+            gamma: pb.declare("weight", &[dim], Init::Ones),
+            beta: pb.declare("bias", &[dim], Init::Zeros),
+            eps,
+        })
+    }
+    pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        ops::layer_norm(x, p.get(&self.gamma)?, p.get(&self.beta)?, self.eps)
+    }
+}
+
+/// NHWC convolution, weights (K, K, Cin, Cout).
+pub struct Conv2d {
+    w: String,
+    b: Option<String>,
+    spec: ConvSpec,
+}
+
+impl Conv2d {
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        cin: usize,
+        cout: usize,
+        spec: ConvSpec,
+        bias: bool,
+        init: Init,
+    ) -> Conv2d {
+        pb.scope(name, |pb| Conv2d {
+            w: pb.declare("weight", &[spec.k, spec.k, cin, cout], init),
+            b: bias.then(|| pb.declare("bias", &[cout], Init::Zeros)),
+            spec,
+        })
+    }
+    pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        let b = match &self.b {
+            Some(b) => Some(p.get(b)?),
+            None => None,
+        };
+        ops::conv2d(x, p.get(&self.w)?, b, self.spec)
+    }
+}
+
+/// NHWC transposed convolution (k, stride, symmetric padding).
+pub struct ConvTranspose2d {
+    w: String,
+    b: Option<String>,
+    k: usize,
+    stride: usize,
+    pad: usize,
+}
+
+impl ConvTranspose2d {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        bias: bool,
+        init: Init,
+    ) -> ConvTranspose2d {
+        pb.scope(name, |pb| ConvTranspose2d {
+            w: pb.declare("weight", &[k, k, cin, cout], init),
+            b: bias.then(|| pb.declare("bias", &[cout], Init::Zeros)),
+            k,
+            stride,
+            pad,
+        })
+    }
+    pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        let b = match &self.b {
+            Some(b) => Some(p.get(b)?),
+            None => None,
+        };
+        ops::conv_transpose2d(x, p.get(&self.w)?, b, self.k, self.stride, self.pad)
+    }
+}
+
+/// `n` × [Linear (no bias) → LayerNorm(eps) → SiLU], DreamerV3-style hidden layers.
+pub struct Mlp {
+    layers: Vec<(Linear, LayerNorm)>,
+}
+
+impl Mlp {
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        inp: usize,
+        width: usize,
+        n: usize,
+        eps: f32,
+    ) -> Mlp {
+        pb.scope(name, |pb| {
+            let mut layers = Vec::with_capacity(n);
+            let mut d = inp;
+            for i in 0..n {
+                let lin = Linear::new(
+                    pb,
+                    &format!("{i}.linear"),
+                    d,
+                    width,
+                    false,
+                    Init::DreamerNormal {
+                        fan_in: d,
+                        fan_out: width,
+                    },
+                );
+                let ln = LayerNorm::new(pb, &format!("{i}.norm"), width, eps);
+                layers.push((lin, ln));
+                d = width;
+            }
+            Mlp { layers }
+        })
+    }
+    pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (lin, ln) in &self.layers {
+            h = ln.forward(p, &lin.forward(p, &h)?)?.silu()?;
+        }
+        Ok(h)
+    }
+}
+
+/// Pre-activation residual block (spec §3.1): y = x + Conv3×3(SiLU(LN(Conv3×3(SiLU(LN(x)))))),
+/// LN over channels with eps 1e-3, convolutions without bias.
+pub struct ResBlock {
+    n1: LayerNorm,
+    c1: Conv2d,
+    n2: LayerNorm,
+    c2: Conv2d,
+}
+
+impl ResBlock {
+    pub fn new(pb: &mut ParamBuilder, name: &str, c: usize) -> ResBlock {
+        let init = Init::DreamerNormal {
+            fan_in: 9 * c,
+            fan_out: 9 * c,
+        };
+        pb.scope(name, |pb| ResBlock {
+            n1: LayerNorm::new(pb, "norm1", c, 1e-3),
+            c1: Conv2d::new(pb, "conv1", c, c, ConvSpec::new(3, 1, 1), false, init),
+            n2: LayerNorm::new(pb, "norm2", c, 1e-3),
+            c2: Conv2d::new(pb, "conv2", c, c, ConvSpec::new(3, 1, 1), false, init),
+        })
+    }
+    pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        let h = self.c1.forward(p, &self.n1.forward(p, x)?.silu()?)?;
+        let h = self.c2.forward(p, &self.n2.forward(p, &h)?.silu()?)?;
+        x.add(&h)
+    }
+}
+
+/// Dropout settings of one forward pass (probability 0 when acting or imagining).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dropout {
+    pub p: f32,
+    pub seed: u64,
+    pub stream: u64,
+}
+
+impl Dropout {
+    pub const OFF: Dropout = Dropout {
+        p: 0.0,
+        seed: 0,
+        stream: 0,
+    };
+    fn apply(&self, x: &Tensor, tag: u64) -> Result<Tensor> {
+        if self.p <= 0.0 {
+            return Ok(x.clone());
+        }
+        ops::dropout(
+            x,
+            self.p,
+            self.seed,
+            self.stream.wrapping_mul(64).wrapping_add(tag),
+        )
+    }
+}
+
+/// Post-norm transformer block of spec §4.1 with relative-position attention:
+/// x ← LN(x + Drop(MHSA(x))), x ← LN(x + Drop(W2·ReLU(W1·x))), LN eps 1e-6, PyTorch-default
+/// Linear inits, zero-init biases u and v, a learned projection of the sinusoid table.
+pub struct RelTransformerBlock {
+    q: Linear,
+    k: Linear,
+    v: Linear,
+    o: Linear,
+    pos: Linear,
+    u: String,
+    vb: String,
+    n1: LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
+    n2: LayerNorm,
+    pub heads: usize,
+    pub context: usize,
+}
+
+/// Keys and values of one block for the attention: the cached memory (detached) and the
+/// segment's own, (B, S, W).
+pub struct BlockKv {
+    pub k: Tensor,
+    pub v: Tensor,
+}
+
+impl RelTransformerBlock {
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        width: usize,
+        heads: usize,
+        ffn: usize,
+        context: usize,
+    ) -> RelTransformerBlock {
+        pb.scope(name, |pb| RelTransformerBlock {
+            q: Linear::torch(pb, "attn.query", width, width),
+            k: Linear::torch(pb, "attn.key", width, width),
+            v: Linear::torch(pb, "attn.value", width, width),
+            o: Linear::torch(pb, "attn.output", width, width),
+            pos: Linear::torch(pb, "attn.pos", width, width),
+            u: pb.declare("attn.u", &[width], Init::Zeros),
+            vb: pb.declare("attn.v", &[width], Init::Zeros),
+            n1: LayerNorm::new(pb, "norm1", width, 1e-6),
+            ff1: Linear::torch(pb, "ffn.0", width, ffn),
+            ff2: Linear::torch(pb, "ffn.1", ffn, width),
+            n2: LayerNorm::new(pb, "norm2", width, 1e-6),
+            heads,
+            context,
+        })
+    }
+
+    /// The segment's keys and values (B, T, W), to append to a memory.
+    pub fn kv(&self, p: &Params, x: &Tensor) -> Result<BlockKv> {
+        Ok(BlockKv {
+            k: self.k.forward(p, x)?,
+            v: self.v.forward(p, x)?,
+        })
+    }
+
+    /// x (B, T, W) over keys `kv` (B, S, W) whose last T rows are this segment's (from
+    /// `kv`), with the sinusoid table `table` (S, W) and key flags (B, S).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        p: &Params,
+        x: &Tensor,
+        kv: &BlockKv,
+        table: &Tensor,
+        flags: &Tensor,
+        shifted: bool,
+        drop: Dropout,
+    ) -> Result<Tensor> {
+        let q = self.q.forward(p, x)?;
+        let pos = self.pos.forward(p, table)?;
+        let cfg = RelAttention {
+            heads: self.heads,
+            context: self.context,
+            shifted,
+            dropout: drop.p,
+            seed: drop.seed,
+            stream: drop.stream.wrapping_mul(64),
+        };
+        let a = ops::rel_pos_attention(
+            &q,
+            &kv.k,
+            &kv.v,
+            &pos,
+            p.get(&self.u)?,
+            p.get(&self.vb)?,
+            flags,
+            &cfg,
+        )?;
+        let a = drop.apply(&self.o.forward(p, &a)?, 1)?;
+        let x = self.n1.forward(p, &x.add(&a)?)?;
+        let f = self.ff2.forward(p, &self.ff1.forward(p, &x)?.relu()?)?;
+        let f = drop.apply(&f, 2)?;
+        self.n2.forward(p, &x.add(&f)?)
+    }
+}

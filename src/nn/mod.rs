@@ -1,0 +1,13 @@
+//! Neural-network layers on the engine's tape, with a parameter registry of stable dotted
+//! names and the initialisations of the spec.
+
+pub mod init;
+pub mod layers;
+pub mod params;
+
+pub use init::Init;
+pub use layers::{
+    BlockKv, Conv2d, ConvTranspose2d, Dropout, LayerNorm, Linear, Mlp, RelTransformerBlock,
+    ResBlock,
+};
+pub use params::{ParamBuilder, Params};
