@@ -7,6 +7,7 @@ pub mod cpu;
 pub mod engine;
 pub mod envs;
 pub mod error;
+pub mod model;
 pub mod nn;
 
 pub use engine::{AdapterChoice, Gpu, Tape, Tensor};

@@ -1,0 +1,12 @@
+//! The EMERALD world model (spec emerald.md §1–§6). In progress: configuration, encoder and
+//! decoder so far.
+//!
+//! Departure from spec §5 recorded here: the MaskGIT token embedding is 40 wide per group
+//! (32 × 40 + 256 = 1536 per position, the paper's appendix table) where the third-party
+//! reimplementation uses 32 (1280).
+
+pub mod cnn;
+pub mod config;
+
+pub use cnn::{Decoder, Encoder};
+pub use config::WmConfig;

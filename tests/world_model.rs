@@ -1,0 +1,119 @@
+//! World model (issue 5, in progress): configurations, encoder and decoder shapes at the tiny
+//! and paper sizes, gradients through the straight-through latent to every CNN parameter, and
+//! a tiny autoencoder that learns a fixed batch.
+
+use emerald_wgpu::Gpu;
+use emerald_wgpu::engine::ops;
+use emerald_wgpu::engine::optim::AdamConfig;
+use emerald_wgpu::model::{Decoder, Encoder, WmConfig};
+use emerald_wgpu::nn::ParamBuilder;
+
+fn gpu() -> Option<Gpu> {
+    match Gpu::from_arg(None) {
+        Ok(g) => Some(g),
+        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
+        Err(e) => {
+            eprintln!("SKIPPED: no GPU adapter ({e})");
+            None
+        }
+    }
+}
+
+fn images(n: usize, side: usize) -> Vec<f32> {
+    (0..n * side * side * 3)
+        .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
+        .collect()
+}
+
+#[test]
+fn configurations_are_consistent() {
+    WmConfig::paper().validate().expect("paper");
+    WmConfig::tiny().validate().expect("tiny");
+    assert_eq!(WmConfig::paper().tokens(), 512);
+    assert_eq!(WmConfig::paper().latent_channels(), 1024);
+    let mut bad = WmConfig::tiny();
+    bad.image = 12;
+    assert!(bad.validate().is_err());
+}
+
+#[test]
+fn encoder_and_decoder_shapes_at_tiny_and_paper_sizes() {
+    let Some(g) = gpu() else { return };
+    for cfg in [WmConfig::tiny(), WmConfig::paper()] {
+        let mut pb = ParamBuilder::new(0);
+        let enc = Encoder::new(&mut pb, &cfg);
+        let dec = Decoder::new(&mut pb, &cfg);
+        let p = pb.finish(&g, "wm").expect("params");
+        let x = g
+            .upload("img", &[2, cfg.image, cfg.image, 3], &images(2, cfg.image))
+            .expect("x");
+        let logits = enc.forward(&p, &x).expect("encoder");
+        assert_eq!(
+            logits.shape(),
+            [2, cfg.grid * cfg.grid, cfg.groups, cfg.classes]
+        );
+        let z = ops::categorical_sample(&logits, 0.01, 1, 2).expect("z");
+        let h = g.zeros(&[2, cfg.width]).expect("h");
+        let y = dec.forward(&p, &z, &h).expect("decoder");
+        assert_eq!(y.shape(), [2, cfg.image, cfg.image, 3]);
+        assert!(y.to_vec().expect("read").iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn a_tiny_autoencoder_learns_a_fixed_batch_through_the_latent() {
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let mut pb = ParamBuilder::new(3);
+    let enc = Encoder::new(&mut pb, &cfg);
+    let dec = Decoder::new(&mut pb, &cfg);
+    let mut p = pb.finish(&g, "wm").expect("params");
+    let x = g
+        .upload("img", &[4, cfg.image, cfg.image, 3], &images(4, cfg.image))
+        .expect("x");
+    // A fixed non-zero h, so the decoder's h path has gradients too.
+    let hv: Vec<f32> = (0..4 * cfg.width)
+        .map(|i| ((i * 31 % 17) as f32 - 8.0) / 8.0)
+        .collect();
+    let h = g.upload("h", &[4, cfg.width], &hv).expect("h");
+    let adam = AdamConfig {
+        lr: 3e-3,
+        clip: Some(1000.0),
+        ..AdamConfig::default()
+    };
+    let mut first = None;
+    let mut last = 0.0;
+    for step in 0..150u64 {
+        let tape = g.tape().expect("tape");
+        let logits = enc.forward(&p, &x).expect("enc");
+        let z = ops::categorical_sample(&logits, 0.01, 5, step).expect("z");
+        let y = dec.forward(&p, &z, &h).expect("dec");
+        // Σ over pixels, mean over frames (spec §6 L_rec).
+        let d = y.sub(&x).and_then(|d| d.square()).expect("sq");
+        let loss = ops::sum_all(&d)
+            .and_then(|s| s.mul_scalar(1.0 / 4.0))
+            .expect("loss");
+        tape.backward(&loss).expect("backward");
+        if step == 0 {
+            // Every encoder and decoder parameter received a gradient (through the
+            // straight-through sample for the encoder).
+            for t in p.group.params() {
+                let s: f32 = t
+                    .grad()
+                    .expect("grad")
+                    .to_vec()
+                    .expect("read")
+                    .iter()
+                    .map(|v| v.abs())
+                    .sum();
+                assert!(s > 0.0, "{} got no gradient", t.name());
+            }
+        }
+        p.group.adam_step(&adam).expect("adam");
+        let l = loss.item().expect("loss");
+        first.get_or_insert(l);
+        last = l;
+    }
+    let first = first.expect("ran");
+    assert!(last < first / 3.0, "reconstruction loss {first} → {last}");
+}
