@@ -117,3 +117,71 @@ fn a_tiny_autoencoder_learns_a_fixed_batch_through_the_latent() {
     let first = first.expect("ran");
     assert!(last < first / 3.0, "reconstruction loss {first} → {last}");
 }
+
+#[test]
+fn transformer_memory_carries_a_segment_exactly_like_one_long_segment() {
+    use emerald_wgpu::model::{ActionMixer, LatentProjection, TemporalTransformer};
+    use emerald_wgpu::nn::Dropout;
+    let Some(g) = gpu() else { return };
+    let mut cfg = WmConfig::tiny();
+    cfg.context = 8;
+    let mut pb = ParamBuilder::new(9);
+    let proj = LatentProjection::new(&mut pb, "proj", &cfg);
+    let mixer = ActionMixer::new(&mut pb, &cfg);
+    let tf = TemporalTransformer::new(&mut pb, &cfg);
+    let p = pb.finish(&g, "wm").expect("params");
+    let (b, t) = (2, 6);
+    let zv: Vec<f32> = (0..b * t * 64)
+        .map(|i| ((i * 37 % 19) as f32 - 9.0) / 3.0)
+        .collect();
+    let zl = g.upload("zl", &[b * t, 4, 4, 4], &zv).expect("zl");
+    let z = ops::categorical_mode(&zl).expect("z");
+    let e = proj
+        .forward(&p, &z)
+        .expect("proj")
+        .reshape(&[b, t, cfg.width])
+        .expect("r");
+    let a = ops::one_hot(
+        &g.upload(
+            "a",
+            &[b, t],
+            &[0., 1., 2., 0., 1., 2., 2., 1., 0., 2., 1., 0.],
+        )
+        .expect("a"),
+        3,
+    )
+    .expect("oh");
+    let x = mixer.forward(&p, &e, &a).expect("mix");
+    let fv = [0., 0., 0., 1., 0., 0., 0., 0., 0., 0., 0., 0.];
+    let flags = g.upload("flags", &[b, t], &fv).expect("flags");
+    let (whole, mem_whole) = tf
+        .forward(&p, &x, &flags, None, false, Dropout::OFF)
+        .expect("whole");
+    assert_eq!(whole.shape(), [b, t, cfg.width]);
+    assert_eq!(mem_whole.len(), 6);
+    // Two segments of 3 with the memory handed over.
+    let x1 = ops::slice(&x, 1, 0, 3).expect("x1");
+    let x2 = ops::slice(&x, 1, 3, 3).expect("x2");
+    let f1 = ops::slice(&flags, 1, 0, 3).expect("f1");
+    let f2 = ops::slice(&flags, 1, 3, 3).expect("f2");
+    let (_, mem) = tf
+        .forward(&p, &x1, &f1, None, false, Dropout::OFF)
+        .expect("first");
+    let (second, mem2) = tf
+        .forward(&p, &x2, &f2, Some(&mem), false, Dropout::OFF)
+        .expect("second");
+    let want = ops::slice(&whole, 1, 3, 3)
+        .expect("tail")
+        .to_vec()
+        .expect("read");
+    let got = second.to_vec().expect("read");
+    for (i, (x, y)) in got.iter().zip(&want).enumerate() {
+        assert!((x - y).abs() < 1e-5, "position {i}: {x} vs {y}");
+    }
+    assert_eq!(mem2.len(), 6);
+    // The memory slides to the context: 6 + 6 > 8 keeps the last 8.
+    let (_, mem3) = tf
+        .forward(&p, &x, &flags, Some(&mem2), false, Dropout::OFF)
+        .expect("third");
+    assert_eq!(mem3.len(), 8);
+}

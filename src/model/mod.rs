@@ -1,5 +1,5 @@
-//! The EMERALD world model (spec emerald.md §1–§6). In progress: configuration, encoder and
-//! decoder so far.
+//! The EMERALD world model (spec emerald.md §1–§6). In progress: configuration, encoder,
+//! decoder, latent projection, action mixer and the temporal transformer so far.
 //!
 //! Departure from spec §5 recorded here: the MaskGIT token embedding is 40 wide per group
 //! (32 × 40 + 256 = 1536 per position, the paper's appendix table) where the third-party
@@ -7,6 +7,8 @@
 
 pub mod cnn;
 pub mod config;
+pub mod tssm;
 
 pub use cnn::{Decoder, Encoder};
 pub use config::WmConfig;
+pub use tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};

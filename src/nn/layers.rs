@@ -260,6 +260,7 @@ pub struct RelTransformerBlock {
 
 /// Keys and values of one block for the attention: the cached memory (detached) and the
 /// segment's own, (B, S, W).
+#[derive(Clone)]
 pub struct BlockKv {
     pub k: Tensor,
     pub v: Tensor,

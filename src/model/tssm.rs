@@ -1,0 +1,223 @@
+//! The transformer state-space model of spec emerald.md §1 and §4: latent projection, action
+//! mixer and the temporal transformer with relative positions over a KV memory (TBTT).
+
+use super::config::WmConfig;
+use crate::engine::ops::{self, ConvSpec};
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+use crate::nn::{
+    BlockKv, Conv2d, Dropout, Init, LayerNorm, Linear, ParamBuilder, Params, RelTransformerBlock,
+};
+
+/// z (N, grid², groups, classes) → (N, width): Conv1×1 → proj → LN → SiLU → flatten → Linear.
+pub struct LatentProjection {
+    conv: Conv2d,
+    norm: LayerNorm,
+    lin: Linear,
+    grid: usize,
+    proj: usize,
+}
+
+impl LatentProjection {
+    pub fn new(pb: &mut ParamBuilder, name: &str, cfg: &WmConfig) -> LatentProjection {
+        let zc = cfg.latent_channels();
+        let flat = cfg.grid * cfg.grid * cfg.proj_channels;
+        pb.scope(name, |pb| LatentProjection {
+            conv: Conv2d::new(
+                pb,
+                "conv",
+                zc,
+                cfg.proj_channels,
+                ConvSpec::new(1, 1, 0),
+                true,
+                Init::DreamerNormal {
+                    fan_in: zc,
+                    fan_out: cfg.proj_channels,
+                },
+            ),
+            norm: LayerNorm::new(pb, "norm", cfg.proj_channels, 1e-3),
+            lin: Linear::new(
+                pb,
+                "linear",
+                flat,
+                cfg.width,
+                true,
+                Init::DreamerNormal {
+                    fan_in: flat,
+                    fan_out: cfg.width,
+                },
+            ),
+            grid: cfg.grid,
+            proj: cfg.proj_channels,
+        })
+    }
+
+    pub fn forward(&self, p: &Params, z: &Tensor) -> Result<Tensor> {
+        let n = z.shape()[0];
+        let zz = z.reshape(&[n, self.grid, self.grid, z.shape()[2] * z.shape()[3]])?;
+        let h = self.norm.forward(p, &self.conv.forward(p, &zz)?)?.silu()?;
+        self.lin
+            .forward(p, &h.reshape(&[n, self.grid * self.grid * self.proj])?)
+    }
+}
+
+/// concat(e (N, width), a (N, actions)) → Linear(no bias) → LN → SiLU → Linear(no bias) → LN
+/// (spec §4.1, the post-norm variant: LN on both layers, the activation on the first).
+pub struct ActionMixer {
+    l1: Linear,
+    n1: LayerNorm,
+    l2: Linear,
+    n2: LayerNorm,
+}
+
+impl ActionMixer {
+    pub fn new(pb: &mut ParamBuilder, cfg: &WmConfig) -> ActionMixer {
+        let (w, a) = (cfg.width, cfg.actions);
+        pb.scope("mixer", |pb| ActionMixer {
+            l1: Linear::new(
+                pb,
+                "linear1",
+                w + a,
+                w,
+                false,
+                Init::DreamerNormal {
+                    fan_in: w + a,
+                    fan_out: w,
+                },
+            ),
+            n1: LayerNorm::new(pb, "norm1", w, 1e-3),
+            l2: Linear::new(
+                pb,
+                "linear2",
+                w,
+                w,
+                false,
+                Init::DreamerNormal {
+                    fan_in: w,
+                    fan_out: w,
+                },
+            ),
+            n2: LayerNorm::new(pb, "norm2", w, 1e-3),
+        })
+    }
+
+    /// e (…, width), a (…, actions) → (…, width); actions pass through a/max(|a|, 1) (a no-op
+    /// for one-hot actions, so it is not applied).
+    pub fn forward(&self, p: &Params, e: &Tensor, a: &Tensor) -> Result<Tensor> {
+        let x = ops::concat(&[e, a], e.rank() - 1)?;
+        let h = self.n1.forward(p, &self.l1.forward(p, &x)?)?.silu()?;
+        self.n2.forward(p, &self.l2.forward(p, &h)?)
+    }
+}
+
+/// The cached keys/values of every block and the flags of the cached positions: (B, Th, W)
+/// and (B, Th), Th ≤ context. Detached.
+#[derive(Clone)]
+pub struct Memory {
+    pub blocks: Vec<BlockKv>,
+    pub flags: Tensor,
+}
+
+impl Memory {
+    pub fn len(&self) -> usize {
+        self.flags.shape()[1]
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// The temporal transformer: `blocks` post-norm relative-position blocks of width `width`.
+pub struct TemporalTransformer {
+    blocks: Vec<RelTransformerBlock>,
+    context: usize,
+    width: usize,
+}
+
+impl TemporalTransformer {
+    pub fn new(pb: &mut ParamBuilder, cfg: &WmConfig) -> TemporalTransformer {
+        pb.scope("transformer", |pb| TemporalTransformer {
+            blocks: (0..cfg.blocks)
+                .map(|i| {
+                    RelTransformerBlock::new(
+                        pb,
+                        &format!("block{i}"),
+                        cfg.width,
+                        cfg.heads,
+                        cfg.ffn,
+                        cfg.context,
+                    )
+                })
+                .collect(),
+            context: cfg.context,
+            width: cfg.width,
+        })
+    }
+
+    /// e (B, T, W) and the flags of the segment (B, T) (1 at `is_first`) over an optional
+    /// memory → (h (B, T, W), the new memory: keys/values and flags slid to the context).
+    /// `shifted`: imagination's flag variant. Gradients flow through the segment only.
+    pub fn forward(
+        &self,
+        p: &Params,
+        e: &Tensor,
+        flags: &Tensor,
+        memory: Option<&Memory>,
+        shifted: bool,
+        drop: Dropout,
+    ) -> Result<(Tensor, Memory)> {
+        if e.rank() != 3 || e.shape()[2] != self.width || flags.shape() != &e.shape()[..2] {
+            return Err(Error::Shape(format!(
+                "temporal transformer: e {:?} must be (B, T, {}) with flags (B, T), got flags {:?}",
+                e.shape(),
+                self.width,
+                flags.shape()
+            )));
+        }
+        let (b, t) = (e.shape()[0], e.shape()[1]);
+        let th = memory.map_or(0, |m| m.len());
+        let s = th + t;
+        let all_flags = match memory {
+            Some(m) => ops::concat(&[&m.flags, flags], 1)?,
+            None => flags.clone(),
+        };
+        let table = e.gpu().upload(
+            "sinusoids",
+            &[s, self.width],
+            &ops::sinusoid_table(s, self.width),
+        )?;
+        let mut x = e.clone();
+        let mut new_blocks = Vec::with_capacity(self.blocks.len());
+        for (i, blk) in self.blocks.iter().enumerate() {
+            let own = blk.kv(p, &x)?;
+            let kv = match memory {
+                Some(m) => BlockKv {
+                    k: ops::concat(&[&m.blocks[i].k.detach(), &own.k], 1)?,
+                    v: ops::concat(&[&m.blocks[i].v.detach(), &own.v], 1)?,
+                },
+                None => BlockKv {
+                    k: own.k.clone(),
+                    v: own.v.clone(),
+                },
+            };
+            let d = Dropout {
+                stream: drop.stream.wrapping_mul(16).wrapping_add(i as u64),
+                ..drop
+            };
+            x = blk.forward(p, &x, &kv, &table, &all_flags, shifted, d)?;
+            new_blocks.push(BlockKv {
+                k: ops::kv_cache_append(None, &kv.k, self.context)?,
+                v: ops::kv_cache_append(None, &kv.v, self.context)?,
+            });
+        }
+        let flags = ops::kv_cache_append(None, &all_flags.reshape(&[b, s, 1])?, self.context)?;
+        let keep = flags.shape()[1];
+        Ok((
+            x,
+            Memory {
+                blocks: new_blocks,
+                flags: flags.reshape(&[b, keep])?,
+            },
+        ))
+    }
+}
