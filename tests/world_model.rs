@@ -185,3 +185,88 @@ fn transformer_memory_carries_a_segment_exactly_like_one_long_segment() {
         .expect("third");
     assert_eq!(mem3.len(), 8);
 }
+
+#[test]
+fn the_tiny_world_model_trains_on_a_fixed_batch() {
+    use emerald_wgpu::model::{Batch, WorldModel};
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let mut wm = WorldModel::new(&g, cfg.clone(), 5).expect("world model");
+    let (b, t) = (2, 4);
+    let side = cfg.image;
+    let obs = g
+        .upload("obs", &[b, t, side, side, 3], &images(b * t, side))
+        .expect("obs");
+    let av = [0., 1., 2., 1., 0., 2., 2., 0.];
+    let actions =
+        ops::one_hot(&g.upload("a", &[b, t], &av).expect("a"), cfg.actions).expect("actions");
+    let rewards = g
+        .upload("r", &[b, t], &[0., 1., 0., 0., 0.1, 0., -1., 0.])
+        .expect("r");
+    let continues = g
+        .upload("c", &[b, t], &[1., 1., 1., 0., 1., 1., 1., 1.])
+        .expect("c");
+    let is_first = g
+        .upload("f", &[b, t], &[1., 0., 0., 0., 1., 0., 1., 0.])
+        .expect("f");
+    let batch = Batch {
+        obs,
+        actions,
+        rewards,
+        continues,
+        is_first,
+    };
+    let adam = AdamConfig {
+        lr: 3e-3,
+        eps: 1e-8,
+        clip: Some(1000.0),
+        ..AdamConfig::default()
+    };
+    let mut first = None;
+    let mut last = None;
+    let mut memory = None;
+    for step in 0..300 {
+        // Each step continues the same sequences: the memory carries over (TBTT).
+        let (l, m) = wm
+            .train_step(
+                &batch,
+                if step % 2 == 1 { memory.as_ref() } else { None },
+                &adam,
+                1,
+                step,
+            )
+            .expect("step");
+        for v in [l.total, l.rec, l.rew, l.con, l.dyn_, l.rep, l.mask] {
+            assert!(v.is_finite(), "step {step}: {l:?}");
+        }
+        assert!(
+            l.dyn_ >= 1.0 - 1e-6 && l.rep >= 1.0 - 1e-6,
+            "free nats clip at 1: {l:?}"
+        );
+        memory = Some(m);
+        if step % 50 == 0 {
+            eprintln!("step {step}: {l:?}");
+        }
+        first.get_or_insert(l);
+        last = Some(l);
+    }
+    let (first, last) = (first.expect("ran"), last.expect("ran"));
+    // Seen here: 29.4 → 3.5 (8.4×) at 300 steps, 3.05 (9.7×) at 400; asserted with margin.
+    assert!(
+        last.rec < first.rec / 5.0,
+        "reconstruction {} → {}",
+        first.rec,
+        last.rec
+    );
+    assert!(
+        last.total < first.total,
+        "total {} → {}",
+        first.total,
+        last.total
+    );
+    assert!(
+        wm.parameter_counts()
+            .iter()
+            .all(|(n, c)| !n.is_empty() && *c > 0)
+    );
+}

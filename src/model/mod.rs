@@ -1,5 +1,5 @@
 //! The EMERALD world model (spec emerald.md §1–§6). In progress: configuration, encoder,
-//! decoder, latent projection, action mixer and the temporal transformer so far.
+//! decoder, latent projection, action mixer, the temporal transformer and the MaskGIT predictor so far.
 //!
 //! Departure from spec §5 recorded here: the MaskGIT token embedding is 40 wide per group
 //! (32 × 40 + 256 = 1536 per position, the paper's appendix table) where the third-party
@@ -7,8 +7,13 @@
 
 pub mod cnn;
 pub mod config;
+pub mod heads;
+pub mod maskgit;
 pub mod tssm;
+pub mod world_model;
 
 pub use cnn::{Decoder, Encoder};
 pub use config::WmConfig;
+pub use maskgit::MaskGit;
 pub use tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};
+pub use world_model::{Batch, LossConfig, Losses, WorldModel};

@@ -340,3 +340,86 @@ impl RelTransformerBlock {
         self.n2.forward(p, &x.add(&f)?)
     }
 }
+
+/// Post-norm bidirectional transformer block (the MaskGIT predictor's, spec §5):
+/// x ← LN(x + Drop(MHA(x))), x ← LN(x + Drop(W2·ReLU(W1·x))), LN eps 1e-6.
+pub struct BiTransformerBlock {
+    q: Linear,
+    k: Linear,
+    v: Linear,
+    o: Linear,
+    n1: LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
+    n2: LayerNorm,
+    heads: usize,
+}
+
+impl BiTransformerBlock {
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        width: usize,
+        heads: usize,
+        ffn: usize,
+    ) -> BiTransformerBlock {
+        pb.scope(name, |pb| BiTransformerBlock {
+            q: Linear::torch(pb, "attn.query", width, width),
+            k: Linear::torch(pb, "attn.key", width, width),
+            v: Linear::torch(pb, "attn.value", width, width),
+            o: Linear::torch(pb, "attn.output", width, width),
+            n1: LayerNorm::new(pb, "norm1", width, 1e-6),
+            ff1: Linear::torch(pb, "ffn.0", width, ffn),
+            ff2: Linear::torch(pb, "ffn.1", ffn, width),
+            n2: LayerNorm::new(pb, "norm2", width, 1e-6),
+            heads,
+        })
+    }
+
+    /// x (B, T, W) → (B, T, W).
+    pub fn forward(&self, p: &Params, x: &Tensor, drop: Dropout) -> Result<Tensor> {
+        let (q, k, v) = (
+            self.q.forward(p, x)?,
+            self.k.forward(p, x)?,
+            self.v.forward(p, x)?,
+        );
+        let a = ops::multi_head_attention(
+            &q,
+            &k,
+            &v,
+            self.heads,
+            drop.p,
+            drop.seed,
+            drop.stream.wrapping_mul(64).wrapping_add(3),
+        )?;
+        let a = drop.apply(&self.o.forward(p, &a)?, 1)?;
+        let x = self.n1.forward(p, &x.add(&a)?)?;
+        let f = self.ff2.forward(p, &self.ff1.forward(p, &x)?.relu()?)?;
+        let f = drop.apply(&f, 2)?;
+        self.n2.forward(p, &x.add(&f)?)
+    }
+}
+
+/// A learned table (rows, dim) looked up by index.
+pub struct Embedding {
+    table: String,
+}
+
+impl Embedding {
+    pub fn new(pb: &mut ParamBuilder, name: &str, rows: usize, dim: usize) -> Embedding {
+        pb.scope(name, |pb| Embedding {
+            table: pb.declare(
+                "weight",
+                &[rows, dim],
+                Init::DreamerNormal {
+                    fan_in: rows,
+                    fan_out: dim,
+                },
+            ),
+        })
+    }
+    /// idx (…) f32 indices → (…, dim).
+    pub fn forward(&self, p: &Params, idx: &Tensor) -> Result<Tensor> {
+        ops::embedding(p.get(&self.table)?, idx)
+    }
+}

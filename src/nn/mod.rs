@@ -7,7 +7,7 @@ pub mod params;
 
 pub use init::Init;
 pub use layers::{
-    BlockKv, Conv2d, ConvTranspose2d, Dropout, LayerNorm, Linear, Mlp, RelTransformerBlock,
-    ResBlock,
+    BiTransformerBlock, BlockKv, Conv2d, ConvTranspose2d, Dropout, Embedding, LayerNorm, Linear,
+    Mlp, RelTransformerBlock, ResBlock,
 };
 pub use params::{ParamBuilder, Params};

@@ -1,0 +1,174 @@
+//! The MaskGIT predictor of spec emerald.md §5 and the direct dynamics head.
+//!
+//! latent decoder: h (N, W) → Linear(no bias) → LN → SiLU → (N, grid², proj) → per-position
+//! Linear → c (N, grid², Wm). Tokens (N, grid², G) hold a class 0..K or MASK = K; one
+//! embedding table (K + 1, E) maps each to E values, so a position carries G·E, concatenated
+//! with c → Linear → Wm, plus a learned position embedding (zero-init) → bidirectional blocks
+//! → Linear → logits (N, grid², G, K). The dynamics head maps c to logits directly (S = 0,
+//! the initial state, and the prior of L_dyn/L_rep).
+
+use super::config::WmConfig;
+use crate::engine::ops;
+use crate::engine::tensor::Tensor;
+use crate::error::Result;
+use crate::nn::{
+    BiTransformerBlock, Dropout, Embedding, Init, LayerNorm, Linear, ParamBuilder, Params,
+};
+
+pub struct MaskGit {
+    dec_in: Linear,
+    dec_norm: LayerNorm,
+    dec_pos: Linear,
+    embed: Embedding,
+    inp: Linear,
+    pos_embed: String,
+    blocks: Vec<BiTransformerBlock>,
+    out: Linear,
+    dynamics: Linear,
+    grid2: usize,
+    groups: usize,
+    classes: usize,
+    proj: usize,
+    width: usize,
+}
+
+impl MaskGit {
+    pub fn new(pb: &mut ParamBuilder, cfg: &WmConfig) -> MaskGit {
+        let g2 = cfg.grid * cfg.grid;
+        let (w, wm, zc) = (cfg.width, cfg.mask_width, cfg.latent_channels());
+        pb.scope("maskgit", |pb| MaskGit {
+            dec_in: Linear::new(
+                pb,
+                "latent.linear",
+                w,
+                g2 * cfg.proj_channels,
+                false,
+                Init::DreamerNormal {
+                    fan_in: w,
+                    fan_out: g2 * cfg.proj_channels,
+                },
+            ),
+            dec_norm: LayerNorm::new(pb, "latent.norm", g2 * cfg.proj_channels, 1e-3),
+            dec_pos: Linear::new(
+                pb,
+                "latent.conv",
+                cfg.proj_channels,
+                wm,
+                true,
+                Init::DreamerNormal {
+                    fan_in: cfg.proj_channels,
+                    fan_out: wm,
+                },
+            ),
+            embed: Embedding::new(pb, "tokens", cfg.classes + 1, cfg.token_embed),
+            inp: Linear::new(
+                pb,
+                "input",
+                cfg.groups * cfg.token_embed + wm,
+                wm,
+                true,
+                Init::DreamerNormal {
+                    fan_in: cfg.groups * cfg.token_embed + wm,
+                    fan_out: wm,
+                },
+            ),
+            pos_embed: pb.declare("positions", &[g2, wm], Init::Zeros),
+            blocks: (0..cfg.mask_blocks)
+                .map(|i| {
+                    BiTransformerBlock::new(
+                        pb,
+                        &format!("block{i}"),
+                        wm,
+                        cfg.mask_heads,
+                        cfg.mask_ffn,
+                    )
+                })
+                .collect(),
+            out: Linear::new(
+                pb,
+                "output",
+                wm,
+                zc,
+                true,
+                Init::DreamerNormal {
+                    fan_in: wm,
+                    fan_out: zc,
+                },
+            ),
+            dynamics: Linear::new(
+                pb,
+                "dynamics",
+                wm,
+                zc,
+                true,
+                Init::DreamerNormal {
+                    fan_in: wm,
+                    fan_out: zc,
+                },
+            ),
+            grid2: g2,
+            groups: cfg.groups,
+            classes: cfg.classes,
+            proj: cfg.proj_channels,
+            width: wm,
+        })
+    }
+
+    /// h (N, W) → c (N, grid², Wm).
+    pub fn latent(&self, p: &Params, h: &Tensor) -> Result<Tensor> {
+        let n = h.shape()[0];
+        let x = self
+            .dec_norm
+            .forward(p, &self.dec_in.forward(p, h)?)?
+            .silu()?;
+        self.dec_pos
+            .forward(p, &x.reshape(&[n, self.grid2, self.proj])?)
+    }
+
+    /// The direct head: c → logits (N, grid², G, K).
+    pub fn dynamics(&self, p: &Params, c: &Tensor) -> Result<Tensor> {
+        let n = c.shape()[0];
+        self.dynamics
+            .forward(p, c)?
+            .reshape(&[n, self.grid2, self.groups, self.classes])
+    }
+
+    /// Index of the MASK token.
+    pub fn mask_token(&self) -> usize {
+        self.classes
+    }
+
+    /// tokens (N, grid², G) of class indices or MASK, c (N, grid², Wm) → logits (N, grid², G, K).
+    pub fn predict(
+        &self,
+        p: &Params,
+        tokens: &Tensor,
+        c: &Tensor,
+        drop: Dropout,
+    ) -> Result<Tensor> {
+        let n = tokens.shape()[0];
+        let e = self.embed.forward(p, tokens)?; // (N, grid², G, E)
+        let e = e.reshape(&[n, self.grid2, e.shape()[2] * e.shape()[3]])?;
+        let mut x = self
+            .inp
+            .forward(p, &ops::concat(&[&e, c], 2)?)?
+            .add(p.get(&self.pos_embed)?)?;
+        for (i, b) in self.blocks.iter().enumerate() {
+            x = b.forward(
+                p,
+                &x,
+                Dropout {
+                    stream: drop.stream.wrapping_mul(8).wrapping_add(i as u64),
+                    ..drop
+                },
+            )?;
+        }
+        self.out
+            .forward(p, &x)?
+            .reshape(&[n, self.grid2, self.groups, self.classes])
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+}

@@ -1,0 +1,294 @@
+//! The world model and its loss (spec emerald.md §1–§6): one forward over a (B, T) batch,
+//! the six loss terms, and one training step.
+
+use super::cnn::{Decoder, Encoder};
+use super::config::WmConfig;
+use super::heads::Head;
+use super::maskgit::MaskGit;
+use super::tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};
+use crate::engine::Gpu;
+use crate::engine::ops::{self, KlGrad};
+use crate::engine::optim::AdamConfig;
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+use crate::nn::{Dropout, ParamBuilder, Params};
+
+/// Loss weights and constants of spec §6 (`paper()` values).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossConfig {
+    pub dyn_scale: f32,
+    pub rep_scale: f32,
+    pub mask_scale: f32,
+    pub free_nats: f32,
+    /// Tokens summed before the free-nats clip (spec §6 [?]): 1 token, G (a position) or the
+    /// whole frame.
+    pub tokens_per_clip: usize,
+    pub unimix: f32,
+}
+
+impl LossConfig {
+    pub fn paper(cfg: &WmConfig) -> LossConfig {
+        LossConfig {
+            dyn_scale: 0.5,
+            rep_scale: 0.1,
+            mask_scale: 0.5,
+            free_nats: 1.0,
+            tokens_per_clip: cfg.groups,
+            unimix: 0.01,
+        }
+    }
+}
+
+/// A training batch, every tensor (B, T, …): images in [−0.5, 0.5] (B, T, H, W, 3), one-hot
+/// actions (the action that produced each state), rewards, continues (1 − done), is_first.
+pub struct Batch {
+    pub obs: Tensor,
+    pub actions: Tensor,
+    pub rewards: Tensor,
+    pub continues: Tensor,
+    pub is_first: Tensor,
+}
+
+/// The scalar losses of one step (read back once).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Losses {
+    pub total: f32,
+    pub rec: f32,
+    pub rew: f32,
+    pub con: f32,
+    pub dyn_: f32,
+    pub rep: f32,
+    pub mask: f32,
+}
+
+pub struct WorldModel {
+    pub cfg: WmConfig,
+    pub loss: LossConfig,
+    pub params: Params,
+    encoder: Encoder,
+    decoder: Decoder,
+    proj: LatentProjection,
+    mixer: ActionMixer,
+    transformer: TemporalTransformer,
+    maskgit: MaskGit,
+    reward: Head,
+    cont: Head,
+    init_deter: String,
+}
+
+impl WorldModel {
+    pub fn new(gpu: &Gpu, cfg: WmConfig, seed: u64) -> Result<WorldModel> {
+        cfg.validate().map_err(Error::Invalid)?;
+        let mut pb = ParamBuilder::new(seed);
+        let encoder = Encoder::new(&mut pb, &cfg);
+        let decoder = Decoder::new(&mut pb, &cfg);
+        let proj = pb.scope("tssm", |pb| LatentProjection::new(pb, "proj", &cfg));
+        let mixer = pb.scope("tssm", |pb| ActionMixer::new(pb, &cfg));
+        let transformer = pb.scope("tssm", |pb| TemporalTransformer::new(pb, &cfg));
+        let maskgit = pb.scope("tssm", |pb| MaskGit::new(pb, &cfg));
+        let init_deter = pb.declare("tssm.initial", &[cfg.width], crate::nn::Init::Zeros);
+        let reward = Head::new(&mut pb, "reward", &cfg, cfg.bins, true);
+        let cont = Head::new(&mut pb, "continue", &cfg, 1, false);
+        let params = pb.finish(gpu, "world model")?;
+        Ok(WorldModel {
+            loss: LossConfig::paper(&cfg),
+            cfg,
+            params,
+            encoder,
+            decoder,
+            proj,
+            mixer,
+            transformer,
+            maskgit,
+            reward,
+            cont,
+            init_deter,
+        })
+    }
+
+    /// The learned initial latent: mode(dynamics(latent(w))), (1, grid², G, K), detached.
+    fn initial_stoch(&self) -> Result<Tensor> {
+        let p = &self.params;
+        let w = p.get(&self.init_deter)?.reshape(&[1, self.cfg.width])?;
+        let logits = self.maskgit.dynamics(p, &self.maskgit.latent(p, &w)?)?;
+        Ok(ops::categorical_mode(&logits)?.detach())
+    }
+
+    /// The losses of a batch on the open tape; `step` keys every random draw.
+    pub fn losses(
+        &self,
+        batch: &Batch,
+        memory: Option<&Memory>,
+        seed: u64,
+        step: u64,
+    ) -> Result<(Tensor, [Tensor; 6], Memory)> {
+        let cfg = &self.cfg;
+        let p = &self.params;
+        let s = batch.obs.shape();
+        if s.len() != 5 || s[2] != cfg.image || s[3] != cfg.image || s[4] != 3 {
+            return Err(Error::Shape(format!(
+                "world model: observations {s:?} must be (B, T, {0}, {0}, 3)",
+                cfg.image
+            )));
+        }
+        let (b, t) = (s[0], s[1]);
+        let n = b * t;
+        let g2 = cfg.grid * cfg.grid;
+        let drop = Dropout {
+            p: cfg.dropout,
+            seed,
+            stream: step.wrapping_mul(1024),
+        };
+        let stream = |tag: u64| crate::engine::rng::stream_id(step, tag as u32);
+        // Posterior z_t from the encoder.
+        let obs = batch.obs.reshape(&[n, cfg.image, cfg.image, 3])?;
+        let post_logits = self.encoder.forward(p, &obs)?; // (N, g², G, K)
+        let z = ops::categorical_sample(&post_logits, self.loss.unimix, seed, stream(1))?;
+        // Inputs z_{t−1}, a (reset to the initial latent and 0 at is_first).
+        let z5 = z.reshape(&[b, t, g2, cfg.groups, cfg.classes])?;
+        let init = self
+            .initial_stoch()?
+            .reshape(&[1, 1, g2, cfg.groups, cfg.classes])?;
+        let init_b = ops::broadcast_to(&init, &[b, 1, g2, cfg.groups, cfg.classes])?;
+        let prev = if t > 1 {
+            ops::concat(&[&init_b, &ops::slice(&z5, 1, 0, t - 1)?], 1)?
+        } else {
+            init_b.clone()
+        };
+        let first = batch.is_first.reshape(&[b, t, 1, 1, 1])?;
+        let prev = ops::where_select(&first, &ops::broadcast_to(&init, prev.shape())?, &prev)?;
+        let keep = batch.is_first.affine(-1.0, 1.0)?.reshape(&[b, t, 1])?;
+        let actions = batch.actions.mul(&keep)?;
+        let e = self
+            .proj
+            .forward(p, &prev.reshape(&[n, g2, cfg.groups, cfg.classes])?)?
+            .reshape(&[b, t, cfg.width])?;
+        let x = self.mixer.forward(p, &e, &actions)?;
+        let (h, new_memory) =
+            self.transformer
+                .forward(p, &x, &batch.is_first, memory, false, drop)?;
+        let h = h.reshape(&[n, cfg.width])?;
+        // Heads.
+        let rec = self.decoder.forward(p, &z, &h)?;
+        let l_rec = ops::sum_all(&rec.sub(&obs)?.square()?)?.mul_scalar(1.0 / n as f32)?;
+        let rew = self.reward.forward(p, &z, &h)?;
+        let l_rew = ops::mean_all(&ops::symlog_twohot_loss(
+            &rew,
+            &batch.rewards.reshape(&[n])?,
+        )?)?;
+        let con = self.cont.forward(p, &z, &h)?;
+        let l_con = ops::mean_all(&ops::bernoulli_nll(
+            &con,
+            &batch.continues.reshape(&[n, 1])?,
+        )?)?;
+        // Prior (direct head) for L_dyn and L_rep.
+        let c = self.maskgit.latent(p, &h)?;
+        let prior = self.maskgit.dynamics(p, &c)?;
+        let (post, tok) = (
+            post_logits.reshape(&[n, g2 * cfg.groups, cfg.classes])?,
+            self.loss.tokens_per_clip,
+        );
+        let prior_t = prior.reshape(&[n, g2 * cfg.groups, cfg.classes])?;
+        let l_dyn = ops::kl_loss(
+            &post,
+            &prior_t,
+            None,
+            self.loss.unimix,
+            KlGrad::B,
+            self.loss.free_nats,
+            tok,
+        )?;
+        let l_rep = ops::kl_loss(
+            &post,
+            &prior_t,
+            None,
+            self.loss.unimix,
+            KlGrad::A,
+            self.loss.free_nats,
+            tok,
+        )?;
+        // MaskGIT: mask tokens of the sampled classes, predict them.
+        let tokens_n = cfg.tokens();
+        let mask = ops::maskgit_train_mask(z.gpu(), n, tokens_n, seed, stream(2))?; // (N, tokens)
+        let classes = ops::argmax(&z.detach())?.reshape(&[n, tokens_n])?;
+        let mask_tok = z.gpu().full(&[1, 1], self.maskgit.mask_token() as f32)?;
+        let tokens =
+            ops::where_select(&mask, &mask_tok, &classes)?.reshape(&[n, g2, cfg.groups])?;
+        let pred =
+            self.maskgit
+                .predict(p, &tokens, &c, drop)?
+                .reshape(&[n, tokens_n, cfg.classes])?;
+        let l_mask = ops::kl_loss(
+            &post,
+            &pred,
+            Some(&mask),
+            self.loss.unimix,
+            KlGrad::B,
+            self.loss.free_nats,
+            tokens_n,
+        )?;
+        let total = l_rec
+            .add(&l_rew)?
+            .add(&l_con)?
+            .add(&l_dyn.mul_scalar(self.loss.dyn_scale)?)?
+            .add(&l_rep.mul_scalar(self.loss.rep_scale)?)?
+            .add(&l_mask.mul_scalar(self.loss.mask_scale)?)?;
+        Ok((
+            total,
+            [l_rec, l_rew, l_con, l_dyn, l_rep, l_mask],
+            new_memory,
+        ))
+    }
+
+    /// One training step: forward, backward, Adam. Returns the losses (one readback) and the
+    /// memory for the next segment.
+    pub fn train_step(
+        &mut self,
+        batch: &Batch,
+        memory: Option<&Memory>,
+        adam: &AdamConfig,
+        seed: u64,
+        step: u64,
+    ) -> Result<(Losses, Memory)> {
+        let gpu = batch.obs.gpu().clone();
+        let tape = gpu.tape()?;
+        let (total, parts, memory) = self.losses(batch, memory, seed, step)?;
+        tape.backward(&total)?;
+        self.params.group.adam_step(adam)?;
+        let all = ops::concat(
+            &[
+                &total.detach(),
+                &parts[0].detach(),
+                &parts[1].detach(),
+                &parts[2].detach(),
+                &parts[3].detach(),
+                &parts[4].detach(),
+                &parts[5].detach(),
+            ],
+            0,
+        )?;
+        let v = all.to_vec()?;
+        Ok((
+            Losses {
+                total: v[0],
+                rec: v[1],
+                rew: v[2],
+                con: v[3],
+                dyn_: v[4],
+                rep: v[5],
+                mask: v[6],
+            },
+            memory,
+        ))
+    }
+
+    /// (dotted name, element count) of every parameter.
+    pub fn parameter_counts(&self) -> Vec<(String, usize)> {
+        self.params
+            .group
+            .params()
+            .iter()
+            .map(|t| (t.name().to_string(), t.numel()))
+            .collect()
+    }
+}
