@@ -120,3 +120,26 @@ fn adapter_choice_parses_types_and_names() {
         AdapterChoice::Name("llvmpipe".into())
     );
 }
+
+#[test]
+fn info_preset_lists_the_parameter_counts() {
+    if gpu().is_none() {
+        return;
+    }
+    let out = cli()
+        .args(["info", "--preset", "paper"])
+        .output()
+        .expect("run");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(
+        text.contains("tssm.transformer") && text.contains("total") && text.contains("26521003"),
+        "{text}"
+    );
+    let out = cli()
+        .args(["info", "--preset", "huge"])
+        .output()
+        .expect("run");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("use paper or tiny"));
+}

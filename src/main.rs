@@ -28,6 +28,9 @@ enum Command {
         /// Also list every adapter wgpu can see.
         #[arg(long)]
         all: bool,
+        /// Also print the parameter counts of a world-model preset: paper or tiny.
+        #[arg(long, value_name = "PRESET")]
+        preset: Option<String>,
     },
     /// Play the native Crafter with a uniform random policy: speed and episode statistics.
     Crafter {
@@ -66,7 +69,12 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> emerald_wgpu::Result<()> {
     match cli.command {
-        Command::Info { all } => info(cli.adapter.as_deref(), all),
+        Command::Info { all, preset } => {
+            if let Some(name) = preset {
+                print_preset(&name)?;
+            }
+            info(cli.adapter.as_deref(), all)
+        }
         Command::Crafter {
             seed,
             steps,
@@ -258,5 +266,32 @@ fn crafter(
             }
         }
     }
+    Ok(())
+}
+
+fn print_preset(name: &str) -> emerald_wgpu::Result<()> {
+    use emerald_wgpu::model::{WmConfig, WorldModel};
+    let cfg = match name {
+        "paper" => WmConfig::paper(),
+        "tiny" => WmConfig::tiny(),
+        other => {
+            return Err(emerald_wgpu::Error::Invalid(format!(
+                "unknown preset `{other}`; use paper or tiny"
+            )));
+        }
+    };
+    let listing = WorldModel::listing(&cfg)?;
+    let (components, total) = WorldModel::component_counts(&listing);
+    println!("world model `{name}`: {} parameter tensors", listing.len());
+    for (c, n) in &components {
+        println!("  {c:<20} {n:>12}");
+    }
+    println!("  {:<20} {total:>12}", "total");
+    // Parameters, gradients and Adam's two moments, f32.
+    println!(
+        "parameters + gradients + Adam moments: {}",
+        human_bytes(total as u64 * 16)
+    );
+    println!("(activation memory of a training step: not measured yet)");
     Ok(())
 }

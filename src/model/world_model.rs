@@ -77,18 +77,56 @@ pub struct WorldModel {
 }
 
 impl WorldModel {
+    /// (dotted name, element count) of every parameter of `cfg`, without a device.
+    pub fn listing(cfg: &WmConfig) -> Result<Vec<(String, usize)>> {
+        cfg.validate().map_err(Error::Invalid)?;
+        let mut pb = ParamBuilder::new(0);
+        Self::declare(&mut pb, cfg);
+        Ok(pb.listing())
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn declare(
+        pb: &mut ParamBuilder,
+        cfg: &WmConfig,
+    ) -> (
+        Encoder,
+        Decoder,
+        LatentProjection,
+        ActionMixer,
+        TemporalTransformer,
+        MaskGit,
+        String,
+        Head,
+        Head,
+    ) {
+        let encoder = Encoder::new(pb, cfg);
+        let decoder = Decoder::new(pb, cfg);
+        let proj = pb.scope("tssm", |pb| LatentProjection::new(pb, "proj", cfg));
+        let mixer = pb.scope("tssm", |pb| ActionMixer::new(pb, cfg));
+        let transformer = pb.scope("tssm", |pb| TemporalTransformer::new(pb, cfg));
+        let maskgit = pb.scope("tssm", |pb| MaskGit::new(pb, cfg));
+        let init_deter = pb.declare("tssm.initial", &[cfg.width], crate::nn::Init::Zeros);
+        let reward = Head::new(pb, "reward", cfg, cfg.bins, true);
+        let cont = Head::new(pb, "continue", cfg, 1, false);
+        (
+            encoder,
+            decoder,
+            proj,
+            mixer,
+            transformer,
+            maskgit,
+            init_deter,
+            reward,
+            cont,
+        )
+    }
+
     pub fn new(gpu: &Gpu, cfg: WmConfig, seed: u64) -> Result<WorldModel> {
         cfg.validate().map_err(Error::Invalid)?;
         let mut pb = ParamBuilder::new(seed);
-        let encoder = Encoder::new(&mut pb, &cfg);
-        let decoder = Decoder::new(&mut pb, &cfg);
-        let proj = pb.scope("tssm", |pb| LatentProjection::new(pb, "proj", &cfg));
-        let mixer = pb.scope("tssm", |pb| ActionMixer::new(pb, &cfg));
-        let transformer = pb.scope("tssm", |pb| TemporalTransformer::new(pb, &cfg));
-        let maskgit = pb.scope("tssm", |pb| MaskGit::new(pb, &cfg));
-        let init_deter = pb.declare("tssm.initial", &[cfg.width], crate::nn::Init::Zeros);
-        let reward = Head::new(&mut pb, "reward", &cfg, cfg.bins, true);
-        let cont = Head::new(&mut pb, "continue", &cfg, 1, false);
+        let (encoder, decoder, proj, mixer, transformer, maskgit, init_deter, reward, cont) =
+            Self::declare(&mut pb, &cfg);
         let params = pb.finish(gpu, "world model")?;
         Ok(WorldModel {
             loss: LossConfig::paper(&cfg),
@@ -280,6 +318,26 @@ impl WorldModel {
             },
             memory,
         ))
+    }
+
+    /// Parameter counts by component: the first part of the dotted name (two parts under
+    /// `tssm.`), in declaration order, and the total.
+    pub fn component_counts(listing: &[(String, usize)]) -> (Vec<(String, usize)>, usize) {
+        let mut out: Vec<(String, usize)> = Vec::new();
+        for (name, n) in listing {
+            let parts: Vec<&str> = name.split('.').collect();
+            let comp = if parts[0] == "tssm" && parts.len() > 2 {
+                format!("{}.{}", parts[0], parts[1])
+            } else {
+                parts[0].to_string()
+            };
+            match out.iter_mut().find(|(c, _)| *c == comp) {
+                Some(e) => e.1 += n,
+                None => out.push((comp, *n)),
+            }
+        }
+        let total = out.iter().map(|(_, n)| n).sum();
+        (out, total)
     }
 
     /// (dotted name, element count) of every parameter.
