@@ -270,3 +270,56 @@ fn the_tiny_world_model_trains_on_a_fixed_batch() {
             .all(|(n, c)| !n.is_empty() && *c > 0)
     );
 }
+
+#[test]
+fn checkpoints_round_trip_and_bad_files_are_clear_errors() {
+    use emerald_wgpu::model::WorldModel;
+    let Some(g) = gpu() else { return };
+    let dir = std::env::temp_dir().join(format!("emerald-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("wm.safetensors");
+    let a = WorldModel::new(&g, WmConfig::tiny(), 1).expect("a");
+    let b = WorldModel::new(&g, WmConfig::tiny(), 2).expect("b");
+    let name = "encoder.stage0.conv.weight";
+    let va = a.params.get(name).expect("p").to_vec().expect("read");
+    assert_ne!(
+        va,
+        b.params.get(name).expect("p").to_vec().expect("read"),
+        "different seeds differ"
+    );
+    a.params.save(&path).expect("save");
+    assert!(
+        !dir.join("wm.safetensors.tmp").exists(),
+        "the temporary file was renamed"
+    );
+    b.params.load(&path).expect("load");
+    for t in a.params.group.params() {
+        let other = b.params.get(t.name()).expect("same names");
+        assert_eq!(
+            t.to_vec().expect("read"),
+            other.to_vec().expect("read"),
+            "{}",
+            t.name()
+        );
+    }
+    // A truncated file and a different configuration are refused with a reason.
+    let bytes = std::fs::read(&path).expect("read");
+    let cut = dir.join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
+    let e = b.params.load(&cut).expect_err("truncated");
+    assert!(
+        e.to_string().contains("not a valid safetensors file"),
+        "{e}"
+    );
+    let mut other = WmConfig::tiny();
+    other.width = 24;
+    let c = WorldModel::new(&g, other, 1).expect("c");
+    let e = c.params.load(&path).expect_err("other config");
+    assert!(
+        e.to_string().contains("F32")
+            || e.to_string().contains("lacks")
+            || e.to_string().contains("does not"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

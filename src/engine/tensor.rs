@@ -140,6 +140,24 @@ impl Tensor {
         self.0.gpu.read(&self.0.buf, self.0.offset, self.numel())
     }
 
+    /// Replaces this tensor's values in place (checkpoint loading). Everything recorded
+    /// before is submitted first, so the write lands after it.
+    pub fn overwrite(&self, data: &[f32]) -> Result<()> {
+        if data.len() != self.numel() {
+            return Err(Error::Shape(format!(
+                "overwrite of `{}` {:?}: {} values given",
+                self.name(),
+                self.shape(),
+                data.len()
+            )));
+        }
+        self.0.gpu.sync()?;
+        self.0
+            .gpu
+            .write(&self.0.buf, self.0.offset as u64 * 4, data);
+        Ok(())
+    }
+
     /// The single value of a one-element tensor.
     pub fn item(&self) -> Result<f32> {
         if self.numel() != 1 {

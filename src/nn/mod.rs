@@ -1,6 +1,7 @@
 //! Neural-network layers on the engine's tape, with a parameter registry of stable dotted
 //! names and the initialisations of the spec.
 
+pub mod checkpoint;
 pub mod init;
 pub mod layers;
 pub mod params;
