@@ -141,5 +141,5 @@ fn info_preset_lists_the_parameter_counts() {
         .output()
         .expect("run");
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("use paper or tiny"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("use paper, cpu or tiny"));
 }

@@ -28,7 +28,7 @@ enum Command {
         /// Also list every adapter wgpu can see.
         #[arg(long)]
         all: bool,
-        /// Also print the parameter counts of a world-model preset: paper or tiny.
+        /// Also print the parameter counts of a world-model preset: paper, cpu or tiny.
         #[arg(long, value_name = "PRESET")]
         preset: Option<String>,
     },
@@ -274,9 +274,10 @@ fn print_preset(name: &str) -> emerald_wgpu::Result<()> {
     let cfg = match name {
         "paper" => WmConfig::paper(),
         "tiny" => WmConfig::tiny(),
+        "cpu" => WmConfig::cpu(),
         other => {
             return Err(emerald_wgpu::Error::Invalid(format!(
-                "unknown preset `{other}`; use paper or tiny"
+                "unknown preset `{other}`; use paper, cpu or tiny"
             )));
         }
     };

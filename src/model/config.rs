@@ -67,6 +67,29 @@ impl WmConfig {
         }
     }
 
+    /// The paper's layout at a size a CPU adapter (lavapipe) trains in seconds per step:
+    /// 64×64 images and the 4×4 grid kept, widths about a quarter.
+    pub fn cpu() -> WmConfig {
+        WmConfig {
+            channels: vec![8, 16, 32, 64],
+            groups: 8,
+            classes: 8,
+            proj_channels: 16,
+            width: 128,
+            blocks: 2,
+            heads: 4,
+            ffn: 256,
+            context: 16,
+            mask_width: 64,
+            mask_blocks: 1,
+            mask_heads: 4,
+            mask_ffn: 128,
+            token_embed: 8,
+            head_width: 128,
+            ..WmConfig::paper()
+        }
+    }
+
     /// 8×8 images, two stages to a 2×2 grid, 4 groups of 4 classes, width 16.
     pub fn tiny() -> WmConfig {
         WmConfig {
