@@ -491,18 +491,19 @@ fn tiny_world_model_losses_equal_the_cpu_reference() {
     };
     let mut checked = 0;
     let mut worst = 0.0f64;
+    let mut pp = params.clone();
     for t in wm.params.group.params() {
         let grad = t.grad().expect("grad").to_vec().expect("read");
-        let n = t.numel();
-        for i in 0..n {
-            let mut pp = params.clone();
+        for (i, &gi) in grad.iter().enumerate() {
             let h = 1e-4;
-            pp.get_mut(t.name()).expect("p").data[i] += h;
+            let x0 = params[t.name()].data[i];
+            pp.get_mut(t.name()).expect("p").data[i] = x0 + h;
             let up = total_of(&pp);
-            pp.get_mut(t.name()).expect("p").data[i] -= 2.0 * h;
+            pp.get_mut(t.name()).expect("p").data[i] = x0 - h;
             let down = total_of(&pp);
+            pp.get_mut(t.name()).expect("p").data[i] = x0;
             let num = (up - down) / (2.0 * h);
-            let got = grad[i] as f64;
+            let got = gi as f64;
             let err = (got - num).abs() / (1e-3 + num.abs());
             worst = worst.max(err);
             assert!(
