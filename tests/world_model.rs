@@ -19,6 +19,21 @@ fn gpu() -> Option<Gpu> {
     }
 }
 
+/// Frames with structure, as game frames have: colour ramps that shift per frame.
+fn frames(n: usize, side: usize) -> Vec<f32> {
+    (0..n * side * side * 3)
+        .map(|i| {
+            let (c, x, y, f) = (
+                i % 3,
+                (i / 3) % side,
+                (i / (3 * side)) % side,
+                i / (3 * side * side),
+            );
+            ((x + 2 * y + 3 * f + 5 * c) % 8) as f32 / 8.0 - 0.5
+        })
+        .collect()
+}
+
 fn images(n: usize, side: usize) -> Vec<f32> {
     (0..n * side * side * 3)
         .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
@@ -195,7 +210,7 @@ fn the_tiny_world_model_trains_on_a_fixed_batch() {
     let (b, t) = (2, 4);
     let side = cfg.image;
     let obs = g
-        .upload("obs", &[b, t, side, side, 3], &images(b * t, side))
+        .upload("obs", &[b, t, side, side, 3], &frames(b * t, side))
         .expect("obs");
     let av = [0., 1., 2., 1., 0., 2., 2., 0.];
     let actions =
@@ -217,7 +232,7 @@ fn the_tiny_world_model_trains_on_a_fixed_batch() {
         is_first,
     };
     let adam = AdamConfig {
-        lr: 3e-3,
+        lr: 6e-3,
         eps: 1e-8,
         clip: Some(1000.0),
         ..AdamConfig::default()
