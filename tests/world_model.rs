@@ -266,9 +266,9 @@ fn the_tiny_world_model_trains_on_a_fixed_batch() {
         last = Some(l);
     }
     let (first, last) = (first.expect("ran"), last.expect("ran"));
-    // Seen here: 29.4 → 3.5 (8.4×) at 300 steps, 3.05 (9.7×) at 400; asserted with margin.
+    // Seen here: 30.5 → 1.41 (21×) at 250 steps; the issue asks ≥ 10×.
     assert!(
-        last.rec < first.rec / 5.0,
+        last.rec < first.rec / 10.0,
         "reconstruction {} → {}",
         first.rec,
         last.rec
