@@ -288,6 +288,15 @@ fn print_preset(name: &str) -> emerald_wgpu::Result<()> {
         println!("  {c:<20} {n:>12}");
     }
     println!("  {:<20} {total:>12}", "total");
+    let agent = WorldModel::agent_listing(&cfg)?;
+    let (acomp, atotal) = WorldModel::component_counts(&agent);
+    for (c, n) in acomp.iter().filter(|(c, _)| c == "actor" || c == "critic") {
+        println!("  {c:<20} {n:>12}  (agent, issue 6)");
+    }
+    println!(
+        "  {:<20} {atotal:>12}  (world model + actor + critic)",
+        "agent total"
+    );
     // Parameters, gradients and Adam's two moments, f32.
     println!(
         "parameters + gradients + Adam moments: {}",

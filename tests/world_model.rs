@@ -338,3 +338,41 @@ fn checkpoints_round_trip_and_bad_files_are_clear_errors() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_step_returns_the_detached_posterior_and_the_attention_caches() {
+    use emerald_wgpu::model::{Batch, WorldModel};
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let mut wm = WorldModel::new(&g, cfg.clone(), 5).expect("wm");
+    let (b, t) = (2, 3);
+    let side = cfg.image;
+    let batch = Batch {
+        obs: g
+            .upload("obs", &[b, t, side, side, 3], &frames(b * t, side))
+            .expect("obs"),
+        actions: ops::one_hot(&g.zeros(&[b, t]).expect("a"), cfg.actions).expect("actions"),
+        rewards: g.zeros(&[b, t]).expect("r"),
+        continues: g.full(&[b, t], 1.0).expect("c"),
+        is_first: g
+            .upload("f", &[b, t], &[1., 0., 0., 1., 0., 0.])
+            .expect("f"),
+    };
+    let adam = AdamConfig::default();
+    let (_, mem, post) = wm.train_step_full(&batch, None, &adam, 0, 0).expect("step");
+    assert_eq!(
+        post.z.shape(),
+        [b, t, cfg.grid * cfg.grid, cfg.groups, cfg.classes]
+    );
+    assert_eq!(post.h.shape(), [b, t, cfg.width]);
+    assert!(!post.z.requires_grad() && !post.h.requires_grad());
+    assert_eq!(post.kv.blocks.len(), cfg.blocks);
+    assert_eq!(post.kv.blocks[0].k.shape(), [b, t, cfg.width]);
+    // Second segment over the memory: the caches cover memory + segment.
+    let (_, _, post2) = wm
+        .train_step_full(&batch, Some(&mem), &adam, 0, 1)
+        .expect("step");
+    let th = t.min(cfg.context);
+    assert_eq!(post2.kv.blocks[0].k.shape(), [b, th + t, cfg.width]);
+    assert_eq!(post2.kv.flags.shape(), [b, th + t]);
+}

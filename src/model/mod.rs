@@ -16,4 +16,4 @@ pub use cnn::{Decoder, Encoder};
 pub use config::WmConfig;
 pub use maskgit::MaskGit;
 pub use tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};
-pub use world_model::{Batch, LossConfig, Losses, WorldModel};
+pub use world_model::{Batch, LossConfig, Losses, Posterior, WorldModel};

@@ -166,6 +166,21 @@ impl TemporalTransformer {
         shifted: bool,
         drop: Dropout,
     ) -> Result<(Tensor, Memory)> {
+        let (h, memory, _) = self.forward_full(p, e, flags, memory, shifted, drop)?;
+        Ok((h, memory))
+    }
+
+    /// As `forward`, also returning every block's keys and values over memory and segment
+    /// (B, Th + T, W) with the flags (B, Th + T), detached: the caches imagination starts from.
+    pub fn forward_full(
+        &self,
+        p: &Params,
+        e: &Tensor,
+        flags: &Tensor,
+        memory: Option<&Memory>,
+        shifted: bool,
+        drop: Dropout,
+    ) -> Result<(Tensor, Memory, Memory)> {
         if e.rank() != 3 || e.shape()[2] != self.width || flags.shape() != &e.shape()[..2] {
             return Err(Error::Shape(format!(
                 "temporal transformer: e {:?} must be (B, T, {}) with flags (B, T), got flags {:?}",
@@ -188,6 +203,7 @@ impl TemporalTransformer {
         )?;
         let mut x = e.clone();
         let mut new_blocks = Vec::with_capacity(self.blocks.len());
+        let mut full_blocks = Vec::with_capacity(self.blocks.len());
         for (i, blk) in self.blocks.iter().enumerate() {
             let own = blk.kv(p, &x)?;
             let kv = match memory {
@@ -209,7 +225,15 @@ impl TemporalTransformer {
                 k: ops::kv_cache_append(None, &kv.k, self.context)?,
                 v: ops::kv_cache_append(None, &kv.v, self.context)?,
             });
+            full_blocks.push(BlockKv {
+                k: kv.k.detach(),
+                v: kv.v.detach(),
+            });
         }
+        let full = Memory {
+            blocks: full_blocks,
+            flags: all_flags.detach(),
+        };
         let flags = ops::kv_cache_append(None, &all_flags.reshape(&[b, s, 1])?, self.context)?;
         let keep = flags.shape()[1];
         Ok((
@@ -218,6 +242,7 @@ impl TemporalTransformer {
                 blocks: new_blocks,
                 flags: flags.reshape(&[b, keep])?,
             },
+            full,
         ))
     }
 }

@@ -49,6 +49,17 @@ pub struct Batch {
     pub is_first: Tensor,
 }
 
+/// What the actor-critic needs from a world-model step, detached: the posterior states and
+/// the attention keys/values over the segment (with its memory) to build imagination caches.
+pub struct Posterior {
+    /// (B, T, grid², G, K) one-hot samples.
+    pub z: Tensor,
+    /// (B, T, W).
+    pub h: Tensor,
+    /// Keys/values (B, Th + T, W) per block and flags (B, Th + T).
+    pub kv: Memory,
+}
+
 /// The scalar losses of one step (read back once).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Losses {
@@ -160,6 +171,18 @@ impl WorldModel {
         seed: u64,
         step: u64,
     ) -> Result<(Tensor, [Tensor; 6], Memory)> {
+        let (total, parts, memory, _) = self.losses_full(batch, memory, seed, step)?;
+        Ok((total, parts, memory))
+    }
+
+    /// As `losses`, also returning the detached posterior for the actor-critic.
+    pub fn losses_full(
+        &self,
+        batch: &Batch,
+        memory: Option<&Memory>,
+        seed: u64,
+        step: u64,
+    ) -> Result<(Tensor, [Tensor; 6], Memory, Posterior)> {
         let cfg = &self.cfg;
         let p = &self.params;
         let s = batch.obs.shape();
@@ -202,9 +225,14 @@ impl WorldModel {
             .forward(p, &prev.reshape(&[n, g2, cfg.groups, cfg.classes])?)?
             .reshape(&[b, t, cfg.width])?;
         let x = self.mixer.forward(p, &e, &actions)?;
-        let (h, new_memory) =
+        let (h, new_memory, full_kv) =
             self.transformer
-                .forward(p, &x, &batch.is_first, memory, false, drop)?;
+                .forward_full(p, &x, &batch.is_first, memory, false, drop)?;
+        let posterior = Posterior {
+            z: z5.detach(),
+            h: h.detach(),
+            kv: full_kv,
+        };
         let h = h.reshape(&[n, cfg.width])?;
         // Heads.
         let rec = self.decoder.forward(p, &z, &h)?;
@@ -275,6 +303,7 @@ impl WorldModel {
             total,
             [l_rec, l_rew, l_con, l_dyn, l_rep, l_mask],
             new_memory,
+            posterior,
         ))
     }
 
@@ -288,9 +317,22 @@ impl WorldModel {
         seed: u64,
         step: u64,
     ) -> Result<(Losses, Memory)> {
+        let (l, m, _) = self.train_step_full(batch, memory, adam, seed, step)?;
+        Ok((l, m))
+    }
+
+    /// As `train_step`, also returning the detached posterior for the actor-critic.
+    pub fn train_step_full(
+        &mut self,
+        batch: &Batch,
+        memory: Option<&Memory>,
+        adam: &AdamConfig,
+        seed: u64,
+        step: u64,
+    ) -> Result<(Losses, Memory, Posterior)> {
         let gpu = batch.obs.gpu().clone();
         let tape = gpu.tape()?;
-        let (total, parts, memory) = self.losses(batch, memory, seed, step)?;
+        let (total, parts, memory, posterior) = self.losses_full(batch, memory, seed, step)?;
         tape.backward(&total)?;
         self.params.group.adam_step(adam)?;
         let all = ops::concat(
@@ -317,7 +359,18 @@ impl WorldModel {
                 mask: v[6],
             },
             memory,
+            posterior,
         ))
+    }
+
+    /// The world model's listing plus the actor (17-way policy) and critic (255-bin value)
+    /// of spec §7.1, declared with the same head layout: the paper's 30 M counts the agent.
+    pub fn agent_listing(cfg: &WmConfig) -> Result<Vec<(String, usize)>> {
+        let mut pb = ParamBuilder::new(0);
+        Self::declare(&mut pb, cfg);
+        Head::new(&mut pb, "actor", cfg, cfg.actions, false);
+        Head::new(&mut pb, "critic", cfg, cfg.bins, true);
+        Ok(pb.listing())
     }
 
     /// Parameter counts by component: the first part of the dotted name (two parts under
