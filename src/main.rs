@@ -31,6 +31,10 @@ enum Command {
         /// Also print the parameter counts of a world-model preset: paper, cpu or tiny.
         #[arg(long, value_name = "PRESET")]
         preset: Option<String>,
+        /// With --preset: run one training step (B 16, T 64) on the adapter and report its
+        /// time and peak memory (minutes for `paper` on a CPU adapter).
+        #[arg(long, requires = "preset")]
+        measure_step: bool,
     },
     /// Play the native Crafter with a uniform random policy: speed and episode statistics.
     Crafter {
@@ -69,11 +73,19 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> emerald_wgpu::Result<()> {
     match cli.command {
-        Command::Info { all, preset } => {
-            if let Some(name) = preset {
-                print_preset(&name)?;
+        Command::Info {
+            all,
+            preset,
+            measure_step,
+        } => {
+            if let Some(name) = &preset {
+                print_preset(name)?;
             }
-            info(cli.adapter.as_deref(), all)
+            info(cli.adapter.as_deref(), all)?;
+            match preset {
+                Some(name) if measure_step => measure(cli.adapter.as_deref(), &name),
+                _ => Ok(()),
+            }
         }
         Command::Crafter {
             seed,
@@ -270,17 +282,8 @@ fn crafter(
 }
 
 fn print_preset(name: &str) -> emerald_wgpu::Result<()> {
-    use emerald_wgpu::model::{WmConfig, WorldModel};
-    let cfg = match name {
-        "paper" => WmConfig::paper(),
-        "tiny" => WmConfig::tiny(),
-        "cpu" => WmConfig::cpu(),
-        other => {
-            return Err(emerald_wgpu::Error::Invalid(format!(
-                "unknown preset `{other}`; use paper, cpu or tiny"
-            )));
-        }
-    };
+    use emerald_wgpu::model::WorldModel;
+    let cfg = preset_config(name)?;
     let listing = WorldModel::listing(&cfg)?;
     let (components, total) = WorldModel::component_counts(&listing);
     println!("world model `{name}`: {} parameter tensors", listing.len());
@@ -302,6 +305,66 @@ fn print_preset(name: &str) -> emerald_wgpu::Result<()> {
         "parameters + gradients + Adam moments: {}",
         human_bytes(total as u64 * 16)
     );
-    println!("(activation memory of a training step: not measured yet)");
+    println!("(the memory of a whole training step: `--measure-step`)");
+    Ok(())
+}
+
+fn preset_config(name: &str) -> emerald_wgpu::Result<emerald_wgpu::model::WmConfig> {
+    use emerald_wgpu::model::WmConfig;
+    match name {
+        "paper" => Ok(WmConfig::paper()),
+        "tiny" => Ok(WmConfig::tiny()),
+        "cpu" => Ok(WmConfig::cpu()),
+        other => Err(emerald_wgpu::Error::Invalid(format!(
+            "unknown preset `{other}`; use paper, cpu or tiny"
+        ))),
+    }
+}
+
+/// One world-model step at B 16, T 64 on the adapter: time and the pool's peak bytes.
+fn measure(adapter: Option<&str>, name: &str) -> emerald_wgpu::Result<()> {
+    use emerald_wgpu::engine::ops;
+    use emerald_wgpu::engine::optim::AdamConfig;
+    use emerald_wgpu::model::{Batch, WorldModel};
+    let cfg = preset_config(name)?;
+    let gpu = Gpu::from_arg(adapter)?;
+    let (b, t) = (16, 64);
+    let n = b * t;
+    let side = cfg.image;
+    eprintln!("building the `{name}` world model and a {b}×{t} batch …");
+    let mut wm = WorldModel::new(&gpu, cfg.clone(), 0)?;
+    let obs: Vec<f32> = (0..n * side * side * 3)
+        .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
+        .collect();
+    let first: Vec<f32> = (0..n).map(|i| if i % t == 0 { 1.0 } else { 0.0 }).collect();
+    let batch = Batch {
+        obs: gpu.upload("obs", &[b, t, side, side, 3], &obs)?,
+        actions: ops::one_hot(&gpu.zeros(&[b, t])?, cfg.actions)?,
+        rewards: gpu.zeros(&[b, t])?,
+        continues: gpu.full(&[b, t], 1.0)?,
+        is_first: gpu.upload("is_first", &[b, t], &first)?,
+    };
+    let before = gpu.pool_stats().peak_live_bytes;
+    eprintln!("running one training step …");
+    let t0 = std::time::Instant::now();
+    let adam = AdamConfig {
+        lr: 1e-4,
+        eps: 1e-8,
+        clip: Some(1000.0),
+        ..AdamConfig::default()
+    };
+    let (losses, _) = wm.train_step(&batch, None, &adam, 0, 0)?;
+    let secs = t0.elapsed().as_secs_f64();
+    let peak = gpu.pool_stats().peak_live_bytes;
+    println!(
+        "one step of `{name}` at B {b}, T {t}: {secs:.1} s ({:.1} frames/s), total loss {:.3}",
+        n as f64 / secs,
+        losses.total
+    );
+    println!(
+        "peak memory held by tensors: {} (before the step: {})",
+        human_bytes(peak),
+        human_bytes(before)
+    );
     Ok(())
 }

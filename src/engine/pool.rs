@@ -27,6 +27,8 @@ pub struct PoolStats {
     pub total_bytes: u64,
     /// Buffers in the free lists.
     pub free_buffers: u64,
+    /// The most bytes held by tensors at once so far.
+    pub peak_live_bytes: u64,
 }
 
 #[derive(Default)]
@@ -133,6 +135,7 @@ impl Pool {
             }
         };
         st.stats.live_bytes += class;
+        st.stats.peak_live_bytes = st.stats.peak_live_bytes.max(st.stats.live_bytes);
         GpuBuffer {
             raw: Some(raw),
             class,
