@@ -132,6 +132,8 @@ pub struct TemporalTransformer {
     blocks: Vec<RelTransformerBlock>,
     context: usize,
     width: usize,
+    /// Sinusoid tables by length, uploaded once each (steps reuse the same few lengths).
+    tables: std::cell::RefCell<std::collections::HashMap<usize, Tensor>>,
 }
 
 impl TemporalTransformer {
@@ -151,7 +153,21 @@ impl TemporalTransformer {
                 .collect(),
             context: cfg.context,
             width: cfg.width,
+            tables: Default::default(),
         })
+    }
+
+    fn table(&self, gpu: &crate::engine::Gpu, s: usize) -> Result<Tensor> {
+        if let Some(t) = self.tables.borrow().get(&s) {
+            return Ok(t.clone());
+        }
+        let t = gpu.upload(
+            "sinusoids",
+            &[s, self.width],
+            &ops::sinusoid_table(s, self.width),
+        )?;
+        self.tables.borrow_mut().insert(s, t.clone());
+        Ok(t)
     }
 
     /// e (B, T, W) and the flags of the segment (B, T) (1 at `is_first`) over an optional
@@ -196,11 +212,7 @@ impl TemporalTransformer {
             Some(m) => ops::concat(&[&m.flags, flags], 1)?,
             None => flags.clone(),
         };
-        let table = e.gpu().upload(
-            "sinusoids",
-            &[s, self.width],
-            &ops::sinusoid_table(s, self.width),
-        )?;
+        let table = self.table(e.gpu(), s)?;
         let mut x = e.clone();
         let mut new_blocks = Vec::with_capacity(self.blocks.len());
         let mut full_blocks = Vec::with_capacity(self.blocks.len());
