@@ -42,6 +42,25 @@ pub fn sinusoid_table(n: usize, dim: usize) -> Vec<f32> {
     t
 }
 
+/// The uniform block of every attention kernel: dims (B, T, S, H, D, C), offsets of
+/// q, k, v, pos, u, vb, then of the bounds, the output and the upstream gradient.
+fn attn_params(
+    dims: [usize; 6],
+    ins: [usize; 6],
+    offs: [usize; 3],
+    key: [u32; 2],
+    drop: f32,
+) -> Params {
+    let mut p = Params::new();
+    for x in dims.into_iter().chain(ins).chain(offs) {
+        p = p.u(x);
+    }
+    p.u(key[0] as usize)
+        .u(key[1] as usize)
+        .f(1.0 / (dims[4] as f32).sqrt())
+        .f(drop)
+}
+
 /// Softmax attention of q (B, T, H·D) over k, v (B, S, H·D) with relative positions `pos`
 /// (S, H·D, row d = distance d), biases u, vb (H·D), and key flags (B, S) (1 where an episode
 /// starts). Returns (B, T, H·D). Scale 1/√D.
@@ -108,27 +127,10 @@ pub fn rel_pos_attention(
     let key = rng::stream_key(cfg.seed, cfg.stream);
     let lo = gpu.empty("attention bounds", &[b, t], false)?;
     let shifted = [("SHIFTED", if cfg.shifted { 1.0 } else { 0.0 })];
+    let ins = [q.off(), k.off(), v.off(), pos.off(), u.off(), vb.off()];
+    let dims = [b, t, s, cfg.heads, d, cfg.context];
     let params = |off_lo: usize, off_out: usize, off_g: usize| {
-        Params::new()
-            .u(b)
-            .u(t)
-            .u(s)
-            .u(cfg.heads)
-            .u(d)
-            .u(cfg.context)
-            .u(q.off())
-            .u(k.off())
-            .u(v.off())
-            .u(pos.off())
-            .u(u.off())
-            .u(vb.off())
-            .u(off_lo)
-            .u(off_out)
-            .u(off_g)
-            .u(key[0] as usize)
-            .u(key[1] as usize)
-            .f(1.0 / (d as f32).sqrt())
-            .f(cfg.dropout)
+        attn_params(dims, ins, [off_lo, off_out, off_g], key, cfg.dropout)
     };
     gpu.dispatch(
         "rel_pos_attention",
@@ -191,26 +193,7 @@ pub fn rel_pos_attention(
                 let pa = gpu.empty("attention probabilities", &[b, cfg.heads, t, w], false)?;
                 let dqc = gpu.empty("attention dq content", &[b, t, hd], false)?;
                 let dqp = gpu.empty("attention dq position", &[b, t, hd], false)?;
-                let p = Params::new()
-                    .u(b)
-                    .u(t)
-                    .u(s)
-                    .u(cfg.heads)
-                    .u(d)
-                    .u(cfg.context)
-                    .u(qd.off())
-                    .u(kd.off())
-                    .u(vd.off())
-                    .u(pd.off())
-                    .u(ud.off())
-                    .u(vbd.off())
-                    .u(lo.off())
-                    .u(0)
-                    .u(g.off())
-                    .u(key[0] as usize)
-                    .u(key[1] as usize)
-                    .f(1.0 / (d as f32).sqrt())
-                    .f(cfg.dropout);
+                let p = attn_params(dims, ins, [lo.off(), 0, g.off()], key, cfg.dropout);
                 gpu.dispatch(
                     "rel_pos_attention",
                     "attn_backward_q",
