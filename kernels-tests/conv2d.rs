@@ -38,11 +38,26 @@ fn cases() -> Vec<(usize, usize, usize, usize, usize, ConvSpec)> {
     ]
 }
 
+/// Every case twice: with the default patch budget, then with one frame per chunk (a
+/// budget of one float), so the chunked forward and backward are checked on small shapes.
+/// The budget is per thread; each case sets it before it runs.
+fn chunked<T: Clone + 'static>(cases: Vec<T>) -> impl Iterator<Item = T> {
+    [ops::DEFAULT_CHUNK_FLOATS, 1]
+        .into_iter()
+        .flat_map(move |budget| {
+            cases.clone().into_iter().map(move |c| {
+                ops::set_conv_chunk_floats(budget);
+                c
+            })
+        })
+}
+
 #[test]
 fn conv2d_matches_cpu_forward_and_backward() {
     let Some(g) = gpu() else { return };
     let mut r = rng(120);
-    for (b, h, w, cin, cout, spec) in cases() {
+    // The default chunking (one chunk at these sizes), then one frame per chunk.
+    for (b, h, w, cin, cout, spec) in chunked(cases()) {
         let (x, xc) = param_pair(&g, &mut r, &[b, h, w, cin], -1.0, 1.0);
         let (wt, wc) = param_pair(&g, &mut r, &[spec.k, spec.k, cin, cout], -1.0, 1.0);
         let (bs, bc) = param_pair(&g, &mut r, &[cout], -1.0, 1.0);
@@ -102,13 +117,14 @@ fn conv2d_matches_cpu_forward_and_backward() {
 fn conv_transpose2d_matches_cpu_forward_and_backward() {
     let Some(g) = gpu() else { return };
     let mut r = rng(121);
-    for (b, h, w, cin, cout, k, s, p) in [
+    let cases = vec![
         (1, 1, 1, 1, 1, 1, 1, 0),
         (1, 4, 4, 3, 2, 4, 2, 1),
         (2, 3, 5, 2, 3, 4, 2, 1),
         (1, 2, 3, 5, 4, 3, 1, 1),
-        (1, 5, 5, 3, 3, 3, 2, 0),
-    ] {
+        (3, 5, 5, 3, 3, 3, 2, 0),
+    ];
+    for (b, h, w, cin, cout, k, s, p) in chunked(cases) {
         let (x, xc) = param_pair(&g, &mut r, &[b, h, w, cin], -1.0, 1.0);
         let (wt, wc) = param_pair(&g, &mut r, &[k, k, cin, cout], -1.0, 1.0);
         let (bs, bc) = param_pair(&g, &mut r, &[cout], -1.0, 1.0);
@@ -159,8 +175,9 @@ fn conv_transpose2d_matches_cpu_forward_and_backward() {
 fn encoder_sized_conv_with_more_positions_than_one_chunk() {
     let Some(g) = gpu() else { return };
     let mut r = rng(122);
-    // 8 frames of 64×64×3 → 32×32×8: 8192 output positions, weight gradient in one chunk;
-    // 20 frames: 20480 positions, two chunks.
+    // 8 frames of 64×64×3 → 32×32×8: 8192 output positions, the weight gradient's GEMM
+    // reduces over them in one piece; 20 frames: 20480 positions, split at the matmul's K
+    // limit of 8192.
     for frames in [8, 20] {
         let (x, xc) = param_pair(&g, &mut r, &[frames, 64, 64, 3], -0.5, 0.5);
         let (wt, wc) = param_pair(&g, &mut r, &[4, 4, 3, 8], -0.5, 0.5);

@@ -1,8 +1,15 @@
 //! 2-D convolution and transposed convolution in NHWC (`shaders/conv2d.wgsl`; spec
 //! emerald.md §3). Layouts: x (B, H, W, Cin), weights (K, K, Cin, Cout), bias (Cout); NHWC
 //! suits the 4×4×1024 latent read as tokens. A 1×1 convolution runs as a matmul.
+//!
+//! Each convolution is im2col + the fast matmul, over chunks of frames whose patch matrix
+//! fits [`DEFAULT_CHUNK_FLOATS`]; a transposed convolution is the matmul then col2im. One tape
+//! node per call: the backward rebuilds the patches chunk by chunk instead of keeping them,
+//! so a 1024-frame batch holds one chunk of patches at a time, not K²/s² copies of every
+//! activation.
 
-use super::{LOOP_CHUNK, output, same_gpu};
+use super::{LOOP_CHUNK, same_gpu};
+use std::cell::Cell;
 use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
@@ -43,93 +50,131 @@ impl ConvSpec {
     }
 }
 
-/// One gather dispatch (see the shader). `src` (B, h_in, w_in, c_red) → out (B, h_out, w_out, c_out).
-#[allow(clippy::too_many_arguments)]
-fn gather(
-    pattern: u32,
-    src: &Tensor,
-    w: &Tensor,
-    bias: Option<&Tensor>,
-    dims: [usize; 7],
-    spec: &ConvSpec,
-    w_strides: [usize; 3],
-    out: &Tensor,
-) -> Result<()> {
-    let [b, h_in, w_in, c_red, h_out, w_out, c_out] = dims;
-    let bt = bias.cloned().unwrap_or_else(|| w.detach());
-    let p = Params::new()
-        .u(b)
-        .u(h_in)
-        .u(w_in)
-        .u(c_red)
-        .u(h_out)
-        .u(w_out)
-        .u(c_out)
-        .u(spec.k)
-        .u(spec.stride)
-        .u(spec.pad[0])
-        .u(spec.pad[2])
-        .u(src.off())
-        .u(w.off())
-        .u(out.off())
-        .u(w_strides[0])
-        .u(w_strides[1])
-        .u(w_strides[2])
-        .u(bias.is_some() as usize)
-        .u(bt.off())
-        .u(0);
-    src.gpu().dispatch(
-        "conv2d",
-        "conv2d_gather",
-        &[("PATTERN", pattern as f64)],
-        &[src.buf(), w.buf(), bt.buf(), out.buf()],
-        &p,
-        groups_1d(b * h_out * w_out * c_out),
-    )
+thread_local! {
+    static CHUNK_FLOATS: Cell<usize> = const { Cell::new(DEFAULT_CHUNK_FLOATS) };
 }
 
-/// dW (K, K, Cin, Cout) = Σ over positions of the small grid of big·small (see the shader).
-#[allow(clippy::too_many_arguments)]
-fn weight_grad(
-    big: &Tensor,
-    small: &Tensor,
-    swap: bool,
-    b: usize,
-    big_hw: (usize, usize),
-    small_hw: (usize, usize),
-    cin: usize,
-    cout: usize,
-    spec: &ConvSpec,
-) -> Result<Tensor> {
+/// Largest patch matrix one chunk of frames builds (8 M floats, 32 MiB): far under any
+/// adapter's binding limit, large enough for the GEMM to run at full speed, and the only
+/// extra memory a convolution holds (the backward rebuilds its patches instead of keeping them).
+pub const DEFAULT_CHUNK_FLOATS: usize = 8 << 20;
+
+/// Sets the patch-matrix budget per chunk on this thread (tests use a small one to exercise
+/// several chunks on small shapes); returns the previous value.
+#[doc(hidden)]
+pub fn set_conv_chunk_floats(n: usize) -> usize {
+    CHUNK_FLOATS.with(|c| c.replace(n.max(1)))
+}
+
+/// Frame ranges (start, len) whose patch matrices of `per_frame` floats fit one chunk.
+fn frame_chunks(frames: usize, per_frame: usize) -> Vec<(usize, usize)> {
+    let budget = CHUNK_FLOATS.with(Cell::get);
+    let step = (budget / per_frame.max(1)).clamp(1, frames.max(1));
+    (0..frames)
+        .step_by(step)
+        .map(|f| (f, step.min(frames - f)))
+        .collect()
+}
+
+/// A big grid (h_b, w_b) with `c` channels and the small grid a K×K, stride-s window with
+/// padding (top, left) makes of it (see the shader).
+#[derive(Clone, Copy)]
+struct Geom {
+    h_b: usize,
+    w_b: usize,
+    c: usize,
+    h_s: usize,
+    w_s: usize,
+    k: usize,
+    stride: usize,
+    pad_h: usize,
+    pad_w: usize,
+}
+
+impl Geom {
+    fn patch(&self) -> usize {
+        self.k * self.k * self.c
+    }
+    fn params(&self, frames: usize, src: &Tensor, out: &Tensor) -> Params {
+        Params::new()
+            .u(frames)
+            .u(self.h_b)
+            .u(self.w_b)
+            .u(self.c)
+            .u(self.h_s)
+            .u(self.w_s)
+            .u(self.k)
+            .u(self.stride)
+            .u(self.pad_h)
+            .u(self.pad_w)
+            .u(src.off())
+            .u(out.off())
+    }
+}
+
+/// big (F, h_b, w_b, C) → patches (F·h_s·w_s, K·K·C).
+fn im2col(big: &Tensor, g: &Geom) -> Result<Tensor> {
+    let frames = big.shape()[0];
     let gpu = big.gpu();
-    let positions = b * small_hw.0 * small_hw.1;
-    let chunks = positions.div_ceil(LOOP_CHUNK).max(1);
-    let k = spec.k;
-    let parts = gpu.empty("conv2d weight grad", &[chunks, k, k, cin, cout], false)?;
-    let p = Params::new()
-        .u(b)
-        .u(big_hw.0)
-        .u(big_hw.1)
-        .u(cin)
-        .u(small_hw.0)
-        .u(small_hw.1)
-        .u(cout)
-        .u(k)
-        .u(spec.stride)
-        .u(spec.pad[0])
-        .u(spec.pad[2])
-        .u(big.off())
-        .u(small.off())
-        .u(LOOP_CHUNK);
+    let col = gpu.empty("im2col", &[frames * g.h_s * g.w_s, g.patch()], false)?;
     gpu.dispatch(
         "conv2d",
-        "conv2d_weight_grad",
-        &[("SWAP", if swap { 1.0 } else { 0.0 })],
-        &[big.buf(), small.buf(), parts.buf()],
-        &p,
-        groups_1d(chunks * k * k * cin * cout),
+        "im2col",
+        &[],
+        &[big.buf(), col.buf()],
+        &g.params(frames, big, &col),
+        groups_1d(col.numel()),
     )?;
-    parts.sum(0, false)
+    Ok(col)
+}
+
+/// patches (F·h_s·w_s, K·K·C) → big (F, h_b, w_b, C), overlapping patches summed.
+fn col2im(col: &Tensor, frames: usize, g: &Geom) -> Result<Tensor> {
+    let gpu = col.gpu();
+    let big = gpu.empty("col2im", &[frames, g.h_b, g.w_b, g.c], false)?;
+    gpu.dispatch(
+        "conv2d",
+        "col2im",
+        &[],
+        &[col.buf(), big.buf()],
+        &g.params(frames, col, &big),
+        groups_1d(big.numel()),
+    )?;
+    Ok(big)
+}
+
+/// Joins per-chunk results along axis 0 (no copy for a single chunk).
+fn join(parts: Vec<Tensor>) -> Result<Tensor> {
+    if parts.len() == 1 {
+        return parts
+            .into_iter()
+            .next()
+            .ok_or_else(|| Error::Shape("conv: no frames".into()));
+    }
+    let refs: Vec<&Tensor> = parts.iter().collect();
+    super::concat(&refs, 0)
+}
+
+/// Sums per-chunk weight gradients.
+fn add_opt(acc: Option<Tensor>, part: Tensor) -> Result<Option<Tensor>> {
+    Ok(Some(match acc {
+        None => part,
+        Some(a) => super::add(&a, &part)?,
+    }))
+}
+
+/// Bias gradient: dy (…, Cout) summed over everything but the channel.
+fn bias_grad(g: &Tensor, cout: usize) -> Result<Tensor> {
+    super::reshape(g, &[g.numel() / cout, cout])?.sum(0, false)
+}
+
+/// The result `y` computed without the tape, as a tensor the tape can record.
+fn taped(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, y: &Tensor, name: &str) -> Option<Tensor> {
+    let mut ins = vec![x, w];
+    ins.extend(bias);
+    let gpu = x.gpu();
+    gpu.wants_grad(&ins)
+        .then(|| gpu.wrap(name, y.0.buf.clone(), y.off(), y.shape().to_vec(), true))
 }
 
 struct Shapes {
@@ -166,13 +211,11 @@ fn check(
         )));
     }
     let (cin, cout) = (ws[2], ws[3]);
-    // One invocation loops over K·K·channels, within lavapipe's loop limit.
-    if spec.k * spec.k * (cin.max(cout) + 1) > LOOP_CHUNK {
+    // col2im loops over the K² window entries of one pixel, within lavapipe's loop limit.
+    if spec.k * spec.k > LOOP_CHUNK {
         return Err(Error::Shape(format!(
-            "{op}: K·K·channels = {}·{}·{} is above the kernel's {LOOP_CHUNK}",
-            spec.k,
-            spec.k,
-            cin.max(cout)
+            "{op}: kernel {}×{} is above the {LOOP_CHUNK} window entries col2im loops over",
+            spec.k, spec.k
         )));
     }
     Ok(Shapes {
@@ -204,62 +247,69 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> 
         };
         return y.reshape(&[s.b, s.h, s.w, s.cout]);
     }
-    let gpu = x.gpu();
-    let mut inputs = vec![x, w];
-    inputs.extend(bias);
-    let y = output(gpu, "conv2d", &[s.b, ho, wo, s.cout], &inputs)?;
-    let cc = s.cin * s.cout;
-    gather(
-        0,
-        x,
-        w,
-        bias,
-        [s.b, s.h, s.w, s.cin, ho, wo, s.cout],
-        &spec,
-        [cc, s.cout, 1],
+    let gpu = x.gpu().clone();
+    let geom = Geom {
+        h_b: s.h,
+        w_b: s.w,
+        c: s.cin,
+        h_s: ho,
+        w_s: wo,
+        k: spec.k,
+        stride: spec.stride,
+        pad_h: spec.pad[0],
+        pad_w: spec.pad[2],
+    };
+    let chunks = frame_chunks(s.b, ho * wo * geom.patch());
+    // (K·K·Cin, Cout): the patch matrix's columns are (kh, kw, c), the weights' leading axes.
+    let w2 = w.detach().reshape(&[geom.patch(), s.cout])?;
+    let y = gpu.no_grad(|| -> Result<Tensor> {
+        let mut parts = Vec::with_capacity(chunks.len());
+        for &(f0, fb) in &chunks {
+            let col = im2col(&super::slice(&x.detach(), 0, f0, fb)?, &geom)?;
+            parts.push(col.matmul(&w2)?); // (fb·Ho·Wo, Cout)
+        }
+        let y = join(parts)?;
+        let y = match bias {
+            Some(b) => y.add(&b.detach())?,
+            None => y,
+        };
+        y.reshape(&[s.b, ho, wo, s.cout])
+    })?;
+    let Some(y) = taped(x, w, bias, &y, "conv2d") else {
+        return Ok(y);
+    };
+    let xd = x.detach();
+    let has_bias = bias.is_some();
+    let mut ins = vec![x.clone(), w.clone()];
+    ins.extend(bias.cloned());
+    gpu.record(
         &y,
-    )?;
-    if y.requires_grad() {
-        let (xd, wd) = (x.detach(), w.detach());
-        let has_bias = bias.is_some();
-        let mut ins = vec![x.clone(), w.clone()];
-        ins.extend(bias.cloned());
-        gpu.record(
-            &y,
-            ins,
-            Box::new(move |g, needs| {
-                let gpu = g.gpu();
-                let mut r = vec![None, None];
+        ins,
+        Box::new(move |g, needs| {
+            let mut dx_parts = Vec::new();
+            let mut dw_t: Option<Tensor> = None; // (Cout, K·K·Cin)
+            for &(f0, fb) in &chunks {
+                let gc = super::slice(g, 0, f0, fb)?.reshape(&[fb * ho * wo, s.cout])?;
                 if needs[0] {
-                    let dx = gpu.empty("conv2d dx", xd.shape(), false)?;
-                    let dims = [s.b, ho, wo, s.cout, s.h, s.w, s.cin];
-                    gather(1, g, &wd, None, dims, &spec, [cc, 1, s.cout], &dx)?;
-                    r[0] = Some(dx);
+                    let dcol = super::matmul(&gc, &w2, false, true)?;
+                    dx_parts.push(col2im(&dcol, fb, &geom)?);
                 }
                 if needs[1] {
-                    r[1] = Some(weight_grad(
-                        &xd,
-                        g,
-                        false,
-                        s.b,
-                        (s.h, s.w),
-                        (ho, wo),
-                        s.cin,
-                        s.cout,
-                        &spec,
-                    )?);
+                    let col = im2col(&super::slice(&xd, 0, f0, fb)?, &geom)?;
+                    dw_t = add_opt(dw_t, super::matmul(&gc, &col, true, false)?)?;
                 }
-                if has_bias {
-                    r.push(
-                        needs[2]
-                            .then(|| g.reshape(&[s.b * ho * wo, s.cout])?.sum(0, false))
-                            .transpose()?,
-                    );
-                }
-                Ok(r)
-            }),
-        );
-    }
+            }
+            let mut r = vec![
+                needs[0].then(|| join(dx_parts)).transpose()?,
+                dw_t.map(|d| d.permute(&[1, 0])?.reshape(&[spec.k, spec.k, s.cin, s.cout]))
+                    .transpose()?,
+            ];
+            if has_bias {
+                r.push(needs[2].then(|| bias_grad(g, s.cout)).transpose()?);
+            }
+            Ok(r)
+        }),
+    );
     Ok(y)
 }
 
@@ -287,61 +337,72 @@ pub fn conv_transpose2d(
             )));
         }
     };
-    let gpu = x.gpu();
-    let mut inputs = vec![x, w];
-    inputs.extend(bias);
-    let y = output(gpu, "conv_transpose2d", &[s.b, ho, wo, s.cout], &inputs)?;
-    let cc = s.cin * s.cout;
-    gather(
-        1,
-        x,
-        w,
-        bias,
-        [s.b, s.h, s.w, s.cin, ho, wo, s.cout],
-        &spec,
-        [cc, s.cout, 1],
+    let gpu = x.gpu().clone();
+    // The output is the big grid: conv2d with the same k, s, p maps it back onto x's.
+    let geom = Geom {
+        h_b: ho,
+        w_b: wo,
+        c: s.cout,
+        h_s: s.h,
+        w_s: s.w,
+        k,
+        stride,
+        pad_h: pad,
+        pad_w: pad,
+    };
+    let chunks = frame_chunks(s.b, s.h * s.w * geom.patch());
+    // (Cin, K·K·Cout): each input pixel's contribution to its output window.
+    let wt = gpu.no_grad(|| {
+        w.detach()
+            .permute(&[2, 0, 1, 3])?
+            .reshape(&[s.cin, geom.patch()])
+    })?;
+    let y = gpu.no_grad(|| -> Result<Tensor> {
+        let mut parts = Vec::with_capacity(chunks.len());
+        for &(f0, fb) in &chunks {
+            let xc = super::slice(&x.detach(), 0, f0, fb)?.reshape(&[fb * s.h * s.w, s.cin])?;
+            parts.push(col2im(&xc.matmul(&wt)?, fb, &geom)?); // (fb, Ho, Wo, Cout)
+        }
+        let y = join(parts)?;
+        match bias {
+            Some(b) => y.add(&b.detach()),
+            None => Ok(y),
+        }
+    })?;
+    let Some(y) = taped(x, w, bias, &y, "conv_transpose2d") else {
+        return Ok(y);
+    };
+    let xd = x.detach();
+    let has_bias = bias.is_some();
+    let mut ins = vec![x.clone(), w.clone()];
+    ins.extend(bias.cloned());
+    gpu.record(
         &y,
-    )?;
-    if y.requires_grad() {
-        let (xd, wd) = (x.detach(), w.detach());
-        let has_bias = bias.is_some();
-        let mut ins = vec![x.clone(), w.clone()];
-        ins.extend(bias.cloned());
-        gpu.record(
-            &y,
-            ins,
-            Box::new(move |g, needs| {
-                let gpu = g.gpu();
-                let mut r = vec![None, None];
+        ins,
+        Box::new(move |g, needs| {
+            let mut dx_parts = Vec::new();
+            let mut dw_t: Option<Tensor> = None; // (Cin, K·K·Cout)
+            for &(f0, fb) in &chunks {
+                let dcols = im2col(&super::slice(g, 0, f0, fb)?, &geom)?; // (fb·H·W, K·K·Cout)
                 if needs[0] {
-                    let dx = gpu.empty("conv_transpose2d dx", xd.shape(), false)?;
-                    let dims = [s.b, ho, wo, s.cout, s.h, s.w, s.cin];
-                    gather(0, g, &wd, None, dims, &spec, [cc, 1, s.cout], &dx)?;
-                    r[0] = Some(dx);
+                    let dx = super::matmul(&dcols, &wt, false, true)?;
+                    dx_parts.push(dx.reshape(&[fb, s.h, s.w, s.cin])?);
                 }
                 if needs[1] {
-                    r[1] = Some(weight_grad(
-                        g,
-                        &xd,
-                        true,
-                        s.b,
-                        (ho, wo),
-                        (s.h, s.w),
-                        s.cin,
-                        s.cout,
-                        &spec,
-                    )?);
+                    let xc = super::slice(&xd, 0, f0, fb)?.reshape(&[fb * s.h * s.w, s.cin])?;
+                    dw_t = add_opt(dw_t, super::matmul(&xc, &dcols, true, false)?)?;
                 }
-                if has_bias {
-                    r.push(
-                        needs[2]
-                            .then(|| g.reshape(&[s.b * ho * wo, s.cout])?.sum(0, false))
-                            .transpose()?,
-                    );
-                }
-                Ok(r)
-            }),
-        );
-    }
+            }
+            let mut r = vec![
+                needs[0].then(|| join(dx_parts)).transpose()?,
+                dw_t.map(|d| d.reshape(&[s.cin, k, k, s.cout])?.permute(&[1, 2, 0, 3]))
+                    .transpose()?,
+            ];
+            if has_bias {
+                r.push(needs[2].then(|| bias_grad(g, s.cout)).transpose()?);
+            }
+            Ok(r)
+        }),
+    );
     Ok(y)
 }

@@ -25,7 +25,7 @@ pub use categorical::{
     categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample,
 };
 pub use categorical_kl::{KlGrad, categorical_kl, kl_loss};
-pub use conv2d::{ConvSpec, conv_transpose2d, conv2d};
+pub use conv2d::{ConvSpec, DEFAULT_CHUNK_FLOATS, conv_transpose2d, conv2d, set_conv_chunk_floats};
 pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
     where_select,
