@@ -1262,3 +1262,66 @@ pub fn multi_head_attention(
     }
     out
 }
+
+/// λ-returns and weights of spec §7.3, written from the formulas: rew, con_logits, val
+/// (N, H + 1), cont0 (N) → (R, w) each (N, H).
+pub fn lambda_returns(
+    rew: &CpuTensor,
+    con_logits: &CpuTensor,
+    cont0: &CpuTensor,
+    val: &CpuTensor,
+    gamma: f64,
+    lambda: f64,
+) -> (CpuTensor, CpuTensor) {
+    let (n, h1) = (rew.shape[0], rew.shape[1]);
+    let h = h1 - 1;
+    let mut ret = CpuTensor::zeros(&[n, h]);
+    let mut w = CpuTensor::zeros(&[n, h]);
+    for i in 0..n {
+        let c = |k: usize| {
+            if k == 0 {
+                cont0.data[i]
+            } else if con_logits.data[i * h1 + k] > 0.0 {
+                1.0
+            } else {
+                0.0
+            }
+        };
+        for k in 0..h {
+            // Π_{j ≤ k} γ c_j / γ
+            w.data[i * h + k] = (0..=k).map(|j| gamma * c(j)).product::<f64>() / gamma;
+        }
+        let mut next = val.data[i * h1 + h]; // R_H = v_H
+        for k in (0..h).rev() {
+            let r = rew.data[i * h1 + k + 1];
+            let v = val.data[i * h1 + k + 1];
+            next = r + gamma * c(k + 1) * ((1.0 - lambda) * v + lambda * next);
+            ret.data[i * h + k] = next;
+        }
+    }
+    (ret, w)
+}
+
+/// torch.quantile(x, q) (linear interpolation) over all elements.
+pub fn quantile(x: &CpuTensor, q: f64) -> f64 {
+    let mut v = x.data.clone();
+    v.sort_by(|a, b| a.total_cmp(b));
+    let pos = q * (v.len() - 1) as f64;
+    let i = pos.floor() as usize;
+    let j = (i + 1).min(v.len() - 1);
+    v[i] + (pos - i as f64) * (v[j] - v[i])
+}
+
+/// One return-normalisation update: state [P_lo, P_hi, S, lo, hi] → the next state.
+pub fn return_norm(
+    returns: &CpuTensor,
+    state: [f64; 5],
+    q: (f64, f64),
+    rate: f64,
+    limit: f64,
+) -> [f64; 5] {
+    let (lo, hi) = (quantile(returns, q.0), quantile(returns, q.1));
+    let p_lo = (1.0 - rate) * state[0] + rate * lo;
+    let p_hi = (1.0 - rate) * state[1] + rate * hi;
+    [p_lo, p_hi, limit.max(p_hi - p_lo), lo, hi]
+}

@@ -38,6 +38,7 @@ pub const SHADERS: &[(&str, &str)] = &[
         "symlog_twohot",
         include_str!("../../shaders/symlog_twohot.wgsl"),
     ),
+    ("returns", include_str!("../../shaders/returns.wgsl")),
 ];
 
 /// Snippets shared by several kernels, pulled in by a `//! include NAME` line (WGSL has no

@@ -9,11 +9,11 @@
 //! activation.
 
 use super::{LOOP_CHUNK, same_gpu};
-use std::cell::Cell;
 use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
+use std::cell::Cell;
 
 /// Kernel size, stride and padding (top, bottom, left, right).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -301,8 +301,11 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> 
             }
             let mut r = vec![
                 needs[0].then(|| join(dx_parts)).transpose()?,
-                dw_t.map(|d| d.permute(&[1, 0])?.reshape(&[spec.k, spec.k, s.cin, s.cout]))
-                    .transpose()?,
+                dw_t.map(|d| {
+                    d.permute(&[1, 0])?
+                        .reshape(&[spec.k, spec.k, s.cin, s.cout])
+                })
+                .transpose()?,
             ];
             if has_bias {
                 r.push(needs[2].then(|| bias_grad(g, s.cout)).transpose()?);
