@@ -95,3 +95,21 @@ fn adam_step(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     m2[i] = v;
     param[i] = param[i] - ps.lr * (m / ps.bc1) / (sqrt(v / ps.bc2) + ps.eps);
 }
+
+// The slow critic's update: dst ← dst + rate·(src − dst) over one chunk of two groups with
+// the same layout (spec §7.3: v_slow ← 0.98 v_slow + 0.02 v).
+struct Ema {
+    n: u32,
+    rate: f32,
+}
+
+@group(0) @binding(0) var<uniform> pe: Ema;
+@group(0) @binding(1) var<storage, read> ema_src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> ema_dst: array<f32>;
+
+@compute @workgroup_size(256)
+fn ema_update(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * 256u;
+    if (i >= pe.n) { return; }
+    ema_dst[i] = ema_dst[i] + pe.rate * (ema_src[i] - ema_dst[i]);
+}

@@ -3,6 +3,7 @@
 //! Layers: [`engine`] (device, tensors, tape, ops, optimizer) and [`cpu`] (the plain reference
 //! every kernel is tested against).
 
+pub mod agent;
 pub mod cpu;
 pub mod engine;
 pub mod envs;

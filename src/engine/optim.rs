@@ -247,6 +247,41 @@ impl ParamGroup {
         Ok(())
     }
 
+    /// Moves every parameter toward `src`'s: p ← p + rate·(p_src − p) (an EMA target network,
+    /// the slow critic). `src` must have the same layout: the same names and shapes in order.
+    pub fn ema_from(&self, src: &ParamGroup, rate: f32) -> Result<()> {
+        let same = self.chunks.len() == src.chunks.len()
+            && self
+                .chunks
+                .iter()
+                .zip(&src.chunks)
+                .all(|(a, b)| a.len == b.len)
+            && self.params.len() == src.params.len()
+            && self
+                .params
+                .iter()
+                .zip(&src.params)
+                .all(|(a, b)| a.name() == b.name() && a.shape() == b.shape());
+        if !same {
+            return Err(Error::Invalid(format!(
+                "EMA of group `{}` from `{}`: the groups' parameter layouts differ",
+                self.name, src.name
+            )));
+        }
+        for (d, s) in self.chunks.iter().zip(&src.chunks) {
+            let p = Params::new().u(d.len).f(rate);
+            self.gpu.dispatch(
+                "adam",
+                "ema_update",
+                &[],
+                &[s.value.buf(), d.value.buf()],
+                &p,
+                groups_1d(d.len),
+            )?;
+        }
+        Ok(())
+    }
+
     /// The gradient norm the last `adam_step` saw, before clipping (a readback).
     pub fn last_grad_norm(&self) -> Result<f32> {
         self.norm.item()

@@ -168,6 +168,60 @@ impl MaskGit {
             .reshape(&[n, self.grid2, self.groups, self.classes])
     }
 
+    /// Imagination's decoding of spec §5 from c (N, grid², Wm), no dropout: `steps` = S
+    /// MaskGIT passes over the schedule n_s (all tokens at s = 0, then the n_s
+    /// lowest-confidence tokens among those sampled in the previous pass, re-predicted and
+    /// re-sampled), or S = 0: one sample of the dynamics head. Samples are unimixed by `mix`;
+    /// `stream(s, purpose)` names the random stream of pass s (0: sample, 1: confidence).
+    /// → (logits, one-hot stoch), each (N, grid², G, K).
+    pub fn decode(
+        &self,
+        p: &Params,
+        c: &Tensor,
+        steps: usize,
+        mix: f32,
+        seed: u64,
+        stream: impl Fn(usize, u32) -> u64,
+    ) -> Result<(Tensor, Tensor)> {
+        let n = c.shape()[0];
+        let (l, k) = (self.grid2 * self.groups, self.classes);
+        let full = [n, self.grid2, self.groups, self.classes];
+        if steps == 0 {
+            let logits = self.dynamics(p, c)?;
+            let stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
+            return Ok((logits, stoch));
+        }
+        let off = Dropout {
+            p: 0.0,
+            seed,
+            stream: 0,
+        };
+        let gpu = c.gpu();
+        let mask_tok = gpu.full(&[1, 1], self.mask_token() as f32)?;
+        let all_masked = gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?;
+        let mut logits = self.predict(p, &all_masked, c, off)?.reshape(&[n, l, k])?;
+        let mut stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
+        let mut prev_mask: Option<Tensor> = None;
+        for (s, &count) in ops::maskgit_schedule(steps, l).iter().enumerate().skip(1) {
+            let conf =
+                ops::maskgit_confidence(&logits, &stoch, prev_mask.as_ref(), seed, stream(s, 1))?;
+            let mask = ops::maskgit_select(&conf, ops::Count::Fixed(count))?; // (N, L)
+            let classes = ops::argmax(&stoch)?; // (N, L)
+            let tokens = ops::where_select(&mask, &mask_tok, &classes)?.reshape(&[
+                n,
+                self.grid2,
+                self.groups,
+            ])?;
+            let pred = self.predict(p, &tokens, c, off)?.reshape(&[n, l, k])?;
+            let fresh = ops::categorical_sample(&pred, mix, seed, stream(s, 0))?;
+            let m3 = mask.reshape(&[n, l, 1])?;
+            logits = ops::where_select(&m3, &pred, &logits)?;
+            stoch = ops::where_select(&m3, &fresh, &stoch)?;
+            prev_mask = Some(mask);
+        }
+        Ok((logits.reshape(&full)?, stoch.reshape(&full)?))
+    }
+
     pub fn width(&self) -> usize {
         self.width
     }

@@ -283,3 +283,34 @@ pub fn broadcast_to(x: &Tensor, shape: &[usize]) -> Result<Tensor> {
     }
     Ok(y)
 }
+
+/// A copy of the strided view of `x` (read as flat): element i of `shape` is
+/// x[offset + Σ i_d·strides_d]. Views may overlap (sliding windows: the imagination caches)
+/// or skip (every k-th row). No gradient: it serves detached data only.
+pub fn as_strided(x: &Tensor, shape: &[usize], strides: &[usize], offset: usize) -> Result<Tensor> {
+    let last = shape
+        .iter()
+        .zip(strides)
+        .map(|(n, s)| n.saturating_sub(1) * s)
+        .sum::<usize>()
+        + offset;
+    if shape.len() != strides.len() || (numel(shape) > 0 && last >= x.numel()) {
+        return Err(Error::Shape(format!(
+            "as_strided: view {shape:?} with strides {strides:?} at {offset} reaches element {last} of a tensor of {}",
+            x.numel()
+        )));
+    }
+    let out = x.gpu().empty("as_strided", shape, false)?;
+    strided(
+        x,
+        offset,
+        strides,
+        &out,
+        0,
+        &super::strides(shape),
+        shape,
+        1.0,
+        false,
+    )?;
+    Ok(out)
+}

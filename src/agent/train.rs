@@ -1,0 +1,230 @@
+//! The full agent training step (spec §7.3–§7.4): the world-model step, then imagination
+//! from its posterior, the actor and critic losses and updates, then the slow critic's EMA.
+
+use super::actor_critic::ActorCritic;
+use super::config::AgentConfig;
+use super::imagination::{Starts, imagine, start_chunks, starts};
+use crate::engine::Gpu;
+use crate::engine::ops::{self, ReturnConfig};
+use crate::engine::tensor::Tensor;
+use crate::error::{Error, Result};
+use crate::model::{Batch, Losses, Memory, WmConfig, WorldModel};
+
+/// The actor-critic losses of one imagination, on the open tape, with their diagnostics.
+pub struct ImaginedLosses {
+    /// −mean w_k [ln π(a_k|s_k)·sg(adv_k) + η·H(π(s_k))] over starts and k < H.
+    pub actor: Tensor,
+    /// mean w_k [−ln p_v(R_k|s_k) − slow_reg·ln p_v(v_slow(s_k)|s_k)].
+    pub critic: Tensor,
+    /// Means over starts and k < H (detached): policy entropy, λ-return, imagined reward
+    /// r_{k+1}; and the return scale S after this batch's update.
+    pub entropy: Tensor,
+    pub ret: Tensor,
+    pub reward: Tensor,
+    pub scale: Tensor,
+}
+
+/// What one agent step reports (one readback).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentReport {
+    pub wm: Losses,
+    pub actor: f32,
+    pub critic: f32,
+    pub entropy: f32,
+    pub ret: f32,
+    pub reward: f32,
+    pub scale: f32,
+}
+
+pub struct Agent {
+    pub wm: WorldModel,
+    pub ac: ActorCritic,
+    pub cfg: AgentConfig,
+}
+
+/// Stacks per-step tensors (n, …) along a new axis 1 → (n, steps, …).
+fn stack(xs: &[Tensor]) -> Result<Tensor> {
+    let views = xs
+        .iter()
+        .map(|x| {
+            let mut s = x.shape().to_vec();
+            s.insert(1, 1);
+            x.reshape(&s)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let refs: Vec<&Tensor> = views.iter().collect();
+    ops::concat(&refs, 1)
+}
+
+impl Agent {
+    pub fn new(gpu: &Gpu, wm_cfg: WmConfig, cfg: AgentConfig, seed: u64) -> Result<Agent> {
+        cfg.validate().map_err(Error::Invalid)?;
+        let wm = WorldModel::new(gpu, wm_cfg, seed)?;
+        let ac = ActorCritic::new(gpu, &wm.cfg, seed ^ 0xAC)?;
+        Ok(Agent { wm, ac, cfg })
+    }
+
+    /// Imagines from `starts` and builds both losses on the open tape (spec §7.3). Updates
+    /// the return-normalisation state (once per call).
+    pub fn imagined_losses(&self, starts: &Starts, seed: u64, step: u64) -> Result<ImaginedLosses> {
+        let cfg = &self.cfg;
+        let (wm, ac) = (&self.wm, &self.ac);
+        let gpu = starts.z.gpu().clone();
+        let h_len = cfg.horizon;
+        let rc = ReturnConfig {
+            gamma: cfg.gamma,
+            lambda: cfg.lambda,
+        };
+        struct Part {
+            ret: Tensor,
+            weight: Tensor,
+            val: Tensor,
+            rew: Tensor,
+            slow: Tensor,
+            value_logits: Tensor,
+            policy_logits: Tensor,
+            actions: Tensor,
+        }
+        let mut parts = Vec::new();
+        for (ci, (s0, len)) in start_chunks(wm, starts.len()).into_iter().enumerate() {
+            let st = starts.slice(s0, len)?;
+            let tr = imagine(wm, ac, &st, cfg, seed, step, ci)?;
+            let (mut rew, mut con, mut val, mut slow, mut vlog) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for k in 0..=h_len {
+                let (z, h) = (&tr.z[k], &tr.h[k]);
+                let logits = ac.value_logits(z, h)?;
+                gpu.no_grad(|| -> Result<()> {
+                    rew.push(ops::twohot_mean(&wm.reward.forward(&wm.params, z, h)?)?);
+                    con.push(wm.cont.forward(&wm.params, z, h)?.reshape(&[len])?);
+                    val.push(ops::twohot_mean(&logits.detach())?);
+                    Ok(())
+                })?;
+                if k < h_len {
+                    slow.push(ac.slow_value(z, h)?);
+                    vlog.push(logits);
+                }
+            }
+            let (rew, con, val) = (stack(&rew)?, stack(&con)?, stack(&val)?); // (n, H + 1)
+            let (ret, weight) = ops::lambda_returns(&rew, &con, &st.cont0, &val, rc)?; // (n, H)
+            parts.push(Part {
+                ret,
+                weight,
+                val,
+                rew,
+                slow: stack(&slow)?,
+                value_logits: stack(&vlog)?,
+                policy_logits: stack(&tr.policy_logits)?,
+                actions: stack(&tr.actions)?,
+            });
+        }
+        let all_ret = {
+            let r: Vec<&Tensor> = parts.iter().map(|p| &p.ret).collect();
+            ops::concat(&r, 0)?
+        };
+        ops::return_norm(
+            &all_ret,
+            &ac.retnorm,
+            cfg.retnorm_quantiles,
+            cfg.retnorm_rate,
+            cfg.retnorm_limit,
+        )?;
+        let scale = ops::slice(&ac.retnorm, 0, 2, 1)?;
+        let count = (starts.len() * h_len) as f32;
+        let (mut actor, mut critic, mut ent, mut rsum) = (None, None, None, None);
+        let add = |acc: Option<Tensor>, x: Tensor| -> Result<Option<Tensor>> {
+            Ok(Some(match acc {
+                None => x,
+                Some(a) => a.add(&x)?,
+            }))
+        };
+        for p in &parts {
+            let n = p.ret.shape()[0];
+            let v = ops::slice(&p.val, 1, 0, h_len)?;
+            let adv = gpu.no_grad(|| p.ret.sub(&v)?.div(&scale))?;
+            let logp = ops::categorical_log_prob(&p.policy_logits, &p.actions, cfg.unimix)?;
+            let entropy = ops::categorical_entropy(&p.policy_logits, cfg.unimix)?; // (n, H)
+            let obj = logp.mul(&adv)?.add(&entropy.mul_scalar(cfg.entropy)?)?;
+            actor = add(actor, ops::sum_all(&obj.mul(&p.weight)?)?)?;
+            let fit = ops::symlog_twohot_loss(&p.value_logits, &p.ret)?.add(
+                &ops::symlog_twohot_loss(&p.value_logits, &p.slow)?.mul_scalar(cfg.slow_reg)?,
+            )?;
+            critic = add(critic, ops::sum_all(&fit.mul(&p.weight)?)?)?;
+            ent = add(ent, ops::sum_all(&entropy.detach())?)?;
+            rsum = add(rsum, ops::sum_all(&p.ret)?)?;
+            debug_assert_eq!(p.weight.shape(), [n, h_len]);
+        }
+        let missing = || Error::Invalid("imagination: no starts".into());
+        let rew_all = {
+            let r: Vec<Tensor> = parts
+                .iter()
+                .map(|p| ops::slice(&p.rew, 1, 1, h_len))
+                .collect::<Result<_>>()?;
+            let refs: Vec<&Tensor> = r.iter().collect();
+            ops::mean_all(&ops::concat(&refs, 0)?)?
+        };
+        Ok(ImaginedLosses {
+            actor: actor.ok_or_else(missing)?.mul_scalar(-1.0 / count)?,
+            critic: critic.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
+            entropy: ent.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
+            ret: rsum.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
+            reward: rew_all,
+            scale,
+        })
+    }
+
+    /// One agent training step: world model (forward, backward, Adam), then imagination
+    /// from its detached posterior with the updated world model, the actor and critic
+    /// updates, and the slow critic's EMA. One readback of the reported scalars.
+    pub fn train_step(
+        &mut self,
+        batch: &Batch,
+        memory: Option<&Memory>,
+        seed: u64,
+        step: u64,
+    ) -> Result<(AgentReport, Memory)> {
+        let cfg = self.cfg;
+        let (wm_losses, memory, post) =
+            self.wm
+                .train_step_full(batch, memory, &cfg.wm_adam, seed, step)?;
+        let st = starts(&post, &batch.continues, self.wm.cfg.context, cfg.img_stride)?;
+        drop(post);
+        let gpu = st.z.gpu().clone();
+        let tape = gpu.tape()?;
+        let l = self.imagined_losses(&st, seed, step)?;
+        let actor_params = self.ac.actor_params.group.params().to_vec();
+        let critic_params = self.ac.critic_params.group.params().to_vec();
+        tape.backward_groups(&[
+            (&l.actor, Some(&actor_params)),
+            (&l.critic, Some(&critic_params)),
+        ])?;
+        // Gradients the imagination left in the world model (none flow there) stay zero.
+        self.ac.actor_params.group.adam_step(&cfg.actor_adam)?;
+        self.ac.critic_params.group.adam_step(&cfg.critic_adam)?;
+        self.ac.update_slow(cfg.slow_rate)?;
+        let all = ops::concat(
+            &[
+                &l.actor.detach(),
+                &l.critic.detach(),
+                &l.entropy.detach(),
+                &l.ret.detach(),
+                &l.reward.detach(),
+                &l.scale,
+            ],
+            0,
+        )?;
+        let v = all.to_vec()?;
+        Ok((
+            AgentReport {
+                wm: wm_losses,
+                actor: v[0],
+                critic: v[1],
+                entropy: v[2],
+                ret: v[3],
+                reward: v[4],
+                scale: v[5],
+            },
+            memory,
+        ))
+    }
+}

@@ -1,0 +1,215 @@
+//! The actor-critic and imagination (issue 6): a tiny agent training step, the imagination
+//! caches against a host construction, the slow critic's EMA, and memory over a long rollout.
+
+use emerald_wgpu::Gpu;
+use emerald_wgpu::agent::{ActorCritic, Agent, AgentConfig, imagine_with, starts};
+use emerald_wgpu::engine::ops;
+use emerald_wgpu::model::{Batch, Memory, Posterior, WmConfig};
+use emerald_wgpu::nn::BlockKv;
+
+fn gpu() -> Option<Gpu> {
+    match Gpu::from_arg(None) {
+        Ok(g) => Some(g),
+        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
+        Err(e) => {
+            eprintln!("SKIPPED: no GPU adapter ({e})");
+            None
+        }
+    }
+}
+
+fn batch(g: &Gpu, cfg: &WmConfig, b: usize, t: usize) -> Batch {
+    let side = cfg.image;
+    let ov: Vec<f32> = (0..b * t * side * side * 3)
+        .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
+        .collect();
+    let n = b * t;
+    let av: Vec<f32> = (0..n).map(|i| (i * 7 % cfg.actions) as f32).collect();
+    let rv: Vec<f32> = (0..n).map(|i| if i % 5 == 2 { 1.0 } else { 0.0 }).collect();
+    let cv: Vec<f32> = (0..n)
+        .map(|i| if i % 11 == 10 { 0.0 } else { 1.0 })
+        .collect();
+    let fv: Vec<f32> = (0..n)
+        .map(|i| if i % t == 0 || i % 11 == 0 { 1.0 } else { 0.0 })
+        .collect();
+    Batch {
+        obs: g.upload("obs", &[b, t, side, side, 3], &ov).expect("obs"),
+        actions: ops::one_hot(&g.upload("a", &[b, t], &av).expect("a"), cfg.actions)
+            .expect("actions"),
+        rewards: g.upload("r", &[b, t], &rv).expect("r"),
+        continues: g.upload("c", &[b, t], &cv).expect("c"),
+        is_first: g.upload("f", &[b, t], &fv).expect("f"),
+    }
+}
+
+fn values(p: &emerald_wgpu::nn::Params) -> Vec<f32> {
+    p.group
+        .params()
+        .iter()
+        .flat_map(|t| t.to_vec().expect("read"))
+        .collect()
+}
+
+#[test]
+fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let mut ac_cfg = AgentConfig::paper();
+    ac_cfg.horizon = 5;
+    // Large learning rates so one step visibly moves every group.
+    ac_cfg.actor_adam.lr = 1e-2;
+    ac_cfg.critic_adam.lr = 1e-2;
+    let mut agent = Agent::new(&g, cfg.clone(), ac_cfg, 5).expect("agent");
+    let b = batch(&g, &cfg, 2, 12);
+    let before = (
+        values(&agent.wm.params),
+        values(&agent.ac.actor_params),
+        values(&agent.ac.critic_params),
+        values(&agent.ac.slow_params),
+    );
+    assert_eq!(before.2, before.3, "the slow critic starts as a copy");
+    let mut memory: Option<Memory> = None;
+    for step in 0..2 {
+        let (r, m) = agent
+            .train_step(&b, memory.as_ref(), 1, step)
+            .expect("step");
+        eprintln!("step {step}: {r:?}");
+        for v in [
+            r.wm.total, r.actor, r.critic, r.entropy, r.ret, r.reward, r.scale,
+        ] {
+            assert!(v.is_finite(), "{r:?}");
+        }
+        // Entropy of a 3-way policy: within (0, ln 3].
+        assert!(r.entropy > 0.0 && r.entropy <= 3f32.ln() + 1e-5, "{r:?}");
+        assert!(r.scale >= 1.0, "S = max(1, P_hi − P_lo): {r:?}");
+        memory = Some(m);
+    }
+    let after = (
+        values(&agent.wm.params),
+        values(&agent.ac.actor_params),
+        values(&agent.ac.critic_params),
+        values(&agent.ac.slow_params),
+    );
+    assert_ne!(before.0, after.0, "world model unchanged");
+    assert_ne!(before.1, after.1, "actor unchanged");
+    assert_ne!(before.2, after.2, "critic unchanged");
+    assert_ne!(before.3, after.3, "slow critic unchanged");
+}
+
+#[test]
+fn slow_critic_is_an_exact_ema_of_the_critic() {
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let ac = ActorCritic::new(&g, &cfg, 9).expect("ac");
+    // Make the critic differ from its copy: shift every parameter by its index.
+    for (i, t) in ac.critic_params.group.params().iter().enumerate() {
+        let v: Vec<f32> = t
+            .to_vec()
+            .expect("read")
+            .iter()
+            .map(|x| x + i as f32 * 0.25 + 1.0)
+            .collect();
+        t.overwrite(&v).expect("write");
+    }
+    let fast = values(&ac.critic_params);
+    let slow0 = values(&ac.slow_params);
+    ac.update_slow(0.02).expect("ema");
+    let slow1 = values(&ac.slow_params);
+    for ((s1, s0), f) in slow1.iter().zip(&slow0).zip(&fast) {
+        let want = s0 + 0.02 * (f - s0);
+        assert!(
+            (s1 - want).abs() <= 1e-6 * (1.0 + want.abs()),
+            "{s1} vs {want}"
+        );
+    }
+}
+
+/// Keys of value 1000·b + position + 1 (memory positions first), flags chosen per position:
+/// the caches are read back and compared with the windows built on the host.
+#[test]
+fn imagination_caches_are_the_windows_before_each_start() {
+    let Some(g) = gpu() else { return };
+    let (b, th, t, w, c) = (2, 3, 6, 2, 4);
+    let s = th + t;
+    let kv: Vec<f32> = (0..b * s * w)
+        .map(|i| (1000 * (i / (s * w)) + (i / w) % s + 1) as f32)
+        .collect();
+    let fl: Vec<f32> = (0..b * s)
+        .map(|i| if i % s == 4 || i == s + 1 { 1.0 } else { 0.0 })
+        .collect();
+    let k = g.upload("k", &[b, s, w], &kv).expect("k");
+    let flags = g.upload("flags", &[b, s], &fl).expect("flags");
+    let zero = |shape: &[usize]| g.zeros(shape).expect("zeros");
+    let post = Posterior {
+        z: zero(&[b, t, 1, 1, 2]),
+        h: zero(&[b, t, w]),
+        kv: Memory {
+            blocks: vec![BlockKv { k: k.clone(), v: k }],
+            flags,
+        },
+    };
+    let cont = zero(&[b, t]);
+    for stride in [1, 2, 4] {
+        let st = starts(&post, &cont, c, stride).expect("starts");
+        let nt = t.div_ceil(stride);
+        assert_eq!(st.len(), b * nt);
+        let got_k = st.memory.blocks[0].k.to_vec().expect("k");
+        let got_f = st.memory.flags.to_vec().expect("f");
+        for bi in 0..b {
+            for (j, ti) in (0..t).step_by(stride).enumerate() {
+                let n = bi * nt + j;
+                let end = th + ti; // the start's own position, the window's last entry
+                for i in 0..c {
+                    let pos = end as i64 - (c - 1 - i) as i64;
+                    let (want_k, want_f) = if pos >= 0 {
+                        let p = pos as usize;
+                        ((1000 * bi + p + 1) as f32, fl[bi * s + p])
+                    } else {
+                        // Padding: zeros, the last pad flagged.
+                        (0.0, if pos == -1 { 1.0 } else { 0.0 })
+                    };
+                    assert_eq!(
+                        got_k[(n * c + i) * w],
+                        want_k,
+                        "stride {stride} b {bi} t {ti} i {i}"
+                    );
+                    assert_eq!(
+                        got_f[n * c + i],
+                        want_f,
+                        "flags stride {stride} b {bi} t {ti} i {i}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_1000_step_rollout_keeps_the_pool_flat() {
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let mut ac_cfg = AgentConfig::paper();
+    ac_cfg.horizon = 1000;
+    let agent = Agent::new(&g, cfg.clone(), ac_cfg, 2).expect("agent");
+    let b = batch(&g, &cfg, 2, 6);
+    let (_, _, _, post) = g
+        .no_grad(|| agent.wm.losses_full(&b, None, 1, 0))
+        .expect("observe");
+    let st = starts(&post, &b.continues, cfg.context, 1).expect("starts");
+    drop(post);
+    let mut marks = Vec::new();
+    imagine_with(&agent.wm, &agent.ac, &st, &agent.cfg, 1, 0, 0, |s| {
+        if s.k == 100 || s.k == 999 {
+            g.sync()?;
+            let p = g.pool_stats();
+            marks.push((p.live_bytes, p.created));
+        }
+        Ok(())
+    })
+    .expect("rollout");
+    eprintln!("(live bytes, buffers created) at steps 100 and 999: {marks:?}");
+    assert_eq!(
+        marks[0], marks[1],
+        "the pool grew between steps 100 and 999"
+    );
+}
