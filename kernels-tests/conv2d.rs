@@ -45,9 +45,8 @@ fn chunked<T: Clone + 'static>(cases: Vec<T>) -> impl Iterator<Item = T> {
     [ops::DEFAULT_CHUNK_FLOATS, 1]
         .into_iter()
         .flat_map(move |budget| {
-            cases.clone().into_iter().map(move |c| {
+            cases.clone().into_iter().inspect(move |_| {
                 ops::set_conv_chunk_floats(budget);
-                c
             })
         })
 }

@@ -57,7 +57,7 @@ fn lambda_returns_match_cpu() {
         );
         // The cases do contain terminations in mid-trajectory.
         if n * h > 100 {
-            assert!(want_w.data.iter().any(|&x| x == 0.0) && want_w.data.iter().any(|&x| x > 0.9));
+            assert!(want_w.data.contains(&0.0) && want_w.data.iter().any(|&x| x > 0.9));
         }
     }
 }

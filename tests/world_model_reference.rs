@@ -6,136 +6,13 @@
 //! is ~1e-8/h² relative): 1e-5 absolute + 5e-3 relative (the worst seen here is 8.9e-4
 //! relative).
 
-use emerald_wgpu::Gpu;
+mod model_ref;
+
 use emerald_wgpu::cpu::{self, CpuTensor};
-use emerald_wgpu::engine::ops::{self, BinaryOp, UnaryOp};
+use emerald_wgpu::engine::ops::{self, BinaryOp};
 use emerald_wgpu::engine::rng;
 use emerald_wgpu::model::{Batch, WmConfig, WorldModel};
-use std::collections::HashMap;
-
-fn gpu() -> Option<Gpu> {
-    match Gpu::from_arg(None) {
-        Ok(g) => Some(g),
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
-        Err(e) => {
-            eprintln!("SKIPPED: no GPU adapter ({e})");
-            None
-        }
-    }
-}
-
-type P = HashMap<String, CpuTensor>;
-
-fn add(a: &CpuTensor, b: &CpuTensor) -> CpuTensor {
-    cpu::binary(a, b, BinaryOp::Add)
-}
-fn silu(x: &CpuTensor) -> CpuTensor {
-    cpu::unary(x, UnaryOp::Silu)
-}
-fn reshape(x: &CpuTensor, s: &[usize]) -> CpuTensor {
-    CpuTensor::new(s, x.data.clone())
-}
-fn linear(p: &P, name: &str, x: &CpuTensor) -> CpuTensor {
-    let w = &p[&format!("{name}.weight")];
-    let lead: Vec<usize> = x.shape[..x.shape.len() - 1].to_vec();
-    let rows: usize = lead.iter().product();
-    let y = cpu::matmul(&reshape(x, &[rows, w.shape[0]]), w, false, false);
-    let y = match p.get(&format!("{name}.bias")) {
-        Some(b) => add(&y, b),
-        None => y,
-    };
-    let mut s = lead;
-    s.push(w.shape[1]);
-    reshape(&y, &s)
-}
-fn ln(p: &P, name: &str, x: &CpuTensor, eps: f64) -> CpuTensor {
-    cpu::layer_norm(
-        x,
-        &p[&format!("{name}.weight")],
-        &p[&format!("{name}.bias")],
-        eps,
-    )
-}
-fn conv(p: &P, name: &str, x: &CpuTensor, k: usize, s: usize, pad: usize) -> CpuTensor {
-    cpu::conv2d(
-        x,
-        &p[&format!("{name}.weight")],
-        p.get(&format!("{name}.bias")),
-        k,
-        s,
-        [pad; 4],
-    )
-}
-fn res(p: &P, name: &str, x: &CpuTensor) -> CpuTensor {
-    let h = conv(
-        p,
-        &format!("{name}.conv1"),
-        &silu(&ln(p, &format!("{name}.norm1"), x, 1e-3)),
-        3,
-        1,
-        1,
-    );
-    let h = conv(
-        p,
-        &format!("{name}.conv2"),
-        &silu(&ln(p, &format!("{name}.norm2"), &h, 1e-3)),
-        3,
-        1,
-        1,
-    );
-    add(x, &h)
-}
-fn unimix(l: &CpuTensor) -> CpuTensor {
-    let s = cpu::softmax(l, false);
-    let k = *l.shape.last().unwrap() as f64;
-    CpuTensor::new(
-        &l.shape,
-        s.data.iter().map(|v| 0.99 * v + 0.01 / k).collect(),
-    )
-}
-fn proj(p: &P, name: &str, cfg: &WmConfig, z: &CpuTensor) -> CpuTensor {
-    let n = z.shape[0];
-    let zz = reshape(z, &[n, cfg.grid, cfg.grid, cfg.latent_channels()]);
-    let h = silu(&ln(
-        p,
-        &format!("{name}.norm"),
-        &conv(p, &format!("{name}.conv"), &zz, 1, 1, 0),
-        1e-3,
-    ));
-    linear(
-        p,
-        &format!("{name}.linear"),
-        &reshape(&h, &[n, cfg.grid * cfg.grid * cfg.proj_channels]),
-    )
-}
-fn kl_loss(
-    post: &CpuTensor,
-    prior: &CpuTensor,
-    mask: Option<&CpuTensor>,
-    per: usize,
-    free: f64,
-) -> f64 {
-    let kl = cpu::categorical_kl(post, prior, mask, 0.01);
-    let sums: Vec<f64> = kl
-        .data
-        .chunks(per)
-        .map(|c| c.iter().sum::<f64>().max(free))
-        .collect();
-    sums.iter().sum::<f64>() / sums.len() as f64
-}
-fn head(p: &P, name: &str, cfg: &WmConfig, z: &CpuTensor, h: &CpuTensor) -> CpuTensor {
-    let e = proj(p, &format!("{name}.proj"), cfg, z);
-    let mut x = cpu::concat(&[&e, h], 1);
-    for i in 0..cfg.head_layers {
-        x = silu(&ln(
-            p,
-            &format!("{name}.mlp.{i}.norm"),
-            &linear(p, &format!("{name}.mlp.{i}.linear"), &x),
-            1e-3,
-        ));
-    }
-    linear(p, &format!("{name}.out"), &x)
-}
+use model_ref::*;
 
 /// Values at the base point that the GPU treats as constants (stop-gradients, the sampled
 /// one-hot): with them fixed, finite differences of the reference give the GPU's gradients
@@ -197,20 +74,7 @@ fn reference(
             .collect(),
     );
     // Initial latent: mode of the dynamics head at w.
-    let latent = |hh: &CpuTensor| {
-        let m = hh.shape[0];
-        let x = silu(&ln(
-            p,
-            "tssm.maskgit.latent.norm",
-            &linear(p, "tssm.maskgit.latent.linear", hh),
-            1e-3,
-        ));
-        linear(
-            p,
-            "tssm.maskgit.latent.conv",
-            &reshape(&x, &[m, g2, cfg.proj_channels]),
-        )
-    };
+    let latent = |hh: &CpuTensor| latent(p, cfg, hh);
     let w = reshape(&p["tssm.initial"], &[1, cfg.width]);
     let init_logits = reshape(
         &linear(p, "tssm.maskgit.dynamics", &latent(&w)),
@@ -237,50 +101,9 @@ fn reference(
     let keep = CpuTensor::new(&[b, t, 1], first.data.iter().map(|f| 1.0 - f).collect());
     let a = cpu::binary(actions, &keep, BinaryOp::Mul);
     let e = reshape(&proj(p, "tssm.proj", cfg, &prev), &[b, t, cfg.width]);
-    let mx = cpu::concat(&[&e, &a], 2);
-    let mx = silu(&ln(
-        p,
-        "tssm.mixer.norm1",
-        &linear(p, "tssm.mixer.linear1", &mx),
-        1e-3,
-    ));
-    let mut x2 = ln(
-        p,
-        "tssm.mixer.norm2",
-        &linear(p, "tssm.mixer.linear2", &mx),
-        1e-3,
-    );
+    let x2 = mixer(p, &e, &a);
     // Temporal transformer (no memory, dropout off in the tiny preset).
-    let table = CpuTensor::from_f32(&[t, cfg.width], &ops::sinusoid_table(t, cfg.width));
-    for i in 0..cfg.blocks {
-        let nm = |s: &str| format!("tssm.transformer.block{i}.{s}");
-        let q = linear(p, &nm("attn.query"), &x2);
-        let kk = linear(p, &nm("attn.key"), &x2);
-        let vv = linear(p, &nm("attn.value"), &x2);
-        let pos = linear(p, &nm("attn.pos"), &table);
-        let (att, _) = cpu::rel_pos_attention(
-            &q,
-            &kk,
-            &vv,
-            &pos,
-            &p[&nm("attn.u")],
-            &p[&nm("attn.v")],
-            first,
-            cfg.heads,
-            cfg.context,
-            false,
-            0.0,
-            [0, 0],
-        );
-        let o = linear(p, &nm("attn.output"), &att);
-        let y = ln(p, &nm("norm1"), &add(&x2, &o), 1e-6);
-        let f = linear(
-            p,
-            &nm("ffn.1"),
-            &cpu::unary(&linear(p, &nm("ffn.0"), &y), UnaryOp::Relu),
-        );
-        x2 = ln(p, &nm("norm2"), &add(&y, &f), 1e-6);
-    }
+    let (x2, _) = transformer(p, cfg, &x2, None, first, false);
     let h = reshape(&x2, &[n, cfg.width]);
     // Decoder.
     let hh = silu(&ln(
@@ -360,31 +183,7 @@ fn reference(
             .map(|(c, m)| if *m != 0.0 { k as f64 } else { *c })
             .collect(),
     );
-    let emb = cpu::embedding(&p["tssm.maskgit.tokens.weight"], &tok);
-    let emb = reshape(&emb, &[n, g2, gg * cfg.token_embed]);
-    let mut xm = add(
-        &linear(p, "tssm.maskgit.input", &cpu::concat(&[&emb, &c], 2)),
-        &p["tssm.maskgit.positions"],
-    );
-    for i in 0..cfg.mask_blocks {
-        let nm = |s: &str| format!("tssm.maskgit.block{i}.{s}");
-        let q = linear(p, &nm("attn.query"), &xm);
-        let kk = linear(p, &nm("attn.key"), &xm);
-        let vv = linear(p, &nm("attn.value"), &xm);
-        let o = linear(
-            p,
-            &nm("attn.output"),
-            &cpu::multi_head_attention(&q, &kk, &vv, cfg.mask_heads),
-        );
-        let yy = ln(p, &nm("norm1"), &add(&xm, &o), 1e-6);
-        let f = linear(
-            p,
-            &nm("ffn.1"),
-            &cpu::unary(&linear(p, &nm("ffn.0"), &yy), UnaryOp::Relu),
-        );
-        xm = ln(p, &nm("norm2"), &add(&yy, &f), 1e-6);
-    }
-    let pred = reshape(&linear(p, "tssm.maskgit.output", &xm), &[n, tokens, k]);
+    let pred = reshape(&maskgit_predict(p, cfg, &tok, &c), &[n, tokens, k]);
     let l_mask = kl_loss(&post_c, &pred, Some(&mask), tokens, free);
     let b0 = Base {
         post: post_t,
@@ -421,20 +220,7 @@ fn tiny_world_model_losses_equal_the_cpu_reference() {
         is_first: g.upload("f", &[b, t], &fv).expect("f"),
     };
     let (seed, step) = (3, 7);
-    let read_params = |wm: &WorldModel| -> P {
-        wm.params
-            .group
-            .params()
-            .iter()
-            .map(|t| {
-                (
-                    t.name().to_string(),
-                    CpuTensor::from_f32(t.shape(), &t.to_vec().expect("read")),
-                )
-            })
-            .collect()
-    };
-    let params = read_params(&wm);
+    let params = read_params(&wm.params.group);
     let cpu_batch = (
         CpuTensor::from_f32(&[b, t, side, side, 3], &ov),
         CpuTensor::from_f32(&[b, t, cfg.actions], &actions.to_vec().expect("read")),
