@@ -124,7 +124,7 @@ fn cpu_imagine(
         let zn = maskgit_decode(wm, cfg, &lat, steps, seed, |s, kind| {
             stream(1 + 2 * s as u32 + kind)
         });
-        z = reshape(&zn, &st.z.shape().to_vec());
+        z = reshape(&zn, st.z.shape());
         out.z.push(z.clone());
         out.h.push(h.clone());
         out.a.push(a);
