@@ -87,6 +87,8 @@ fn binary_shapes() -> Vec<(Vec<usize>, Vec<usize>)> {
         (vec![3, 1, 5], vec![1, 17, 5]),
         (vec![257], vec![2, 3, 257]),
         (vec![2, 1, 3, 1, 2, 1, 3], vec![1, 2, 1, 3, 1, 2, 1]),
+        // Rank 8 with nothing to merge: every dimension of the index split is used.
+        (vec![2, 1, 2, 1, 2, 1, 2, 1], vec![1, 3, 1, 3, 1, 3, 1, 3]),
     ]
 }
 
@@ -184,6 +186,11 @@ fn select_forward_and_backward_match_cpu() {
         (vec![17, 3], vec![17, 3], vec![17, 3]),
         (vec![17, 1], vec![3], vec![17, 3]),
         (vec![257], vec![2, 257], vec![1]),
+        (
+            vec![2, 1, 3, 1, 2, 1],
+            vec![1, 2, 1, 3, 1, 2],
+            vec![2, 2, 3, 3, 2, 2],
+        ),
     ] {
         let cv: Vec<f32> = rand_vec(&mut r, sc.iter().product(), 0.0, 1.0)
             .into_iter()

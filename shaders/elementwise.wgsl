@@ -12,6 +12,9 @@ override OP: u32 = 0u;
 override BOP: u32 = 0u;
 // Which operand a gradient kernel produces: 0 for a, 1 for b.
 override WHICH: u32 = 0u;
+// Rank of the broadcasting kernels' index space after the host merged contiguous
+// dimensions: a constant, so the index loop unrolls (`rank` in the uniform equals it).
+override RANK: u32 = 8u;
 
 struct Unary {
     n: u32,
@@ -123,18 +126,7 @@ fn unary_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     bdx[i] = bg[pub_.off_g + i] * unary_df(x, y, pub_.a, pub_.b);
 }
 
-// Broadcast index of operand with strides s (stride 0 on broadcast dimensions).
-fn bidx(i: u32, rank: u32, shape: array<vec4<u32>, 2>, s: array<vec4<u32>, 2>) -> u32 {
-    var rem = i;
-    var off = 0u;
-    for (var d = i32(rank) - 1; d >= 0; d = d - 1) {
-        let du = u32(d);
-        let n = shape[du / 4u][du % 4u];
-        off = off + (rem % n) * s[du / 4u][du % 4u];
-        rem = rem / n;
-    }
-    return off;
-}
+//! include bcast_index
 
 fn binary_f(a: f32, b: f32) -> f32 {
     switch BOP {
@@ -168,8 +160,9 @@ fn binary_df(a: f32, b: f32) -> f32 {
 fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pb.n) { return; }
-    let a = ba[pb.off_a + bidx(i, pb.rank, pb.shape, pb.sa)];
-    let b = bb[pb.off_b + bidx(i, pb.rank, pb.shape, pb.sb)];
+    let o = bidx3(i, pb.shape[0], pb.shape[1], pb.sa[0], pb.sa[1], pb.sb[0], pb.sb[1], pb.sc[0], pb.sc[1]);
+    let a = ba[pb.off_a + o.x];
+    let b = bb[pb.off_b + o.y];
     bout[pb.off_y + i] = binary_f(a, b);
 }
 
@@ -184,8 +177,9 @@ fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 fn binary_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= pg.n) { return; }
-    let a = ga[pg.off_a + bidx(i, pg.rank, pg.shape, pg.sa)];
-    let b = gb[pg.off_b + bidx(i, pg.rank, pg.shape, pg.sb)];
+    let o = bidx3(i, pg.shape[0], pg.shape[1], pg.sa[0], pg.sa[1], pg.sb[0], pg.sb[1], pg.sc[0], pg.sc[1]);
+    let a = ga[pg.off_a + o.x];
+    let b = gb[pg.off_b + o.y];
     gout[i] = gg[pg.off_g + i] * binary_df(a, b);
 }
 
@@ -200,9 +194,10 @@ fn binary_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 fn select_op(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= ps.n) { return; }
-    let c = sc[ps.off_c + bidx(i, ps.rank, ps.shape, ps.sc)];
-    let a = sa[ps.off_a + bidx(i, ps.rank, ps.shape, ps.sa)];
-    let b = sb[ps.off_b + bidx(i, ps.rank, ps.shape, ps.sb)];
+    let o = bidx3(i, ps.shape[0], ps.shape[1], ps.sa[0], ps.sa[1], ps.sb[0], ps.sb[1], ps.sc[0], ps.sc[1]);
+    let c = sc[ps.off_c + o.z];
+    let a = sa[ps.off_a + o.x];
+    let b = sb[ps.off_b + o.y];
     sout[ps.off_y + i] = select(b, a, c != 0.0);
 }
 
@@ -216,7 +211,7 @@ fn select_op(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 fn select_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = lin(gid, nwg);
     if (i >= psg.n) { return; }
-    let c = sgc[psg.off_c + bidx(i, psg.rank, psg.shape, psg.sc)];
+    let c = sgc[psg.off_c + bidx3(i, psg.shape[0], psg.shape[1], psg.sa[0], psg.sa[1], psg.sb[0], psg.sb[1], psg.sc[0], psg.sc[1]).z];
     let picked = (c != 0.0) == (WHICH == 0u);
     sgout[i] = select(0.0, sgg[psg.off_g + i], picked);
 }

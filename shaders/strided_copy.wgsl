@@ -3,6 +3,9 @@
 
 // Add into dst instead of overwriting (scatter-add of a slice's gradient).
 override ACC: bool = false;
+// Rank after the host merged contiguous dimensions (equals `rank`): a constant, so the
+// index loop unrolls.
+override RANK: u32 = 8u;
 
 struct Copy {
     n: u32,
@@ -19,21 +22,15 @@ struct Copy {
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 
+//! include bcast_index
+
 @compute @workgroup_size(256)
 fn strided_copy(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * 256u;
     if (i >= p.n) { return; }
-    var rem = i;
-    var si = p.off_src;
-    var di = p.off_dst;
-    for (var d = i32(p.rank) - 1; d >= 0; d = d - 1) {
-        let du = u32(d);
-        let n = p.shape[du / 4u][du % 4u];
-        let c = rem % n;
-        rem = rem / n;
-        si = si + c * p.ss[du / 4u][du % 4u];
-        di = di + c * p.ds[du / 4u][du % 4u];
-    }
+    let o = bidx3(i, p.shape[0], p.shape[1], p.ss[0], p.ss[1], p.ds[0], p.ds[1], p.ds[0], p.ds[1]);
+    let si = p.off_src + o.x;
+    let di = p.off_dst + o.y;
     let v = p.scale * src[si];
     if (ACC) {
         dst[di] = dst[di] + v;

@@ -67,6 +67,16 @@ pub(crate) struct GpuInner {
     errors: Arc<Mutex<Vec<String>>>,
     pub(crate) tape: RefCell<TapeState>,
     pub(crate) next_id: Cell<u64>,
+    /// Per-kernel wall time while profiling (see `profile_start`).
+    profile: RefCell<Option<HashMap<String, (u64, f64)>>>,
+}
+
+/// Time spent in one kernel (shader file and entry point) while profiling.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KernelTime {
+    pub kernel: String,
+    pub dispatches: u64,
+    pub seconds: f64,
 }
 
 /// A handle to one device; cheap to clone, single-threaded.
@@ -119,6 +129,7 @@ impl Gpu {
             errors,
             tape: RefCell::default(),
             next_id: Cell::new(1),
+            profile: RefCell::default(),
         })))
     }
 
@@ -310,7 +321,44 @@ impl Gpu {
             group,
             groups,
         });
+        drop(rec);
+        if self.0.profile.borrow().is_some() {
+            // Everything before was waited for, so this wait is this dispatch alone.
+            let t0 = std::time::Instant::now();
+            self.finish()?;
+            let dt = t0.elapsed().as_secs_f64();
+            if let Some(m) = self.0.profile.borrow_mut().as_mut() {
+                let e = m.entry(format!("{shader}::{entry}")).or_insert((0, 0.0));
+                e.0 += 1;
+                e.1 += dt;
+            }
+        }
         Ok(())
+    }
+
+    /// Starts profiling: from now on every dispatch is submitted and waited for on its own
+    /// and its wall time (submit + run + wait) added to its kernel's total. Slower than a
+    /// normal run (no batching of submits), but on a CPU adapter, which runs dispatches one
+    /// after another anyway, the split between kernels is the real one.
+    pub fn profile_start(&self) -> Result<()> {
+        self.finish()?;
+        *self.0.profile.borrow_mut() = Some(HashMap::new());
+        Ok(())
+    }
+
+    /// Stops profiling and returns the kernels by time spent, longest first.
+    pub fn profile_take(&self) -> Vec<KernelTime> {
+        let m = self.0.profile.borrow_mut().take().unwrap_or_default();
+        let mut v: Vec<KernelTime> = m
+            .into_iter()
+            .map(|(kernel, (dispatches, seconds))| KernelTime {
+                kernel,
+                dispatches,
+                seconds,
+            })
+            .collect();
+        v.sort_by(|a, b| b.seconds.total_cmp(&a.seconds));
+        v
     }
 
     /// Writes host data into a pooled buffer (applied before the next submit's commands).

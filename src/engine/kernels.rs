@@ -43,10 +43,16 @@ pub const SHADERS: &[(&str, &str)] = &[
 
 /// Snippets shared by several kernels, pulled in by a `//! include NAME` line (WGSL has no
 /// includes of its own).
-pub const INCLUDES: &[(&str, &str)] = &[(
-    "threefry",
-    include_str!("../../shaders/include/threefry.wgsl"),
-)];
+pub const INCLUDES: &[(&str, &str)] = &[
+    (
+        "threefry",
+        include_str!("../../shaders/include/threefry.wgsl"),
+    ),
+    (
+        "bcast_index",
+        include_str!("../../shaders/include/bcast_index.wgsl"),
+    ),
+];
 
 /// The source of kernel file `name` with its includes expanded.
 pub fn expanded(name: &str) -> Option<String> {

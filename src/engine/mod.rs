@@ -12,7 +12,7 @@ pub mod tape;
 pub mod tensor;
 
 pub use device::AdapterChoice;
-pub use gpu::{ExecStats, Gpu};
+pub use gpu::{ExecStats, Gpu, KernelTime};
 pub use pool::PoolStats;
 pub use tape::Tape;
 pub use tensor::Tensor;

@@ -136,28 +136,32 @@ fn unary_backward(x: &Tensor, y: &Tensor, g: &Tensor, op: UnaryOp) -> Result<Ten
     Ok(dx)
 }
 
-/// The uniform block of the broadcasting kernels.
+/// The uniform block of the broadcasting kernels over collapsed dimensions (see
+/// `collapse_dims`) and the rank, which the kernels take as the `RANK` override constant so
+/// their index loops unroll.
 fn bcast_params(
     out: &[usize],
     offs: [usize; 5],
     sa: &[usize],
     sb: &[usize],
     sc: &[usize],
-) -> Params {
+) -> Result<(Params, f64, [u32; 3])> {
     let n: usize = out.iter().product();
-    Params::new()
+    let (shape, st) = super::collapse_dims(out, &[sa, sb, sc]);
+    let p = Params::new()
         .u(n)
-        .u(out.len())
+        .u(shape.len())
         .u(offs[0])
         .u(offs[1])
         .u(offs[2])
         .u(offs[3])
         .u(offs[4])
         .u(0)
-        .arr(out, 1)
-        .arr(sa, 0)
-        .arr(sb, 0)
-        .arr(sc, 0)
+        .arr(&shape, 1)
+        .arr(&st[0], 0)
+        .arr(&st[1], 0)
+        .arr(&st[2], 0);
+    Ok((p, shape.len() as f64, groups_1d(n)))
 }
 
 pub fn binary(a: &Tensor, b: &Tensor, op: BinaryOp) -> Result<Tensor> {
@@ -171,14 +175,14 @@ pub fn binary(a: &Tensor, b: &Tensor, op: BinaryOp) -> Result<Tensor> {
         broadcast_strides(a.shape(), &out),
         broadcast_strides(b.shape(), &out),
     );
-    let p = bcast_params(&out, [a.off(), b.off(), 0, y.off(), 0], &sa, &sb, &[]);
+    let (p, rank, groups) = bcast_params(&out, [a.off(), b.off(), 0, y.off(), 0], &sa, &sb, &[])?;
     gpu.dispatch(
         "elementwise",
         "binary",
-        &[("BOP", op.code() as f64)],
+        &[("BOP", op.code() as f64), ("RANK", rank)],
         &[a.buf(), b.buf(), y.buf()],
         &p,
-        groups_1d(y.numel()),
+        groups,
     )?;
     if y.requires_grad() {
         let (ac, bc) = (a.detach(), b.detach());
@@ -213,14 +217,19 @@ fn binary_grad(a: &Tensor, b: &Tensor, g: &Tensor, op: BinaryOp, which: usize) -
             broadcast_strides(a.shape(), &out),
             broadcast_strides(b.shape(), &out),
         );
-        let p = bcast_params(&out, [a.off(), b.off(), 0, 0, g.off()], &sa, &sb, &[]);
+        let (p, rank, groups) =
+            bcast_params(&out, [a.off(), b.off(), 0, 0, g.off()], &sa, &sb, &[])?;
         gpu.dispatch(
             "elementwise",
             "binary_grad",
-            &[("BOP", op.code() as f64), ("WHICH", which as f64)],
+            &[
+                ("BOP", op.code() as f64),
+                ("WHICH", which as f64),
+                ("RANK", rank),
+            ],
             &[a.buf(), b.buf(), g.buf(), gf.buf()],
             &p,
-            groups_1d(gf.numel()),
+            groups,
         )?;
         gf
     };
@@ -252,20 +261,20 @@ pub fn where_select(cond: &Tensor, a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let sa = broadcast_strides(a.shape(), &out);
     let sb = broadcast_strides(b.shape(), &out);
     let sc = broadcast_strides(cond.shape(), &out);
-    let p = bcast_params(
+    let (p, rank, groups) = bcast_params(
         &out,
         [a.off(), b.off(), cond.off(), y.off(), 0],
         &sa,
         &sb,
         &sc,
-    );
+    )?;
     gpu.dispatch(
         "elementwise",
         "select_op",
-        &[],
+        &[("RANK", rank)],
         &[cond.buf(), a.buf(), b.buf(), y.buf()],
         &p,
-        groups_1d(y.numel()),
+        groups,
     )?;
     if y.requires_grad() {
         let c = cond.detach();
@@ -283,14 +292,15 @@ pub fn where_select(cond: &Tensor, a: &Tensor, b: &Tensor) -> Result<Tensor> {
                     let out = g.shape().to_vec();
                     let gf = gpu.empty("where grad", &out, false)?;
                     let sc = broadcast_strides(c.shape(), &out);
-                    let p = bcast_params(&out, [0, 0, c.off(), 0, g.off()], &[], &[], &sc);
+                    let (p, rank, groups) =
+                        bcast_params(&out, [0, 0, c.off(), 0, g.off()], &[], &[], &sc)?;
                     gpu.dispatch(
                         "elementwise",
                         "select_grad",
-                        &[("WHICH", which as f64)],
+                        &[("WHICH", which as f64), ("RANK", rank)],
                         &[c.buf(), g.buf(), gf.buf()],
                         &p,
-                        groups_1d(gf.numel()),
+                        groups,
                     )?;
                     r[which] = Some(sum_to(&gf, &shapes[which])?);
                 }

@@ -111,6 +111,47 @@ pub(crate) fn broadcast_strides(shape: &[usize], out: &[usize]) -> Vec<usize> {
         .collect()
 }
 
+/// Merges adjacent dimensions that every operand walks contiguously (stride_d = stride_{d+1} ·
+/// n_{d+1}, broadcast dimensions included) and drops size-1 ones, so the kernels' per-element
+/// index loops run over as few dimensions as possible (an equal-shape op becomes rank 1, a
+/// bias add rank 2). Returns the shape and each operand's strides; rank ≥ 1.
+pub(crate) fn collapse_dims(
+    shape: &[usize],
+    strides: &[&[usize]],
+) -> (Vec<usize>, Vec<Vec<usize>>) {
+    let keep: Vec<usize> = (0..shape.len()).filter(|&d| shape[d] != 1).collect();
+    let mut out_shape: Vec<usize> = Vec::new();
+    let mut out_strides: Vec<Vec<usize>> = vec![Vec::new(); strides.len()];
+    for &d in &keep {
+        let st = |k: usize| strides[k].get(d).copied().unwrap_or(0);
+        let mergeable = !out_shape.is_empty()
+            && (0..strides.len()).all(|k| {
+                let prev = *out_strides[k].last().unwrap_or(&0);
+                prev == st(k) * shape[d]
+            });
+        if mergeable {
+            let last = out_shape.len() - 1;
+            out_shape[last] *= shape[d];
+            for (k, os) in out_strides.iter_mut().enumerate() {
+                let l = os.len() - 1;
+                os[l] = st(k);
+            }
+        } else {
+            out_shape.push(shape[d]);
+            for (k, os) in out_strides.iter_mut().enumerate() {
+                os.push(st(k));
+            }
+        }
+    }
+    if out_shape.is_empty() {
+        out_shape.push(1);
+        for os in &mut out_strides {
+            os.push(0);
+        }
+    }
+    (out_shape, out_strides)
+}
+
 pub(crate) fn check_rank(op: &str, shape: &[usize]) -> Result<()> {
     if shape.len() > super::params::MAX_RANK {
         return Err(Error::Shape(format!(
@@ -222,4 +263,50 @@ impl Tensor {
 pub(crate) fn output(gpu: &Gpu, name: &str, shape: &[usize], inputs: &[&Tensor]) -> Result<Tensor> {
     let wants = gpu.wants_grad(inputs);
     gpu.empty(name, shape, wants)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{broadcast_strides, collapse_dims};
+
+    /// Offsets of every element under (shape, strides), row-major.
+    fn offsets(shape: &[usize], st: &[usize]) -> Vec<usize> {
+        let n: usize = shape.iter().product();
+        (0..n)
+            .map(|mut i| {
+                let mut off = 0;
+                for d in (0..shape.len()).rev() {
+                    off += (i % shape[d]) * st[d];
+                    i /= shape[d];
+                }
+                off
+            })
+            .collect()
+    }
+
+    #[test]
+    fn collapsed_dimensions_address_the_same_elements() {
+        let cases: &[(&[usize], &[usize])] = &[
+            (&[2, 3, 4], &[2, 3, 4]),
+            (&[2, 3, 4], &[4]),
+            (&[2, 3, 4], &[3, 1]),
+            (&[5, 1, 7], &[1, 1, 7]),
+            (&[1, 1], &[1]),
+            (&[3, 1, 2, 2], &[3, 1, 1, 2]),
+            (&[4, 6], &[4, 1]),
+        ];
+        for (out, b) in cases {
+            let (sa, sb) = (broadcast_strides(out, out), broadcast_strides(b, out));
+            let (shape, st) = collapse_dims(out, &[&sa, &sb]);
+            assert_eq!(offsets(&shape, &st[0]), offsets(out, &sa), "{out:?} {b:?}");
+            assert_eq!(offsets(&shape, &st[1]), offsets(out, &sb), "{out:?} {b:?}");
+            assert!(shape.len() <= out.len().max(1));
+        }
+        // Equal shapes collapse to one dimension, a bias add to two.
+        let out = [4, 5, 6];
+        let s = broadcast_strides(&out, &out);
+        assert_eq!(collapse_dims(&out, &[&s, &s]).0, vec![120]);
+        let bias = broadcast_strides(&[6], &out);
+        assert_eq!(collapse_dims(&out, &[&s, &bias]).0, vec![20, 6]);
+    }
 }

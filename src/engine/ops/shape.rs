@@ -2,7 +2,6 @@
 //! copy kernel (`shaders/strided_copy.wgsl`).
 
 use super::{check_axis, check_rank, output, strides};
-use crate::engine::gpu::groups_1d;
 use crate::engine::params::Params;
 use crate::engine::tensor::{Tensor, numel};
 use crate::error::{Error, Result};
@@ -28,23 +27,27 @@ fn strided(
         src.clone()
     };
     let n = numel(shape);
+    let (shape, st) = super::collapse_dims(shape, &[ss, ds]);
     let p = Params::new()
         .u(n)
         .u(shape.len())
         .u(src.off() + src_off)
         .u(dst.off() + dst_off)
         .f(scale)
-        .arr(shape, 1)
-        .arr(ss, 0)
-        .arr(ds, 0);
-    let consts = [("ACC", if acc { 1.0 } else { 0.0 })];
+        .arr(&shape, 1)
+        .arr(&st[0], 0)
+        .arr(&st[1], 0);
+    let consts = [
+        ("ACC", if acc { 1.0 } else { 0.0 }),
+        ("RANK", shape.len() as f64),
+    ];
     dst.gpu().dispatch(
         "strided_copy",
         "strided_copy",
         &consts,
         &[src.buf(), dst.buf()],
         &p,
-        groups_1d(n),
+        crate::engine::gpu::groups_1d(n),
     )
 }
 
