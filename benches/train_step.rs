@@ -3,7 +3,7 @@
 //!
 //! Presets: `cpu` (B 4, T 16, the paper's layout at about a quarter of the widths) always;
 //! `paper` (B 16, T 64) when `EMERALD_BENCH_PAPER=1`, since on a CPU adapter one step of it
-//! takes minutes (the convolutions run at ~1 GFLOP/s there, see BENCHMARKS.md).
+//! takes about 8 minutes (see BENCHMARKS.md).
 
 use emerald_wgpu::Gpu;
 use emerald_wgpu::engine::ops;

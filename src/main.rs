@@ -294,7 +294,7 @@ fn print_preset(name: &str) -> emerald_wgpu::Result<()> {
     let agent = WorldModel::agent_listing(&cfg)?;
     let (acomp, atotal) = WorldModel::component_counts(&agent);
     for (c, n) in acomp.iter().filter(|(c, _)| c == "actor" || c == "critic") {
-        println!("  {c:<20} {n:>12}  (agent, issue 6)");
+        println!("  {c:<20} {n:>12}  (agent)");
     }
     println!(
         "  {:<20} {atotal:>12}  (world model + actor + critic)",

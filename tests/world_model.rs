@@ -1,4 +1,4 @@
-//! World model (issue 5, in progress): configurations, encoder and decoder shapes at the tiny
+//! World model: configurations, encoder and decoder shapes at the tiny
 //! and paper sizes, gradients through the straight-through latent to every CNN parameter, and
 //! a tiny autoencoder that learns a fixed batch.
 

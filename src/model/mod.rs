@@ -1,5 +1,7 @@
-//! The EMERALD world model (spec emerald.md §1–§6). In progress: configuration, encoder,
-//! decoder, latent projection, action mixer, the temporal transformer and the MaskGIT predictor so far.
+//! The EMERALD world model (spec emerald.md §1–§6): configuration, encoder, decoder, latent
+//! projection, action mixer, the temporal transformer with its TBTT memory, the MaskGIT
+//! predictor (training and imagination decoding), reward and continue heads, the losses and
+//! the training step.
 //!
 //! Departure from spec §5 recorded here: the MaskGIT token embedding is 40 wide per group
 //! (32 × 40 + 256 = 1536 per position, the paper's appendix table) where the third-party
