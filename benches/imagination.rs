@@ -46,6 +46,7 @@ fn synthetic_starts(g: &Gpu, cfg: &WmConfig, n: usize) -> Result<Starts> {
         memory: Memory {
             blocks,
             flags: g.zeros(&[n, cfg.context])?,
+            last_z: None,
         },
     })
 }

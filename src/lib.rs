@@ -10,6 +10,8 @@ pub mod envs;
 pub mod error;
 pub mod model;
 pub mod nn;
+pub mod replay;
+pub mod trainer;
 
 pub use engine::{AdapterChoice, Gpu, Tape, Tensor};
 pub use error::{Error, Result};

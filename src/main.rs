@@ -36,6 +36,87 @@ enum Command {
         #[arg(long, requires = "preset")]
         measure_step: bool,
     },
+    /// Train EMERALD on Crafter: acting, replay, world-model and actor-critic updates,
+    /// progress, metrics.jsonl, checkpoints (every `checkpoint_every` updates and on Ctrl-C).
+    Train {
+        /// Environment: crafter (the native Rust port).
+        #[arg(long, default_value = "crafter")]
+        env: String,
+        /// auto (paper on a discrete GPU, small elsewhere), paper, small or tiny.
+        #[arg(long, default_value = "auto")]
+        preset: String,
+        /// Environment frames in total (overrides the preset's).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Seed of the environments, initialisation and every random draw.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run directory: config.toml, checkpoints, replay.bin, metrics.jsonl, episodes.jsonl
+        /// (default: runs/<env>-<preset>-seed<seed>).
+        #[arg(long, value_name = "DIR")]
+        run_dir: Option<std::path::PathBuf>,
+        /// Continue the run in --run-dir from its checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// A configuration file (the format of a run's config.toml).
+        #[arg(long, value_name = "FILE.toml")]
+        config: Option<std::path::PathBuf>,
+        /// Override one value, e.g. --set agent.horizon=15 --set envs=8 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// The `assets` folder of the crafter 1.8.3 Python package (see `crafter --help`).
+        #[arg(long, value_name = "DIR")]
+        crafter_assets: Option<std::path::PathBuf>,
+        /// No progress line.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Evaluate a trained agent (or a uniform random policy) on Crafter: score,
+    /// per-achievement success rates, return and length.
+    Eval {
+        /// A run directory (its checkpoint.safetensors).
+        #[arg(long, value_name = "DIR", conflicts_with = "checkpoint")]
+        run_dir: Option<std::path::PathBuf>,
+        /// A checkpoint file.
+        #[arg(long, value_name = "FILE")]
+        checkpoint: Option<std::path::PathBuf>,
+        /// A uniform random policy instead of an agent (the baseline).
+        #[arg(long, conflicts_with_all = ["run_dir", "checkpoint"])]
+        random: bool,
+        #[arg(long, default_value_t = 256)]
+        episodes: usize,
+        /// Seed of the evaluation environments.
+        #[arg(long, default_value_t = 1_000_000)]
+        seed: u64,
+        /// Also write the report as JSON to this file.
+        #[arg(long, value_name = "FILE")]
+        json: Option<std::path::PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        crafter_assets: Option<std::path::PathBuf>,
+    },
+    /// Picture of real frames, their reconstructions and the world model's imagined
+    /// continuation under the same actions (decoded), as a PNG.
+    Dream {
+        /// A run directory (its checkpoint.safetensors).
+        #[arg(long, value_name = "DIR", conflicts_with = "checkpoint")]
+        run_dir: Option<std::path::PathBuf>,
+        /// A checkpoint file.
+        #[arg(long, value_name = "FILE")]
+        checkpoint: Option<std::path::PathBuf>,
+        #[arg(long, value_name = "FILE.png")]
+        out: std::path::PathBuf,
+        /// Real frames observed before imagining.
+        #[arg(long, default_value_t = 16)]
+        context: usize,
+        /// Frames imagined.
+        #[arg(long, default_value_t = 32)]
+        horizon: usize,
+        /// Seed of the episode.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, value_name = "DIR")]
+        crafter_assets: Option<std::path::PathBuf>,
+    },
     /// Play the native Crafter with a uniform random policy: speed and episode statistics.
     Crafter {
         /// Env seed (env i of --envs gets seed + i).
@@ -87,6 +168,84 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
                 _ => Ok(()),
             }
         }
+        Command::Train {
+            env,
+            preset,
+            steps,
+            seed,
+            run_dir,
+            resume,
+            config,
+            set,
+            crafter_assets,
+            quiet,
+        } => train(
+            cli.adapter.as_deref(),
+            TrainArgs {
+                env,
+                preset,
+                steps,
+                seed,
+                run_dir,
+                resume,
+                config,
+                set,
+                crafter_assets,
+                quiet,
+            },
+        ),
+        Command::Eval {
+            run_dir,
+            checkpoint,
+            random,
+            episodes,
+            seed,
+            json,
+            crafter_assets,
+        } => eval(
+            cli.adapter.as_deref(),
+            run_dir,
+            checkpoint,
+            random,
+            episodes,
+            seed,
+            json,
+            crafter_assets,
+        ),
+        Command::Dream {
+            run_dir,
+            checkpoint,
+            out,
+            context,
+            horizon,
+            seed,
+            crafter_assets,
+        } => {
+            use emerald_wgpu::Error;
+            use emerald_wgpu::envs::crafter::assets::Textures;
+            use emerald_wgpu::trainer::checkpoint as ck;
+            let file = match (checkpoint, run_dir) {
+                (Some(f), _) => f,
+                (None, Some(d)) => ck::path(&d),
+                (None, None) => {
+                    return Err(Error::Invalid(
+                        "dream needs --checkpoint FILE or --run-dir DIR".into(),
+                    ));
+                }
+            };
+            let tex = std::sync::Arc::new(
+                Textures::find(crafter_assets.as_deref()).map_err(Error::Invalid)?,
+            );
+            let gpu = Gpu::from_arg(cli.adapter.as_deref())?;
+            let (cfg, agent) = ck::load_agent(&gpu, &file)?;
+            let (n, d) =
+                emerald_wgpu::trainer::dream(&agent, &cfg, seed, context, horizon, &out, tex)?;
+            println!(
+                "{}: {n} real frames (top), {context} reconstructed and {d} imagined (bottom)",
+                out.display()
+            );
+            Ok(())
+        }
         Command::Crafter {
             seed,
             steps,
@@ -103,6 +262,171 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             crafter_assets.as_deref(),
         ),
     }
+}
+
+struct TrainArgs {
+    env: String,
+    preset: String,
+    steps: Option<u64>,
+    seed: Option<u64>,
+    run_dir: Option<std::path::PathBuf>,
+    resume: bool,
+    config: Option<std::path::PathBuf>,
+    set: Vec<String>,
+    crafter_assets: Option<std::path::PathBuf>,
+    quiet: bool,
+}
+
+fn parse_sets(set: &[String]) -> emerald_wgpu::Result<Vec<(String, String)>> {
+    set.iter()
+        .map(|kv| {
+            kv.split_once('=')
+                .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+                .ok_or_else(|| {
+                    emerald_wgpu::Error::Invalid(format!(
+                        "--set {kv}: expected KEY=VALUE, e.g. --set agent.horizon=15"
+                    ))
+                })
+        })
+        .collect()
+}
+
+fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
+    use emerald_wgpu::Error;
+    use emerald_wgpu::envs::crafter::assets::Textures;
+    use emerald_wgpu::trainer::{PRESETS, TrainConfig, Trainer, auto_preset};
+    if a.env != "crafter" {
+        return Err(Error::Invalid(format!(
+            "--env {}: only `crafter` (the native port) is available; stock Crafter and Atari through the Python bridge are not built yet",
+            a.env
+        )));
+    }
+    if a.preset != "auto" && !PRESETS.contains(&a.preset.as_str()) {
+        return Err(Error::Invalid(format!(
+            "--preset {}: choose auto, {}",
+            a.preset,
+            PRESETS.join(", ")
+        )));
+    }
+    let mut sets = parse_sets(&a.set)?;
+    if let Some(s) = a.steps {
+        sets.push(("steps".into(), s.to_string()));
+    }
+    if a.resume {
+        let dir = a.run_dir.ok_or_else(|| {
+            Error::Invalid("--resume needs --run-dir DIR (the run to continue)".into())
+        })?;
+        if a.seed.is_some() || a.config.is_some() || a.preset != "auto" {
+            return Err(Error::Invalid(
+                "--resume continues a run with its own configuration: drop --seed, --config and --preset".into(),
+            ));
+        }
+        let tex = std::sync::Arc::new(
+            Textures::find(a.crafter_assets.as_deref()).map_err(Error::Invalid)?,
+        );
+        let gpu = Gpu::from_arg(adapter)?;
+        let mut t = Trainer::resume(gpu, &dir, tex, &sets)?;
+        eprintln!(
+            "resuming {} at {} frames, {} updates",
+            dir.display(),
+            t.counters.env_frames,
+            t.counters.updates
+        );
+        let s = t.run(a.quiet)?;
+        eprintln!("{s:?}");
+        return Ok(());
+    }
+    let gpu = Gpu::from_arg(adapter)?;
+    let preset = if a.preset == "auto" {
+        auto_preset(gpu.adapter_info().device_type).to_string()
+    } else {
+        a.preset.clone()
+    };
+    let mut cfg = match &a.config {
+        Some(f) => {
+            let text = std::fs::read_to_string(f)
+                .map_err(|e| Error::Invalid(format!("--config {}: {e}", f.display())))?;
+            TrainConfig::from_toml(&text, &preset)?
+        }
+        None => TrainConfig::preset(&preset)?,
+    };
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    for (k, v) in &sets {
+        cfg.set(k, v)?;
+    }
+    cfg.validate()?;
+    let dir = a.run_dir.unwrap_or_else(|| {
+        std::path::PathBuf::from(format!("runs/{}-{}-seed{}", a.env, cfg.preset, cfg.seed))
+    });
+    let tex =
+        std::sync::Arc::new(Textures::find(a.crafter_assets.as_deref()).map_err(Error::Invalid)?);
+    eprintln!(
+        "training `{}` on {} ({:?}) into {}: {} envs, batch {}×{}, {} frames",
+        cfg.preset,
+        gpu.adapter_info().name,
+        gpu.adapter_info().device_type,
+        dir.display(),
+        cfg.envs,
+        cfg.batch,
+        cfg.seq,
+        cfg.steps
+    );
+    let mut t = Trainer::create(cfg, gpu, &dir, tex)?;
+    let s = t.run(a.quiet)?;
+    eprintln!(
+        "{} frames, {} updates, {} episodes{}; checkpoint in {}",
+        s.env_frames,
+        s.updates,
+        s.episodes,
+        if s.interrupted { " (interrupted)" } else { "" },
+        dir.display()
+    );
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval(
+    adapter: Option<&str>,
+    run_dir: Option<std::path::PathBuf>,
+    checkpoint: Option<std::path::PathBuf>,
+    random: bool,
+    episodes: usize,
+    seed: u64,
+    json: Option<std::path::PathBuf>,
+    assets: Option<std::path::PathBuf>,
+) -> emerald_wgpu::Result<()> {
+    use emerald_wgpu::Error;
+    use emerald_wgpu::envs::crafter::assets::Textures;
+    use emerald_wgpu::trainer::{TrainConfig, checkpoint as ck, evaluate, evaluate_random};
+    if episodes == 0 {
+        return Err(Error::Invalid("--episodes must be at least 1".into()));
+    }
+    let tex = std::sync::Arc::new(Textures::find(assets.as_deref()).map_err(Error::Invalid)?);
+    let report = if random {
+        evaluate_random(&TrainConfig::preset("small")?, episodes, seed, Some(tex))?
+    } else {
+        let file = match (checkpoint, run_dir) {
+            (Some(f), _) => f,
+            (None, Some(d)) => ck::path(&d),
+            (None, None) => {
+                return Err(Error::Invalid(
+                    "eval needs --run-dir DIR, --checkpoint FILE or --random".into(),
+                ));
+            }
+        };
+        let gpu = Gpu::from_arg(adapter)?;
+        let (cfg, agent) = ck::load_agent(&gpu, &file)?;
+        eprintln!("evaluating {} over {episodes} episodes …", file.display());
+        evaluate(&agent, &cfg, episodes, seed, Some(tex))?
+    };
+    print!("{}", report.table());
+    if let Some(f) = json {
+        std::fs::write(&f, report.to_json().to_string())
+            .map_err(|e| Error::Invalid(format!("--json {}: {e}", f.display())))?;
+    }
+    Ok(())
 }
 
 fn info(adapter: Option<&str>, all: bool) -> emerald_wgpu::Result<()> {
@@ -168,6 +492,10 @@ fn info(adapter: Option<&str>, all: bool) -> emerald_wgpu::Result<()> {
         human_bytes(max_t)
     );
     println!("features: {:?}", gpu.features());
+    println!(
+        "train --preset auto picks: {}",
+        emerald_wgpu::trainer::auto_preset(i.device_type)
+    );
     println!(
         "shaders:  {}",
         if gpu.checked_shaders() {

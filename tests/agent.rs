@@ -146,6 +146,7 @@ fn imagination_caches_are_the_windows_before_each_start() {
         kv: Memory {
             blocks: vec![BlockKv { k: k.clone(), v: k }],
             flags,
+            last_z: None,
         },
     };
     let cont = zero(&[b, t]);

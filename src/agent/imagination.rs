@@ -54,6 +54,7 @@ impl Starts {
                     })
                     .collect::<Result<_>>()?,
                 flags: s(&self.memory.flags)?,
+                last_z: None,
             },
         })
     }
@@ -138,7 +139,11 @@ pub fn starts(
         z,
         h,
         cont0,
-        memory: Memory { blocks, flags },
+        memory: Memory {
+            blocks,
+            flags,
+            last_z: None,
+        },
     })
 }
 

@@ -287,6 +287,16 @@ impl ParamGroup {
         self.norm.item()
     }
 
+    /// Adam's first and second moments, one pair per chunk (for checkpoints).
+    pub fn moments(&self) -> Vec<(&Tensor, &Tensor)> {
+        self.chunks.iter().map(|c| (&c.m, &c.v)).collect()
+    }
+
+    /// Sets the step count (bias correction) when a checkpoint is restored.
+    pub fn set_steps(&mut self, steps: u64) {
+        self.step = steps;
+    }
+
     /// The flat gradient of chunk `i` (tests and diagnostics).
     pub fn flat_grad(&self, i: usize) -> Option<&Tensor> {
         self.chunks.get(i).map(|c| &c.grad)

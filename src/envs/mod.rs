@@ -40,4 +40,11 @@ pub trait Env: Send {
     fn semantic(&self) -> Option<Vec<u8>> {
         None
     }
+    /// Rebuilds the state after episode number `episode` (1 = the first after a fresh
+    /// start) of the current seed and then `actions` from its start, for resuming a run;
+    /// false if this env cannot.
+    fn restore(&mut self, episode: u64, actions: &[usize]) -> bool {
+        let _ = (episode, actions);
+        false
+    }
 }

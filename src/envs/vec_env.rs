@@ -19,6 +19,7 @@ pub struct EnvStep {
 enum Cmd {
     Reset,
     Step(Vec<usize>),
+    Restore(Vec<(u64, Vec<usize>)>),
     Quit,
 }
 
@@ -64,6 +65,17 @@ fn run(mut envs: Vec<Box<dyn Env>>, rx: Receiver<Cmd>, tx: Sender<Reply>) {
                     let o = e.reset(None);
                     reply.obs.extend_from_slice(o);
                     reply.last_obs.extend_from_slice(o);
+                }
+            }
+            Cmd::Restore(states) => {
+                for (e, (episode, actions)) in envs.iter_mut().zip(states) {
+                    if !e.restore(episode, &actions) {
+                        reply.steps.clear();
+                        reply.obs.clear();
+                        break;
+                    }
+                    reply.obs.extend_from_slice(e.obs());
+                    reply.last_obs.extend_from_slice(e.obs());
                 }
             }
             Cmd::Step(actions) => {
@@ -159,6 +171,41 @@ impl VecEnv {
                 .map_err(|_| Error::Invalid("an env worker thread died".into()))?;
         }
         self.gather().map(|_| ())
+    }
+
+    /// Puts every env back into episode `episode` after `actions` from its start (see
+    /// `Env::restore`), one entry per env in env order.
+    pub fn restore(&mut self, states: &[(u64, Vec<usize>)]) -> Result<()> {
+        if states.len() != self.n {
+            return Err(Error::Invalid(format!(
+                "VecEnv::restore: {} states for {} envs",
+                states.len(),
+                self.n
+            )));
+        }
+        let mut start = 0;
+        for w in &self.workers {
+            w.tx.send(Cmd::Restore(states[start..start + w.count].to_vec()))
+                .map_err(|_| Error::Invalid("an env worker thread died".into()))?;
+            start += w.count;
+        }
+        let mut off = 0;
+        for w in &self.workers {
+            let r = w
+                .rx
+                .recv()
+                .map_err(|_| Error::Invalid("an env worker thread died (it panicked)".into()))?;
+            let len = w.count * self.obs_len;
+            if r.obs.len() != len {
+                return Err(Error::Invalid(
+                    "this environment cannot be restored from a checkpoint".into(),
+                ));
+            }
+            self.obs[off..off + len].copy_from_slice(&r.obs);
+            self.last_obs[off..off + len].copy_from_slice(&r.last_obs);
+            off += len;
+        }
+        Ok(())
     }
 
     /// One action per env, in env order.

@@ -111,11 +111,13 @@ impl ActionMixer {
 }
 
 /// The cached keys/values of every block and the flags of the cached positions: (B, Th, W)
-/// and (B, Th), Th ≤ context. Detached.
+/// and (B, Th), Th ≤ context, and the last posterior latent of the segment that made them
+/// (B, grid², G, K): the next segment's first input (TBTT). Detached.
 #[derive(Clone)]
 pub struct Memory {
     pub blocks: Vec<BlockKv>,
     pub flags: Tensor,
+    pub last_z: Option<Tensor>,
 }
 
 impl Memory {
@@ -245,6 +247,7 @@ impl TemporalTransformer {
         let full = Memory {
             blocks: full_blocks,
             flags: all_flags.detach(),
+            last_z: None,
         };
         let flags = ops::kv_cache_append(None, &all_flags.reshape(&[b, s, 1])?, self.context)?;
         let keep = flags.shape()[1];
@@ -253,6 +256,7 @@ impl TemporalTransformer {
             Memory {
                 blocks: new_blocks,
                 flags: flags.reshape(&[b, keep])?,
+                last_z: None,
             },
             full,
         ))

@@ -60,6 +60,14 @@ pub struct Posterior {
     pub kv: Memory,
 }
 
+/// The model state of N acting environments after a step: the posterior latent z_t
+/// (N, grid², G, K), h_t (N, W) and the attention memory (≤ context entries).
+pub struct ActState {
+    pub z: Tensor,
+    pub h: Tensor,
+    pub memory: Memory,
+}
+
 /// The scalar losses of one step (read back once).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Losses {
@@ -210,11 +218,16 @@ impl WorldModel {
         let init = self
             .initial_stoch()?
             .reshape(&[1, 1, g2, cfg.groups, cfg.classes])?;
-        let init_b = ops::broadcast_to(&init, &[b, 1, g2, cfg.groups, cfg.classes])?;
+        // Position 0's input: the previous segment's last latent when a memory hands one
+        // over (TBTT), else the initial latent.
+        let first_prev = match memory.and_then(|m| m.last_z.as_ref()) {
+            Some(lz) => lz.reshape(&[b, 1, g2, cfg.groups, cfg.classes])?,
+            None => ops::broadcast_to(&init, &[b, 1, g2, cfg.groups, cfg.classes])?,
+        };
         let prev = if t > 1 {
-            ops::concat(&[&init_b, &ops::slice(&z5, 1, 0, t - 1)?], 1)?
+            ops::concat(&[&first_prev, &ops::slice(&z5, 1, 0, t - 1)?], 1)?
         } else {
-            init_b.clone()
+            first_prev
         };
         let first = batch.is_first.reshape(&[b, t, 1, 1, 1])?;
         let prev = ops::where_select(&first, &ops::broadcast_to(&init, prev.shape())?, &prev)?;
@@ -225,9 +238,14 @@ impl WorldModel {
             .forward(p, &prev.reshape(&[n, g2, cfg.groups, cfg.classes])?)?
             .reshape(&[b, t, cfg.width])?;
         let x = self.mixer.forward(p, &e, &actions)?;
-        let (h, new_memory, full_kv) =
+        let (h, mut new_memory, full_kv) =
             self.transformer
                 .forward_full(p, &x, &batch.is_first, memory, false, drop)?;
+        new_memory.last_z = Some(
+            ops::slice(&z5, 1, t - 1, 1)?
+                .reshape(&[b, g2, cfg.groups, cfg.classes])?
+                .detach(),
+        );
         let posterior = Posterior {
             z: z5.detach(),
             h: h.detach(),
@@ -305,6 +323,55 @@ impl WorldModel {
             new_memory,
             posterior,
         ))
+    }
+
+    /// One acting step for N environments (spec §4.4, TWISTER's `env_step`): obs (N, H, W, 3)
+    /// in [−0.5, 0.5]; `prev` the previous step's state (None at the first call); `action`
+    /// (N, actions) the action that led to `obs`; `first` (N) 1 where an episode starts.
+    /// Input mix(z_{t−1}, a_{t−1}) (the initial latent and 0 at `first`), one step of the
+    /// temporal transformer over the memory (flags hide the previous episode; dropout off),
+    /// the posterior z_t sampled from the encoder. No tape.
+    pub fn observe_step(
+        &self,
+        obs: &Tensor,
+        prev: Option<&ActState>,
+        action: &Tensor,
+        first: &Tensor,
+        seed: u64,
+        stream: u64,
+    ) -> Result<ActState> {
+        let cfg = &self.cfg;
+        let p = &self.params;
+        let n = obs.shape()[0];
+        let g2 = cfg.grid * cfg.grid;
+        let gpu = obs.gpu().clone();
+        gpu.no_grad(|| {
+            let init = self.initial_stoch()?; // (1, g², G, K)
+            let f4 = first.reshape(&[n, 1, 1, 1])?;
+            let prev_z = match prev {
+                Some(s) => ops::where_select(&f4, &init, &s.z)?,
+                None => ops::broadcast_to(&init, &[n, g2, cfg.groups, cfg.classes])?,
+            };
+            let keep = first.affine(-1.0, 1.0)?.reshape(&[n, 1])?;
+            let a = action.mul(&keep)?.reshape(&[n, 1, cfg.actions])?;
+            let e = self.proj.forward(p, &prev_z)?.reshape(&[n, 1, cfg.width])?;
+            let x = self.mixer.forward(p, &e, &a)?;
+            let (h, memory) = self.transformer.forward(
+                p,
+                &x,
+                &first.reshape(&[n, 1])?,
+                prev.map(|s| &s.memory),
+                false,
+                Dropout::OFF,
+            )?;
+            let logits = self.encoder.forward(p, obs)?;
+            let z = ops::categorical_sample(&logits, self.loss.unimix, seed, stream)?;
+            Ok(ActState {
+                z,
+                h: h.reshape(&[n, cfg.width])?,
+                memory,
+            })
+        })
     }
 
     /// One training step: forward, backward, Adam. Returns the losses (one readback) and the

@@ -126,6 +126,16 @@ impl Crafter {
 }
 
 impl Env for Crafter {
+    fn restore(&mut self, episode: u64, actions: &[usize]) -> bool {
+        // Episodes are pure functions of (seed, episode number, actions): replay them.
+        self.episode = episode.saturating_sub(1);
+        self.reset(None);
+        for &a in actions {
+            self.step(a);
+        }
+        true
+    }
+
     fn reset(&mut self, seed: Option<u64>) -> &[u8] {
         if let Some(s) = seed {
             self.cfg.seed = s;

@@ -1,0 +1,209 @@
+//! Evaluation on Crafter (spec §8): episodes of the agent's policy (sampled, as when
+//! training: EMERALD's evaluation mode is `[?]`; TWISTER takes the mode) or of a uniform
+//! random policy; the score exp(mean_a ln(1 + s_a)) − 1 over the 22 achievements' success
+//! rates s_a in percent, per-achievement rates, return and length statistics.
+
+use super::config::TrainConfig;
+use super::run::{crafter_envs, frames_tensor};
+use crate::agent::Agent;
+use crate::engine::{ops, rng};
+use crate::envs::crafter::{assets::Textures, data};
+use crate::error::Result;
+use std::sync::Arc;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalReport {
+    pub episodes: usize,
+    /// Crafter score in percent.
+    pub score: f64,
+    /// Success rate of each achievement in percent, in `ACHIEVEMENT_NAMES` order.
+    pub success: [f64; data::NUM_ACHIEVEMENTS],
+    pub return_mean: f64,
+    pub return_sd: f64,
+    pub length_mean: f64,
+    pub length_sd: f64,
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (m, var.sqrt())
+}
+
+impl EvalReport {
+    pub fn from_episodes(
+        returns: &[f64],
+        lengths: &[f64],
+        unlocked: &[[bool; data::NUM_ACHIEVEMENTS]],
+    ) -> EvalReport {
+        let n = returns.len();
+        let mut success = [0.0; data::NUM_ACHIEVEMENTS];
+        for (a, s) in success.iter_mut().enumerate() {
+            *s = 100.0 * unlocked.iter().filter(|u| u[a]).count() as f64 / n.max(1) as f64;
+        }
+        let score = (success.iter().map(|s| (1.0 + s).ln()).sum::<f64>() / success.len() as f64)
+            .exp()
+            - 1.0;
+        let (return_mean, return_sd) = mean_sd(returns);
+        let (length_mean, length_sd) = mean_sd(lengths);
+        EvalReport {
+            episodes: n,
+            score,
+            success,
+            return_mean,
+            return_sd,
+            length_mean,
+            length_sd,
+        }
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        let per: serde_json::Map<String, serde_json::Value> = data::ACHIEVEMENT_NAMES
+            .iter()
+            .zip(self.success)
+            .map(|(n, s)| (n.to_string(), serde_json::json!(s)))
+            .collect();
+        serde_json::json!({
+            "episodes": self.episodes,
+            "score": self.score,
+            "return_mean": self.return_mean,
+            "return_sd": self.return_sd,
+            "length_mean": self.length_mean,
+            "length_sd": self.length_sd,
+            "success": per,
+        })
+    }
+
+    /// The terminal table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "episodes {}\nscore    {:.2} %\nreturn   {:.2} ± {:.2} (sd)\nlength   {:.1} ± {:.1} (sd)\n\nachievement              success\n",
+            self.episodes,
+            self.score,
+            self.return_mean,
+            self.return_sd,
+            self.length_mean,
+            self.length_sd
+        );
+        for (n, v) in data::ACHIEVEMENT_NAMES.iter().zip(self.success) {
+            s.push_str(&format!("  {n:<22} {v:>6.2} %\n"));
+        }
+        s
+    }
+}
+
+/// Plays `episodes` episodes with the agent's policy on Crafter seeds `seed`, `seed + 1`, …
+/// (up to 16 envs, each playing its share of the episodes in turn).
+pub fn evaluate(
+    agent: &Agent,
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed: u64,
+    textures: Option<Arc<Textures>>,
+) -> Result<EvalReport> {
+    run_episodes(Some(agent), cfg, episodes, seed, textures)
+}
+
+/// A uniform random policy's evaluation (the baseline of crafter.md §3.2).
+pub fn evaluate_random(
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed: u64,
+    textures: Option<Arc<Textures>>,
+) -> Result<EvalReport> {
+    run_episodes(None, cfg, episodes, seed, textures)
+}
+
+fn run_episodes(
+    agent: Option<&Agent>,
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed: u64,
+    textures: Option<Arc<Textures>>,
+) -> Result<EvalReport> {
+    let tex = match textures {
+        Some(t) => t,
+        None => Arc::new(Textures::find(None).map_err(crate::Error::Invalid)?),
+    };
+    let n = episodes.clamp(1, 16);
+    let mut quota: Vec<usize> = (0..n)
+        .map(|i| episodes / n + usize::from(i < episodes % n))
+        .collect();
+    let mut envs = crafter_envs(cfg, seed, n, &tex)?;
+    envs.reset()?;
+    let a_n = cfg.wm.actions;
+    let (mut returns, mut lengths, mut unlocked) = (Vec::new(), Vec::new(), Vec::new());
+    let mut ret = vec![0.0f64; n];
+    let mut len = vec![0u64; n];
+    let mut prev_a = vec![0u8; n];
+    let mut first = vec![true; n];
+    let mut state = None;
+    let mut step = 0u64;
+    while quota.iter().any(|&q| q > 0) {
+        let actions: Vec<usize> = match agent {
+            None => {
+                let key = rng::stream_key(seed, 0xE7A1);
+                (0..n)
+                    .map(|i| (rng::bits(key, step * n as u64 + i as u64) % a_n as u32) as usize)
+                    .collect()
+            }
+            Some(ag) => {
+                let g = ag.wm.params.group.params()[0].gpu().clone();
+                let obs = frames_tensor(&g, &envs.obs, &[n])?;
+                let mut hot = vec![0.0f32; n * a_n];
+                for (i, &a) in prev_a.iter().enumerate() {
+                    hot[i * a_n + a as usize] = 1.0;
+                }
+                let action = g.upload("prev action", &[n, a_n], &hot)?;
+                let fl: Vec<f32> = first.iter().map(|&f| f as u8 as f32).collect();
+                let fl = g.upload("is_first", &[n], &fl)?;
+                let st = ag.wm.observe_step(
+                    &obs,
+                    state.as_ref(),
+                    &action,
+                    &fl,
+                    seed,
+                    rng::stream_id(step, 0x3E01),
+                )?;
+                let a = g.no_grad(|| -> Result<_> {
+                    let logits = ag.ac.policy_logits(&st.z, &st.h)?;
+                    let h = ops::categorical_sample(
+                        &logits,
+                        cfg.agent.unimix,
+                        seed,
+                        rng::stream_id(step, 0x3E02),
+                    )?;
+                    ops::argmax(&h)
+                })?;
+                state = Some(st);
+                a.to_vec()?.iter().map(|&x| x as usize).collect()
+            }
+        };
+        let steps = envs.step(&actions)?;
+        for (i, s) in steps.iter().enumerate() {
+            ret[i] += s.reward;
+            len[i] += 1;
+            prev_a[i] = actions[i] as u8;
+            first[i] = false;
+            if s.done {
+                if quota[i] > 0 {
+                    quota[i] -= 1;
+                    returns.push(ret[i]);
+                    lengths.push(len[i] as f64);
+                    let mut u = [false; data::NUM_ACHIEVEMENTS];
+                    for (k, &c) in s.info.achievements.iter().enumerate() {
+                        u[k] = c > 0;
+                    }
+                    unlocked.push(u);
+                }
+                ret[i] = 0.0;
+                len[i] = 0;
+                prev_a[i] = 0;
+                first[i] = true;
+            }
+        }
+        step += 1;
+    }
+    Ok(EvalReport::from_episodes(&returns, &lengths, &unlocked))
+}

@@ -1,0 +1,13 @@
+//! `emerald-wgpu train`: the training loop of spec §7.4 and §8 (acting with the cached
+//! transformer step, replay, updates, logs, checkpoints, resume) and evaluation.
+
+pub mod checkpoint;
+pub mod config;
+pub mod dream;
+pub mod eval;
+pub mod run;
+
+pub use config::{KEYS, PRESETS, TrainConfig, auto_preset};
+pub use dream::dream;
+pub use eval::{EvalReport, evaluate, evaluate_random};
+pub use run::{TrainSummary, Trainer};

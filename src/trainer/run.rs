@@ -1,0 +1,575 @@
+//! The training loop: N environments acting through the world model's cached transformer
+//! step and the actor, a replay of every frame, one agent update every `frames_per_update`
+//! frames after the prefill, progress on the terminal, `metrics.jsonl` and `episodes.jsonl`
+//! in the run directory, checkpoints every `checkpoint_every` updates and on Ctrl-C.
+
+use super::checkpoint;
+use super::config::TrainConfig;
+use crate::agent::{Agent, AgentReport};
+use crate::engine::{Gpu, Tensor, ops, rng};
+use crate::envs::crafter::{Crafter, CrafterConfig, assets::Textures, data};
+use crate::envs::{Env, VecEnv};
+use crate::error::{Error, Result};
+use crate::model::{ActState, Batch, Memory};
+use crate::replay::{HostBatch, Replay, Step};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Bytes of one 64×64×3 frame.
+pub const FRAME: usize = 64 * 64 * 3;
+
+/// Updates in a row with a non-finite loss after which the run stops.
+const MAX_BAD_UPDATES: u32 = 3;
+
+/// One environment's episode so far and the step it is showing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvTrack {
+    /// Crafter's episode number (1 = the first of its seed).
+    pub episode: u64,
+    /// Actions since the episode began (to rebuild it on resume).
+    pub actions: Vec<u8>,
+    /// The replay fields of the frame on show: the action that led to it, the reward and
+    /// continue that came with it, whether it starts an episode.
+    pub action: u8,
+    pub reward: f32,
+    pub cont: bool,
+    pub first: bool,
+    pub ret: f64,
+    pub len: u64,
+}
+
+/// Counters and small state a checkpoint carries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    pub env_frames: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub frames_since_update: u64,
+    pub bad_streak: u32,
+    /// Returns of the last 20 episodes.
+    pub recent_returns: Vec<f64>,
+}
+
+/// What `run` reports when it ends.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    pub env_frames: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub interrupted: bool,
+}
+
+pub struct Trainer {
+    pub cfg: TrainConfig,
+    pub gpu: Gpu,
+    pub agent: Agent,
+    pub(crate) replay: Replay,
+    pub(crate) envs: VecEnv,
+    pub(crate) tracks: Vec<EnvTrack>,
+    pub(crate) act: Option<ActState>,
+    pub(crate) memory: Option<Memory>,
+    pub counters: Counters,
+    pub run_dir: PathBuf,
+    last: Option<AgentReport>,
+}
+
+/// Crafter environments of the run: env i plays seed `seed + i`.
+pub fn crafter_envs(
+    cfg: &TrainConfig,
+    seed: u64,
+    n: usize,
+    textures: &Arc<Textures>,
+) -> Result<VecEnv> {
+    let list: Vec<Box<dyn Env>> = (0..n as u64)
+        .map(|i| {
+            let c = CrafterConfig {
+                seed: seed + i,
+                length: (cfg.episode_length > 0).then_some(cfg.episode_length),
+                reward: true,
+            };
+            Box::new(Crafter::new(c, textures.clone())) as Box<dyn Env>
+        })
+        .collect();
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    VecEnv::new(list, threads)
+}
+
+/// Frames (n × 64×64×3 bytes) → (n, 64, 64, 3) in [−0.5, 0.5] (spec §1).
+pub fn frames_tensor(g: &Gpu, bytes: &[u8], lead: &[usize]) -> Result<Tensor> {
+    let v: Vec<f32> = bytes.iter().map(|&b| b as f32 / 255.0 - 0.5).collect();
+    let mut shape = lead.to_vec();
+    shape.extend_from_slice(&[64, 64, 3]);
+    g.upload("frames", &shape, &v)
+}
+
+fn one_hot_host(idx: &[u8], k: usize) -> Vec<f32> {
+    let mut v = vec![0.0; idx.len() * k];
+    for (i, &a) in idx.iter().enumerate() {
+        v[i * k + a as usize] = 1.0;
+    }
+    v
+}
+
+/// A host batch as the world model's tensors (B, T, …).
+fn batch_tensors(g: &Gpu, hb: &HostBatch, b: usize, t: usize, actions: usize) -> Result<Batch> {
+    Ok(Batch {
+        obs: frames_tensor(g, &hb.obs, &[b, t])?,
+        actions: g.upload(
+            "actions",
+            &[b, t, actions],
+            &one_hot_host(&hb.actions, actions),
+        )?,
+        rewards: g.upload("rewards", &[b, t], &hb.rewards)?,
+        continues: g.upload("continues", &[b, t], &hb.continues)?,
+        is_first: g.upload("is_first", &[b, t], &hb.is_first)?,
+    })
+}
+
+/// Ctrl-C asks the loop to checkpoint and stop.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+fn install_ctrlc() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = ctrlc::set_handler(|| STOP.store(true, Ordering::SeqCst));
+    });
+}
+
+impl Trainer {
+    /// A fresh run in `run_dir` (created; it must not hold a run already).
+    pub fn create(
+        cfg: TrainConfig,
+        gpu: Gpu,
+        run_dir: &Path,
+        textures: Arc<Textures>,
+    ) -> Result<Trainer> {
+        cfg.validate()?;
+        std::fs::create_dir_all(run_dir).map_err(|e| {
+            Error::Invalid(format!(
+                "cannot create the run directory {}: {e}",
+                run_dir.display()
+            ))
+        })?;
+        if checkpoint::path(run_dir).exists() {
+            return Err(Error::Invalid(format!(
+                "{} already holds a run; pass --resume to continue it or choose another --run-dir",
+                run_dir.display()
+            )));
+        }
+        std::fs::write(run_dir.join("config.toml"), cfg.to_toml()).map_err(|e| {
+            Error::Invalid(format!(
+                "cannot write into the run directory {}: {e}",
+                run_dir.display()
+            ))
+        })?;
+        let mut t = Self::build(cfg, gpu, run_dir, textures)?;
+        t.envs.reset()?;
+        Ok(t)
+    }
+
+    fn build(
+        cfg: TrainConfig,
+        gpu: Gpu,
+        run_dir: &Path,
+        textures: Arc<Textures>,
+    ) -> Result<Trainer> {
+        let agent = Agent::new(&gpu, cfg.wm.clone(), cfg.agent, cfg.seed)?;
+        // Between two checkpoints a stream gets at most two frames per env step (a terminal
+        // frame and the next episode's first).
+        let per_env_steps =
+            (cfg.checkpoint_every as usize * cfg.frames_per_update).div_ceil(cfg.envs);
+        let slack = 2 * per_env_steps + 2 * cfg.envs + 4;
+        let replay = Replay::create(
+            &run_dir.join("replay.bin"),
+            cfg.replay,
+            cfg.envs,
+            FRAME,
+            cfg.batch,
+            slack,
+            cfg.seed,
+        )?;
+        let envs = crafter_envs(&cfg, cfg.seed, cfg.envs, &textures)?;
+        let tracks = (0..cfg.envs)
+            .map(|_| EnvTrack {
+                episode: 1,
+                actions: Vec::new(),
+                action: 0,
+                reward: 0.0,
+                cont: true,
+                first: true,
+                ret: 0.0,
+                len: 0,
+            })
+            .collect();
+        Ok(Trainer {
+            cfg,
+            gpu,
+            agent,
+            replay,
+            envs,
+            tracks,
+            act: None,
+            memory: None,
+            counters: Counters {
+                env_frames: 0,
+                updates: 0,
+                episodes: 0,
+                frames_since_update: 0,
+                bad_streak: 0,
+                recent_returns: Vec::new(),
+            },
+            run_dir: run_dir.to_path_buf(),
+            last: None,
+        })
+    }
+
+    /// Continues the run in `run_dir` from its checkpoint (configuration from its
+    /// `config.toml`; `overrides` may only change `steps` and the logging intervals).
+    pub fn resume(
+        gpu: Gpu,
+        run_dir: &Path,
+        textures: Arc<Textures>,
+        overrides: &[(String, String)],
+    ) -> Result<Trainer> {
+        let text = std::fs::read_to_string(run_dir.join("config.toml")).map_err(|e| {
+            Error::Invalid(format!(
+                "--resume: no readable config.toml in {} ({e}); is it a run directory?",
+                run_dir.display()
+            ))
+        })?;
+        let mut cfg = TrainConfig::from_toml(&text, "small")?;
+        for (k, v) in overrides {
+            if ![
+                "steps",
+                "checkpoint_every",
+                "eval_every",
+                "eval_episodes",
+                "log_every",
+            ]
+            .contains(&k.as_str())
+            {
+                return Err(Error::Invalid(format!(
+                    "--resume keeps the run's configuration; `{k}` cannot change (steps, checkpoint_every, eval_every, eval_episodes and log_every can)"
+                )));
+            }
+            cfg.set(k, v)?;
+        }
+        cfg.validate()?;
+        let mut t = Self::build(cfg, gpu, run_dir, textures)?;
+        checkpoint::load(&mut t)?;
+        let states: Vec<(u64, Vec<usize>)> = t
+            .tracks
+            .iter()
+            .map(|tr| (tr.episode, tr.actions.iter().map(|&a| a as usize).collect()))
+            .collect();
+        t.envs.restore(&states)?;
+        Ok(t)
+    }
+
+    /// The random stream of acting step `frame` (action draws, latent samples).
+    fn act_stream(&self, tag: u32) -> u64 {
+        rng::stream_id(self.counters.env_frames, 0x4000 | tag) ^ (1 << 60)
+    }
+
+    /// One step of every environment: record the frames on show, act, step.
+    fn env_step(&mut self) -> Result<()> {
+        let n = self.cfg.envs;
+        for i in 0..n {
+            let t = &self.tracks[i];
+            self.replay.push(
+                i,
+                &Step {
+                    obs: &self.envs.obs[i * FRAME..(i + 1) * FRAME],
+                    action: t.action,
+                    reward: t.reward,
+                    cont: t.cont,
+                    first: t.first,
+                },
+            )?;
+        }
+        let g = self.gpu.clone();
+        let a_n = self.cfg.wm.actions;
+        let obs = frames_tensor(&g, &self.envs.obs, &[n])?;
+        let prev_a: Vec<u8> = self.tracks.iter().map(|t| t.action).collect();
+        let action = g.upload("prev action", &[n, a_n], &one_hot_host(&prev_a, a_n))?;
+        let first: Vec<f32> = self.tracks.iter().map(|t| t.first as u8 as f32).collect();
+        let first = g.upload("is_first", &[n], &first)?;
+        let seed = self.cfg.seed;
+        let state = self.agent.wm.observe_step(
+            &obs,
+            self.act.as_ref(),
+            &action,
+            &first,
+            seed,
+            self.act_stream(1),
+        )?;
+        let actions: Vec<usize> = if self.counters.env_frames < self.cfg.prefill as u64 {
+            let key = rng::stream_key(seed, self.act_stream(2));
+            (0..n)
+                .map(|i| (rng::bits(key, i as u64) % a_n as u32) as usize)
+                .collect()
+        } else {
+            let stream = self.act_stream(3);
+            let a = g.no_grad(|| -> Result<Tensor> {
+                let logits = self.agent.ac.policy_logits(&state.z, &state.h)?;
+                let hot = ops::categorical_sample(&logits, self.cfg.agent.unimix, seed, stream)?;
+                ops::argmax(&hot)
+            })?;
+            a.to_vec()?.iter().map(|&x| x as usize).collect()
+        };
+        self.act = Some(state);
+        let steps = self.envs.step(&actions)?;
+        for (i, s) in steps.iter().enumerate() {
+            let a = actions[i] as u8;
+            let t = &mut self.tracks[i];
+            t.actions.push(a);
+            t.ret += s.reward;
+            t.len += 1;
+            if s.done {
+                let cont = s.info.discount > 0.0;
+                self.replay.push(
+                    i,
+                    &Step {
+                        obs: &self.envs.last_obs[i * FRAME..(i + 1) * FRAME],
+                        action: a,
+                        reward: s.reward as f32,
+                        cont,
+                        first: false,
+                    },
+                )?;
+                self.counters.episodes += 1;
+                self.counters.recent_returns.push(t.ret);
+                if self.counters.recent_returns.len() > 20 {
+                    self.counters.recent_returns.remove(0);
+                }
+                let unlocked: Vec<&str> = s
+                    .info
+                    .achievements
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| **c > 0)
+                    .map(|(k, _)| data::ACHIEVEMENT_NAMES[k])
+                    .collect();
+                let rec = serde_json::json!({
+                    "env_frames": self.counters.env_frames,
+                    "env": i,
+                    "return": t.ret,
+                    "length": t.len,
+                    "achievements": unlocked,
+                });
+                append_line(&self.run_dir.join("episodes.jsonl"), &rec.to_string())?;
+                t.episode += 1;
+                t.actions.clear();
+                t.ret = 0.0;
+                t.len = 0;
+                (t.action, t.reward, t.cont, t.first) = (0, 0.0, true, true);
+            } else {
+                (t.action, t.reward, t.cont, t.first) = (a, s.reward as f32, true, false);
+            }
+        }
+        self.counters.env_frames += n as u64;
+        self.counters.frames_since_update += n as u64;
+        Ok(())
+    }
+
+    /// One agent update from a replay batch; returns false when the losses were not finite.
+    fn update(&mut self) -> Result<bool> {
+        let (b, t) = (self.cfg.batch, self.cfg.seq);
+        let hb = self.replay.sample(t)?;
+        let batch = batch_tensors(&self.gpu, &hb, b, t, self.cfg.wm.actions)?;
+        let (report, memory) = self.agent.train_step(
+            &batch,
+            self.memory.as_ref(),
+            self.cfg.seed,
+            self.counters.updates,
+        )?;
+        self.counters.updates += 1;
+        self.counters.frames_since_update = 0;
+        let w = &report.wm;
+        let named = [
+            ("world model total", w.total),
+            ("reconstruction", w.rec),
+            ("reward", w.rew),
+            ("continue", w.con),
+            ("dynamics KL", w.dyn_),
+            ("representation KL", w.rep),
+            ("MaskGIT KL", w.mask),
+            ("actor", report.actor),
+            ("critic", report.critic),
+        ];
+        let bad: Vec<&str> = named
+            .iter()
+            .filter(|(_, v)| !v.is_finite())
+            .map(|(n, _)| *n)
+            .collect();
+        self.last = Some(report);
+        if bad.is_empty() {
+            self.memory = Some(memory);
+            self.counters.bad_streak = 0;
+            return Ok(true);
+        }
+        self.counters.bad_streak += 1;
+        eprintln!(
+            "\nupdate {}: non-finite {} loss; the optimizers skipped it ({} in a row)",
+            self.counters.updates,
+            bad.join(", "),
+            self.counters.bad_streak
+        );
+        Ok(false)
+    }
+
+    fn log_metrics(&self, fps: f64, ups: f64) -> Result<()> {
+        let Some(r) = &self.last else { return Ok(()) };
+        let rr = &self.counters.recent_returns;
+        let mean_ret = (!rr.is_empty()).then(|| rr.iter().sum::<f64>() / rr.len() as f64);
+        let rec = serde_json::json!({
+            "updates": self.counters.updates,
+            "env_frames": self.counters.env_frames,
+            "episodes": self.counters.episodes,
+            "fps": fps,
+            "updates_per_s": ups,
+            "loss_wm": r.wm.total,
+            "loss_rec": r.wm.rec,
+            "loss_rew": r.wm.rew,
+            "loss_con": r.wm.con,
+            "loss_dyn": r.wm.dyn_,
+            "loss_rep": r.wm.rep,
+            "loss_mask": r.wm.mask,
+            "loss_actor": r.actor,
+            "loss_critic": r.critic,
+            "entropy": r.entropy,
+            "imagined_return": r.ret,
+            "imagined_reward": r.reward,
+            "return_scale": r.scale,
+            "episode_return_recent": mean_ret,
+        });
+        append_line(&self.run_dir.join("metrics.jsonl"), &rec.to_string())
+    }
+
+    /// Runs until `cfg.steps` environment frames (or Ctrl-C), checkpointing as configured.
+    pub fn run(&mut self, quiet: bool) -> Result<TrainSummary> {
+        install_ctrlc();
+        STOP.store(false, Ordering::SeqCst);
+        let t0 = Instant::now();
+        let (f0, u0) = (self.counters.env_frames, self.counters.updates);
+        let mut next_print = 0.0;
+        let mut interrupted = false;
+        while self.counters.env_frames < self.cfg.steps {
+            if STOP.load(Ordering::SeqCst) {
+                interrupted = true;
+                break;
+            }
+            self.env_step()?;
+            let ready = self.counters.env_frames >= self.cfg.prefill as u64
+                && self.replay.ready(self.cfg.seq)
+                && self.counters.frames_since_update >= self.cfg.frames_per_update as u64;
+            if !ready {
+                continue;
+            }
+            self.update()?;
+            let el = t0.elapsed().as_secs_f64().max(1e-9);
+            let fps = (self.counters.env_frames - f0) as f64 / el;
+            let ups = (self.counters.updates - u0) as f64 / el;
+            if self.counters.updates.is_multiple_of(self.cfg.log_every) {
+                self.log_metrics(fps, ups)?;
+            }
+            if self.counters.bad_streak >= MAX_BAD_UPDATES {
+                checkpoint::save(self)?;
+                return Err(Error::Invalid(format!(
+                    "training stopped: {MAX_BAD_UPDATES} updates in a row had non-finite losses (see above); the checkpoint in {} holds the parameters from before them. Lower the learning rates (--set agent.wm_lr=…) or check the data.",
+                    self.run_dir.display()
+                )));
+            }
+            if self
+                .counters
+                .updates
+                .is_multiple_of(self.cfg.checkpoint_every)
+            {
+                checkpoint::save(self)?;
+            }
+            if self.cfg.eval_every > 0 && self.counters.updates.is_multiple_of(self.cfg.eval_every)
+            {
+                let rep = super::eval::evaluate(
+                    &self.agent,
+                    &self.cfg,
+                    self.cfg.eval_episodes,
+                    self.cfg.seed + 1_000_000,
+                    None,
+                )?;
+                let mut j = rep.to_json();
+                j["updates"] = serde_json::json!(self.counters.updates);
+                j["env_frames"] = serde_json::json!(self.counters.env_frames);
+                append_line(&self.run_dir.join("evals.jsonl"), &j.to_string())?;
+                if !quiet {
+                    eprintln!(
+                        "\neval at {} updates: score {:.2} %, return {:.2}",
+                        self.counters.updates, rep.score, rep.return_mean
+                    );
+                }
+            }
+            if !quiet && el >= next_print {
+                next_print = el + 1.0;
+                let r = self.last.as_ref();
+                let rr = &self.counters.recent_returns;
+                let left =
+                    self.cfg.steps.saturating_sub(self.counters.env_frames) as f64 / fps.max(1e-9);
+                eprint!(
+                    "\rframes {}/{} | {:.1} fps | {:.2} upd/s | wm {:.2} actor {:.3} critic {:.2} | return {} | ETA {}   ",
+                    self.counters.env_frames,
+                    self.cfg.steps,
+                    fps,
+                    ups,
+                    r.map_or(f32::NAN, |r| r.wm.total),
+                    r.map_or(f32::NAN, |r| r.actor),
+                    r.map_or(f32::NAN, |r| r.critic),
+                    if rr.is_empty() {
+                        "–".to_string()
+                    } else {
+                        format!("{:.2}", rr.iter().sum::<f64>() / rr.len() as f64)
+                    },
+                    eta(left)
+                );
+                let _ = std::io::stderr().flush();
+            }
+        }
+        checkpoint::save(self)?;
+        if !quiet {
+            eprintln!();
+        }
+        Ok(TrainSummary {
+            env_frames: self.counters.env_frames,
+            updates: self.counters.updates,
+            episodes: self.counters.episodes,
+            interrupted,
+        })
+    }
+}
+
+fn eta(secs: f64) -> String {
+    if !secs.is_finite() {
+        return "–".into();
+    }
+    let s = secs as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else {
+        format!("{}m{:02}s", s / 60, s % 60)
+    }
+}
+
+/// Appends one line to a log file of the run directory.
+pub(crate) fn append_line(path: &Path, line: &str) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", path.display())))?;
+    writeln!(f, "{line}")
+        .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", path.display())))
+}

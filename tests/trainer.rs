@@ -1,0 +1,347 @@
+//! `emerald-wgpu train` and `eval` end to end through the binary (issue 7): a short tiny
+//! run writes its files; a run killed with SIGKILL at a random point and resumed ends with
+//! bit-identical weights and optimizer state to an uninterrupted one; a corrupted checkpoint
+//! is refused with the previous one kept; bad arguments fail with clear errors; the random
+//! policy's evaluation matches crafter.md §3.2.
+
+mod common;
+
+use safetensors::SafeTensors;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_emerald-wgpu");
+
+/// Whether the machine can run these tests (an adapter and the textures); under CI=true
+/// a missing one fails.
+fn ready() -> bool {
+    if common::textures().is_none() {
+        return false;
+    }
+    match emerald_wgpu::Gpu::from_arg(None) {
+        Ok(_) => true,
+        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
+        Err(e) => {
+            eprintln!("SKIPPED: no GPU adapter ({e})");
+            false
+        }
+    }
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "emerald-trainer-test-{}-{name}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = Command::new(BIN)
+        .args(args)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("run the binary");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "the binary panicked: {err}");
+    out
+}
+
+/// A tiny run of 96 frames: prefill 32, one update every 4 frames, checkpoints every 4.
+fn train_args(d: &Path) -> Vec<String> {
+    [
+        "train",
+        "--preset",
+        "tiny",
+        "--seed",
+        "7",
+        "--steps",
+        "96",
+        "--quiet",
+        "--set",
+        "checkpoint_every=4",
+        "--run-dir",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([d.display().to_string()])
+    .collect()
+}
+
+/// Every tensor of a checkpoint file, by name.
+fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
+    let bytes = std::fs::read(path).expect("read checkpoint");
+    let st = SafeTensors::deserialize(&bytes).expect("parse checkpoint");
+    let mut v: Vec<(String, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.data().to_vec()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
+    if !ready() {
+        return;
+    }
+    // Uninterrupted.
+    let a = dir("a");
+    let args: Vec<String> = train_args(&a);
+    let out = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "config.toml",
+        "checkpoint.safetensors",
+        "metrics.jsonl",
+        "replay.bin",
+    ] {
+        assert!(a.join(f).exists(), "{f} missing");
+    }
+    let metrics = std::fs::read_to_string(a.join("metrics.jsonl")).expect("metrics");
+    let lines: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert!(!lines.is_empty());
+    let last = lines.last().expect("a line");
+    assert!(
+        last["loss_wm"].as_f64().is_some_and(f64::is_finite),
+        "{last}"
+    );
+    // 17 updates (at 32, 36, …, 96 frames), a metrics line every 5.
+    assert_eq!(last["updates"], 15, "{last}");
+    // Killed at a pseudo-random point after its first checkpoint, then resumed.
+    let b = dir("b");
+    let args: Vec<String> = train_args(&b);
+    let mut child = Command::new(BIN)
+        .args(&args)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let t0 = Instant::now();
+    while !b.join("checkpoint.safetensors").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "no checkpoint after 10 minutes"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let extra = (std::process::id() as u64 * 2654435761) % 1500;
+    std::thread::sleep(Duration::from_millis(extra));
+    assert!(
+        child.try_wait().expect("poll").is_none(),
+        "the run ended before it could be killed"
+    );
+    child.kill().expect("SIGKILL");
+    let _ = child.wait();
+    eprintln!("killed {extra} ms after the first checkpoint");
+    let out = run(&[
+        "train",
+        "--resume",
+        "--quiet",
+        "--run-dir",
+        &b.display().to_string(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // It resumed from a checkpoint in mid-run ("resuming … at F frames, U updates").
+    let resumed: u64 = err
+        .split(" updates")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|u| u.parse().ok())
+        .expect("the resume line");
+    assert!(
+        (4..17).contains(&resumed),
+        "resumed at {resumed} updates: {err}"
+    );
+    let (ta, tb) = (
+        tensors(&a.join("checkpoint.safetensors")),
+        tensors(&b.join("checkpoint.safetensors")),
+    );
+    assert_eq!(ta.len(), tb.len());
+    for ((na, da), (nb, db)) in ta.iter().zip(&tb) {
+        assert_eq!(na, nb);
+        assert!(
+            da == db,
+            "`{na}` differs between the uninterrupted and the resumed run"
+        );
+    }
+    // A corrupted checkpoint is refused, the previous one kept.
+    let ck = b.join("checkpoint.safetensors");
+    let bytes = std::fs::read(&ck).expect("read");
+    std::fs::write(&ck, &bytes[..bytes.len() / 2]).expect("truncate");
+    let out = run(&[
+        "train",
+        "--resume",
+        "--quiet",
+        "--run-dir",
+        &b.display().to_string(),
+        "--steps",
+        "200",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("corrupt or truncated") && err.contains("checkpoint.prev.safetensors"),
+        "{err}"
+    );
+    assert!(b.join("checkpoint.prev.safetensors").exists());
+    for d in [a, b] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn bad_arguments_get_clear_errors() {
+    let d = dir("bad");
+    let ds = d.display().to_string();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["train", "--preset", "huge", "--run-dir", &ds],
+            "choose auto, paper, small, tiny",
+        ),
+        (
+            &["train", "--env", "atari", "--run-dir", &ds],
+            "only `crafter`",
+        ),
+        (
+            &[
+                "train",
+                "--preset",
+                "tiny",
+                "--set",
+                "nope=1",
+                "--run-dir",
+                &ds,
+            ],
+            "unknown configuration key `nope`",
+        ),
+        (
+            &[
+                "train",
+                "--preset",
+                "tiny",
+                "--set",
+                "steps=many",
+                "--run-dir",
+                &ds,
+            ],
+            "not a valid number",
+        ),
+        (
+            &[
+                "train",
+                "--preset",
+                "tiny",
+                "--set",
+                "steps",
+                "--run-dir",
+                &ds,
+            ],
+            "expected KEY=VALUE",
+        ),
+        (&["train", "--resume"], "--resume needs --run-dir"),
+        (
+            &[
+                "train",
+                "--preset",
+                "tiny",
+                "--set",
+                "envs=0",
+                "--run-dir",
+                &ds,
+            ],
+            "at least 1",
+        ),
+        (&["eval"], "--run-dir DIR, --checkpoint FILE or --random"),
+        (
+            &["eval", "--checkpoint", "/nonexistent/ck.safetensors"],
+            "cannot read checkpoint",
+        ),
+    ];
+    for (args, want) in cases {
+        let out = run(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    // A run directory that cannot be created (its parent is a file).
+    let file = std::env::temp_dir().join(format!("emerald-not-a-dir-{}", std::process::id()));
+    std::fs::write(&file, b"x").expect("file");
+    if ready() {
+        let sub = file.join("run").display().to_string();
+        let out = run(&["train", "--preset", "tiny", "--run-dir", &sub]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("cannot create the run directory"),
+            "{err}"
+        );
+    }
+    let _ = std::fs::remove_file(file);
+}
+
+/// The random policy through `eval`: score within 3 standard errors of crafter.md §3.2's
+/// 500-episode figure (1.57 %, the repository's 1.55 %), mean length near 166.
+#[test]
+fn eval_of_the_random_policy_matches_the_reference() {
+    if common::textures().is_none() {
+        return;
+    }
+    let json = std::env::temp_dir().join(format!("emerald-eval-{}.json", std::process::id()));
+    let out = run(&[
+        "eval",
+        "--random",
+        "--episodes",
+        "500",
+        "--seed",
+        "1",
+        "--json",
+        &json.display().to_string(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+    let n = 500.0;
+    let s = r["score"].as_f64().expect("score");
+    // The score's SE by the delta method from the per-achievement binomial variances.
+    let rates: Vec<f64> = r["success"]
+        .as_object()
+        .expect("rates")
+        .values()
+        .map(|v| v.as_f64().expect("rate"))
+        .collect();
+    let var: f64 = rates
+        .iter()
+        .map(|&p| {
+            let d = (s + 1.0) / (22.0 * (1.0 + p));
+            d * d * p * (100.0 - p) / n
+        })
+        .sum();
+    let se = var.sqrt();
+    eprintln!(
+        "random policy: score {s:.3} % (SE {se:.3}), length {}",
+        r["length_mean"]
+    );
+    assert!((s - 1.55).abs() <= 3.0 * se, "score {s} vs 1.55 ± 3·{se}");
+    let len = r["length_mean"].as_f64().expect("length");
+    assert!(
+        (len - 167.0).abs() < 3.0 * 44.8 / n.sqrt() + 1.0,
+        "mean length {len}"
+    );
+    let _ = std::fs::remove_file(json);
+}
