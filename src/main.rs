@@ -117,6 +117,14 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         crafter_assets: Option<std::path::PathBuf>,
     },
+    /// PNG curves of a run: episode returns, evaluation score, world-model loss, FPS.
+    Plot {
+        #[arg(long, value_name = "DIR")]
+        run_dir: std::path::PathBuf,
+        /// Output file (default: DIR/curves.png).
+        #[arg(long, value_name = "FILE.png")]
+        out: Option<std::path::PathBuf>,
+    },
     /// Play the native Crafter with a uniform random policy: speed and episode statistics.
     Crafter {
         /// Env seed (env i of --envs gets seed + i).
@@ -212,6 +220,12 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             json,
             crafter_assets,
         ),
+        Command::Plot { run_dir, out } => {
+            let out = out.unwrap_or_else(|| run_dir.join("curves.png"));
+            emerald_wgpu::trainer::plot(&run_dir, &out)?;
+            println!("{}", out.display());
+            Ok(())
+        }
         Command::Dream {
             run_dir,
             checkpoint,

@@ -118,6 +118,42 @@ fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
     );
     // 17 updates (at 32, 36, …, 96 frames), a metrics line every 5.
     assert_eq!(last["updates"], 15, "{last}");
+    // The picture tools on that run: dream (16 real frames, 8 reconstructed, 8 imagined)
+    // and plot write PNGs of the expected sizes.
+    let png_size = |p: &Path| {
+        let dec = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(p).expect("png"),
+        ));
+        let r = dec.read_info().expect("a PNG");
+        (r.info().width, r.info().height)
+    };
+    let dream = a.join("dream.png");
+    let ds = dream.display().to_string();
+    let ad = a.display().to_string();
+    let out = run(&[
+        "dream",
+        "--run-dir",
+        &ad,
+        "--out",
+        &ds,
+        "--context",
+        "8",
+        "--horizon",
+        "8",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(png_size(&dream), (16 * 66 + 2, 2 * 66 + 2));
+    let out = run(&["plot", "--run-dir", &ad]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(png_size(&a.join("curves.png")), (800, 500));
     // Killed at a pseudo-random point after its first checkpoint, then resumed.
     let b = dir("b");
     let args: Vec<String> = train_args(&b);

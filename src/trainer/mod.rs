@@ -5,9 +5,11 @@ pub mod checkpoint;
 pub mod config;
 pub mod dream;
 pub mod eval;
+pub mod plot;
 pub mod run;
 
 pub use config::{KEYS, PRESETS, TrainConfig, auto_preset};
 pub use dream::dream;
 pub use eval::{EvalReport, evaluate, evaluate_random};
+pub use plot::plot;
 pub use run::{TrainSummary, Trainer};
