@@ -114,14 +114,11 @@ fn short(v: f64) -> String {
     }
 }
 
-/// One panel at (ox, oy): `series` of (x, y) points with colours; lines when `join`.
-fn panel(
-    cv: &mut Canvas,
-    ox: usize,
-    oy: usize,
-    title: &str,
-    series: &[(&[(f64, f64)], [u8; 3], bool)],
-) {
+/// A curve: its (x, y) points, its colour, and whether its points are joined.
+type Series<'a> = (&'a [(f64, f64)], [u8; 3], bool);
+
+/// One panel at (ox, oy).
+fn panel(cv: &mut Canvas, ox: usize, oy: usize, title: &str, series: &[Series<'_>]) {
     let (x0, y0) = ((ox + MARGIN) as i64, (oy + H - MARGIN) as i64);
     let (x1, y1) = ((ox + W - 10) as i64, (oy + 20) as i64);
     let grey = [150, 150, 150];
