@@ -3,7 +3,9 @@
 # Idempotent: does nothing (and says so) when a loader and a driver manifest already exist.
 set -euo pipefail
 
-have_loader() { ldconfig -p 2>/dev/null | grep -q 'libvulkan\.so\.1'; }
+# No `grep -q`: it exits at the first match, ldconfig then dies of SIGPIPE and `pipefail`
+# reports the pipeline as failed (the check said "no driver" on machines that have one).
+have_loader() { ldconfig -p 2>/dev/null | grep 'libvulkan\.so\.1' >/dev/null; }
 have_driver() {
     local d
     for d in /usr/share/vulkan/icd.d /etc/vulkan/icd.d /usr/local/share/vulkan/icd.d; do
