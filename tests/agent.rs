@@ -1,46 +1,11 @@
 //! The actor-critic and imagination (issue 6): a tiny agent training step, the imagination
 //! caches against a host construction, the slow critic's EMA, and memory over a long rollout.
 
-use emerald_wgpu::Gpu;
+mod model_ref;
+
 use emerald_wgpu::agent::{ActorCritic, Agent, AgentConfig, imagine_with, starts};
-use emerald_wgpu::engine::ops;
-use emerald_wgpu::model::{Batch, Memory, Posterior, WmConfig};
+use emerald_wgpu::model::{Memory, Posterior, WmConfig};
 use emerald_wgpu::nn::BlockKv;
-
-fn gpu() -> Option<Gpu> {
-    match Gpu::from_arg(None) {
-        Ok(g) => Some(g),
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
-        Err(e) => {
-            eprintln!("SKIPPED: no GPU adapter ({e})");
-            None
-        }
-    }
-}
-
-fn batch(g: &Gpu, cfg: &WmConfig, b: usize, t: usize) -> Batch {
-    let side = cfg.image;
-    let ov: Vec<f32> = (0..b * t * side * side * 3)
-        .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
-        .collect();
-    let n = b * t;
-    let av: Vec<f32> = (0..n).map(|i| (i * 7 % cfg.actions) as f32).collect();
-    let rv: Vec<f32> = (0..n).map(|i| if i % 5 == 2 { 1.0 } else { 0.0 }).collect();
-    let cv: Vec<f32> = (0..n)
-        .map(|i| if i % 11 == 10 { 0.0 } else { 1.0 })
-        .collect();
-    let fv: Vec<f32> = (0..n)
-        .map(|i| if i % t == 0 || i % 11 == 0 { 1.0 } else { 0.0 })
-        .collect();
-    Batch {
-        obs: g.upload("obs", &[b, t, side, side, 3], &ov).expect("obs"),
-        actions: ops::one_hot(&g.upload("a", &[b, t], &av).expect("a"), cfg.actions)
-            .expect("actions"),
-        rewards: g.upload("r", &[b, t], &rv).expect("r"),
-        continues: g.upload("c", &[b, t], &cv).expect("c"),
-        is_first: g.upload("f", &[b, t], &fv).expect("f"),
-    }
-}
 
 fn values(p: &emerald_wgpu::nn::Params) -> Vec<f32> {
     p.group
@@ -52,7 +17,7 @@ fn values(p: &emerald_wgpu::nn::Params) -> Vec<f32> {
 
 #[test]
 fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
-    let Some(g) = gpu() else { return };
+    let Some(g) = model_ref::gpu() else { return };
     let cfg = WmConfig::tiny();
     let mut ac_cfg = AgentConfig::paper();
     ac_cfg.horizon = 5;
@@ -60,7 +25,7 @@ fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
     ac_cfg.actor_adam.lr = 1e-2;
     ac_cfg.critic_adam.lr = 1e-2;
     let mut agent = Agent::new(&g, cfg.clone(), ac_cfg, 5).expect("agent");
-    let b = batch(&g, &cfg, 2, 12);
+    let b = model_ref::batch(&g, &cfg, 2, 12, 11);
     let before = (
         values(&agent.wm.params),
         values(&agent.ac.actor_params),
@@ -98,7 +63,7 @@ fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
 
 #[test]
 fn slow_critic_is_an_exact_ema_of_the_critic() {
-    let Some(g) = gpu() else { return };
+    let Some(g) = model_ref::gpu() else { return };
     let cfg = WmConfig::tiny();
     let ac = ActorCritic::new(&g, &cfg, 9).expect("ac");
     // Make the critic differ from its copy: shift every parameter by its index.
@@ -128,7 +93,7 @@ fn slow_critic_is_an_exact_ema_of_the_critic() {
 /// the caches are read back and compared with the windows built on the host.
 #[test]
 fn imagination_caches_are_the_windows_before_each_start() {
-    let Some(g) = gpu() else { return };
+    let Some(g) = model_ref::gpu() else { return };
     let (b, th, t, w, c) = (2, 3, 6, 2, 4);
     let s = th + t;
     let kv: Vec<f32> = (0..b * s * w)
@@ -187,12 +152,12 @@ fn imagination_caches_are_the_windows_before_each_start() {
 
 #[test]
 fn a_1000_step_rollout_keeps_the_pool_flat() {
-    let Some(g) = gpu() else { return };
+    let Some(g) = model_ref::gpu() else { return };
     let cfg = WmConfig::tiny();
     let mut ac_cfg = AgentConfig::paper();
     ac_cfg.horizon = 1000;
     let agent = Agent::new(&g, cfg.clone(), ac_cfg, 2).expect("agent");
-    let b = batch(&g, &cfg, 2, 6);
+    let b = model_ref::batch(&g, &cfg, 2, 6, 11);
     let (_, _, _, post) = g
         .no_grad(|| agent.wm.losses_full(&b, None, 1, 0))
         .expect("observe");

@@ -15,31 +15,8 @@ use emerald_wgpu::Gpu;
 use emerald_wgpu::Tensor;
 use emerald_wgpu::agent::{Agent, AgentConfig, Starts, imagine, imagine_stream, starts};
 use emerald_wgpu::cpu::{self, CpuTensor};
-use emerald_wgpu::engine::ops;
-use emerald_wgpu::model::{Batch, WmConfig};
+use emerald_wgpu::model::WmConfig;
 use model_ref::*;
-
-fn batch(g: &Gpu, cfg: &WmConfig, b: usize, t: usize) -> Batch {
-    let side = cfg.image;
-    let n = b * t;
-    let ov: Vec<f32> = (0..n * side * side * 3)
-        .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
-        .collect();
-    let av: Vec<f32> = (0..n).map(|i| (i * 7 % cfg.actions) as f32).collect();
-    let rv: Vec<f32> = (0..n).map(|i| if i % 5 == 2 { 1.0 } else { 0.0 }).collect();
-    let cv: Vec<f32> = (0..n).map(|i| if i % 7 == 6 { 0.0 } else { 1.0 }).collect();
-    let fv: Vec<f32> = (0..n)
-        .map(|i| if i % t == 0 || i % 7 == 0 { 1.0 } else { 0.0 })
-        .collect();
-    Batch {
-        obs: g.upload("obs", &[b, t, side, side, 3], &ov).expect("obs"),
-        actions: ops::one_hot(&g.upload("a", &[b, t], &av).expect("a"), cfg.actions)
-            .expect("actions"),
-        rewards: g.upload("r", &[b, t], &rv).expect("r"),
-        continues: g.upload("c", &[b, t], &cv).expect("c"),
-        is_first: g.upload("f", &[b, t], &fv).expect("f"),
-    }
-}
 
 fn host(t: &Tensor) -> CpuTensor {
     CpuTensor::from_f32(t.shape(), &t.to_vec().expect("read"))
@@ -153,7 +130,7 @@ fn setup(g: &Gpu, steps: usize) -> (Agent, Starts, WmConfig) {
     fill(&pick(&agent.ac.critic_params, "critic.out.weight"), 3, 2.0);
     fill(&pick(&agent.ac.critic_params, "critic.out.bias"), 4, 2.0);
     fill(&pick(&agent.ac.slow_params, "critic.out.weight"), 5, 2.0);
-    let b = batch(g, &cfg, 2, 6);
+    let b = batch(g, &cfg, 2, 6, 7);
     let (_, _, _, post) = g
         .no_grad(|| agent.wm.losses_full(&b, None, 4, 0))
         .expect("observe");

@@ -165,6 +165,17 @@ pub fn save(t: &Trainer) -> Result<()> {
     Ok(())
 }
 
+/// The tensors and metadata of a run checkpoint, or why it is not one.
+fn parse(bytes: &[u8]) -> std::result::Result<(SafeTensors<'_>, HashMap<String, String>), String> {
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+    let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(FORMAT) {
+        return Err("it is not an emerald-wgpu run checkpoint".into());
+    }
+    Ok((st, meta))
+}
+
 struct Reader<'a> {
     st: SafeTensors<'a>,
     file: PathBuf,
@@ -278,12 +289,7 @@ pub fn load(t: &mut Trainer) -> Result<()> {
             file.display()
         ))
     };
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| refuse(e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| refuse(e.to_string()))?;
-    let meta = header.metadata().clone().unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(refuse("it is not an emerald-wgpu run checkpoint".into()));
-    }
+    let (st, meta) = parse(&bytes).map_err(refuse)?;
     let state: State = serde_json::from_str(meta.get("state").map(String::as_str).unwrap_or(""))
         .map_err(|e| refuse(format!("its state record does not parse ({e})")))?;
     if state.tracks.len() != t.cfg.envs || state.adam_steps.len() != 3 {
@@ -344,12 +350,7 @@ pub fn load_agent(
             file.display()
         ))
     };
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| refuse(e.to_string()))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| refuse(e.to_string()))?;
-    let meta = header.metadata().clone().unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err(refuse("it is not an emerald-wgpu run checkpoint".into()));
-    }
+    let (st, meta) = parse(&bytes).map_err(refuse)?;
     let cfg = super::TrainConfig::from_toml(
         meta.get("config").map(String::as_str).unwrap_or(""),
         "small",

@@ -6,7 +6,7 @@
 use emerald_wgpu::Gpu;
 use emerald_wgpu::cpu::{self, CpuTensor};
 use emerald_wgpu::engine::ops::{self, BinaryOp, UnaryOp};
-use emerald_wgpu::model::WmConfig;
+use emerald_wgpu::model::{Batch, WmConfig};
 use std::collections::HashMap;
 
 pub fn gpu() -> Option<Gpu> {
@@ -321,4 +321,37 @@ pub fn read_params(group: &emerald_wgpu::engine::optim::ParamGroup) -> P {
             )
         })
         .collect()
+}
+
+/// A (B, T) batch with structured frames, actions cycling through the action set, a reward
+/// every 5th step, a termination every `period`-th (continue 0) and episode starts at each
+/// sequence's start and every `period`-th step.
+pub fn batch(g: &Gpu, cfg: &WmConfig, b: usize, t: usize, period: usize) -> Batch {
+    let side = cfg.image;
+    let n = b * t;
+    let ov: Vec<f32> = (0..n * side * side * 3)
+        .map(|i| ((i * 7919 % 255) as f32) / 255.0 - 0.5)
+        .collect();
+    let av: Vec<f32> = (0..n).map(|i| (i * 7 % cfg.actions) as f32).collect();
+    let rv: Vec<f32> = (0..n).map(|i| if i % 5 == 2 { 1.0 } else { 0.0 }).collect();
+    let cv: Vec<f32> = (0..n)
+        .map(|i| if i % period == period - 1 { 0.0 } else { 1.0 })
+        .collect();
+    let fv: Vec<f32> = (0..n)
+        .map(|i| {
+            if i % t == 0 || i % period == 0 {
+                1.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    Batch {
+        obs: g.upload("obs", &[b, t, side, side, 3], &ov).expect("obs"),
+        actions: ops::one_hot(&g.upload("a", &[b, t], &av).expect("a"), cfg.actions)
+            .expect("actions"),
+        rewards: g.upload("r", &[b, t], &rv).expect("r"),
+        continues: g.upload("c", &[b, t], &cv).expect("c"),
+        is_first: g.upload("f", &[b, t], &fv).expect("f"),
+    }
 }
