@@ -376,3 +376,55 @@ fn a_step_returns_the_detached_posterior_and_the_attention_caches() {
     assert_eq!(post2.kv.blocks[0].k.shape(), [b, th + t, cfg.width]);
     assert_eq!(post2.kv.flags.shape(), [b, th + t]);
 }
+
+/// TBTT: a memory hands its segment's last posterior latent to the next segment's first
+/// input (mix(z_last, a_0)); the losses change when it is dropped, and an `is_first` at the
+/// segment's start resets the input to the initial latent whatever the memory holds.
+#[test]
+fn the_memory_hands_the_last_latent_to_the_next_segment() {
+    use emerald_wgpu::model::{Batch, WorldModel};
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let wm = WorldModel::new(&g, cfg.clone(), 6).expect("wm");
+    let (b, t) = (2, 3);
+    let side = cfg.image;
+    let make = |first: [f32; 6]| Batch {
+        obs: g
+            .upload("obs", &[b, t, side, side, 3], &frames(b * t, side))
+            .expect("obs"),
+        actions: ops::one_hot(&g.full(&[b, t], 1.0).expect("a"), cfg.actions).expect("actions"),
+        rewards: g.zeros(&[b, t]).expect("r"),
+        continues: g.full(&[b, t], 1.0).expect("c"),
+        is_first: g.upload("f", &[b, t], &first).expect("f"),
+    };
+    let losses = |batch: &Batch, mem: Option<&emerald_wgpu::model::Memory>| -> Vec<f32> {
+        let (_, parts, _) = g.no_grad(|| wm.losses(batch, mem, 0, 1)).expect("losses");
+        parts.iter().map(|p| p.item().expect("item")).collect()
+    };
+    let first = make([1., 0., 0., 1., 0., 0.]);
+    let (_, _, mem) = g
+        .no_grad(|| wm.losses(&first, None, 0, 0))
+        .expect("segment 1");
+    let last_z = mem
+        .last_z
+        .clone()
+        .expect("the memory carries the last latent");
+    assert_eq!(
+        last_z.shape(),
+        [b, cfg.grid * cfg.grid, cfg.groups, cfg.classes]
+    );
+    let mut without = mem.clone();
+    without.last_z = None;
+    let cont = make([0.; 6]);
+    let (with_z, no_z) = (losses(&cont, Some(&mem)), losses(&cont, Some(&without)));
+    assert_ne!(
+        with_z, no_z,
+        "the handed-over latent must change the next segment"
+    );
+    let reset = make([1., 0., 0., 1., 0., 0.]);
+    assert_eq!(
+        losses(&reset, Some(&mem)),
+        losses(&reset, Some(&without)),
+        "is_first at the segment start resets the input"
+    );
+}
