@@ -238,15 +238,11 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             use emerald_wgpu::Error;
             use emerald_wgpu::envs::crafter::assets::Textures;
             use emerald_wgpu::trainer::checkpoint as ck;
-            let file = match (checkpoint, run_dir) {
-                (Some(f), _) => f,
-                (None, Some(d)) => ck::path(&d),
-                (None, None) => {
-                    return Err(Error::Invalid(
-                        "dream needs --checkpoint FILE or --run-dir DIR".into(),
-                    ));
-                }
-            };
+            let file = checkpoint_file(
+                checkpoint,
+                run_dir,
+                "dream needs --checkpoint FILE or --run-dir DIR",
+            )?;
             let tex = std::sync::Arc::new(
                 Textures::find(crafter_assets.as_deref()).map_err(Error::Invalid)?,
             );
@@ -275,6 +271,19 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             length,
             crafter_assets.as_deref(),
         ),
+    }
+}
+
+/// `--checkpoint FILE`, else the checkpoint of `--run-dir DIR`, else the error `missing`.
+fn checkpoint_file(
+    checkpoint: Option<std::path::PathBuf>,
+    run_dir: Option<std::path::PathBuf>,
+    missing: &str,
+) -> emerald_wgpu::Result<std::path::PathBuf> {
+    match (checkpoint, run_dir) {
+        (Some(f), _) => Ok(f),
+        (None, Some(d)) => Ok(emerald_wgpu::trainer::checkpoint::path(&d)),
+        (None, None) => Err(emerald_wgpu::Error::Invalid(missing.into())),
     }
 }
 
@@ -421,15 +430,11 @@ fn eval(
     let report = if random {
         evaluate_random(&TrainConfig::preset("small")?, episodes, seed, Some(tex))?
     } else {
-        let file = match (checkpoint, run_dir) {
-            (Some(f), _) => f,
-            (None, Some(d)) => ck::path(&d),
-            (None, None) => {
-                return Err(Error::Invalid(
-                    "eval needs --run-dir DIR, --checkpoint FILE or --random".into(),
-                ));
-            }
-        };
+        let file = checkpoint_file(
+            checkpoint,
+            run_dir,
+            "eval needs --run-dir DIR, --checkpoint FILE or --random",
+        )?;
         let gpu = Gpu::from_arg(adapter)?;
         let (cfg, agent) = ck::load_agent(&gpu, &file)?;
         eprintln!("evaluating {} over {episodes} episodes …", file.display());

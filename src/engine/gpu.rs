@@ -506,7 +506,11 @@ pub(crate) const WG_1D: usize = 256;
 /// Workgroup counts for `n` invocations in groups of `WG_1D`, split over x and y so that no
 /// dimension exceeds 65535 (kernels rebuild the linear index from `num_workgroups`).
 pub(crate) fn groups_1d(n: usize) -> [u32; 3] {
-    let g = n.div_ceil(WG_1D);
+    groups_split(n.div_ceil(WG_1D))
+}
+
+/// `g` workgroups split over x and y so that no dimension exceeds 65535.
+pub(crate) fn groups_split(g: usize) -> [u32; 3] {
     if g <= 65535 {
         [g as u32, 1, 1]
     } else {

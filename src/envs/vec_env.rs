@@ -147,7 +147,20 @@ impl VecEnv {
         self.n == 0
     }
 
-    fn gather(&mut self) -> Result<Vec<EnvStep>> {
+    /// Sends each worker the command `make` builds for its envs' range (start, count).
+    fn send(&self, make: impl Fn(usize, usize) -> Cmd) -> Result<()> {
+        let mut start = 0;
+        for w in &self.workers {
+            w.tx.send(make(start, w.count))
+                .map_err(|_| Error::Invalid("an env worker thread died".into()))?;
+            start += w.count;
+        }
+        Ok(())
+    }
+
+    /// Collects every worker's reply; a reply without its observations (an env that could
+    /// not carry out the command) is the error `short`.
+    fn gather(&mut self, short: &str) -> Result<Vec<EnvStep>> {
         let mut steps = Vec::with_capacity(self.n);
         let mut off = 0;
         for w in &self.workers {
@@ -156,6 +169,9 @@ impl VecEnv {
                 .recv()
                 .map_err(|_| Error::Invalid("an env worker thread died (it panicked)".into()))?;
             let len = w.count * self.obs_len;
+            if r.obs.len() != len {
+                return Err(Error::Invalid(short.into()));
+            }
             self.obs[off..off + len].copy_from_slice(&r.obs);
             self.last_obs[off..off + len].copy_from_slice(&r.last_obs);
             off += len;
@@ -166,11 +182,9 @@ impl VecEnv {
 
     /// Resets every env (next episode of its seed); observations land in `self.obs`.
     pub fn reset(&mut self) -> Result<()> {
-        for w in &self.workers {
-            w.tx.send(Cmd::Reset)
-                .map_err(|_| Error::Invalid("an env worker thread died".into()))?;
-        }
-        self.gather().map(|_| ())
+        self.send(|_, _| Cmd::Reset)?;
+        self.gather("an env returned no observation on reset")
+            .map(|_| ())
     }
 
     /// Puts every env back into episode `episode` after `actions` from its start (see
@@ -183,29 +197,9 @@ impl VecEnv {
                 self.n
             )));
         }
-        let mut start = 0;
-        for w in &self.workers {
-            w.tx.send(Cmd::Restore(states[start..start + w.count].to_vec()))
-                .map_err(|_| Error::Invalid("an env worker thread died".into()))?;
-            start += w.count;
-        }
-        let mut off = 0;
-        for w in &self.workers {
-            let r = w
-                .rx
-                .recv()
-                .map_err(|_| Error::Invalid("an env worker thread died (it panicked)".into()))?;
-            let len = w.count * self.obs_len;
-            if r.obs.len() != len {
-                return Err(Error::Invalid(
-                    "this environment cannot be restored from a checkpoint".into(),
-                ));
-            }
-            self.obs[off..off + len].copy_from_slice(&r.obs);
-            self.last_obs[off..off + len].copy_from_slice(&r.last_obs);
-            off += len;
-        }
-        Ok(())
+        self.send(|start, count| Cmd::Restore(states[start..start + count].to_vec()))?;
+        self.gather("this environment cannot be restored from a checkpoint")
+            .map(|_| ())
     }
 
     /// One action per env, in env order.
@@ -223,13 +217,8 @@ impl VecEnv {
                 self.num_actions
             )));
         }
-        let mut start = 0;
-        for w in &self.workers {
-            w.tx.send(Cmd::Step(actions[start..start + w.count].to_vec()))
-                .map_err(|_| Error::Invalid("an env worker thread died".into()))?;
-            start += w.count;
-        }
-        self.gather()
+        self.send(|start, count| Cmd::Step(actions[start..start + count].to_vec()))?;
+        self.gather("an env returned no observation on a step")
     }
 }
 

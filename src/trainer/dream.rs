@@ -5,7 +5,7 @@
 //! real frames that followed (top row).
 
 use super::config::TrainConfig;
-use super::run::{FRAME, crafter_envs, frames_tensor};
+use super::run::{FRAME, crafter_envs, frames_tensor, observe, policy_actions};
 use crate::agent::Agent;
 use crate::engine::{Tensor, ops, rng};
 use crate::envs::crafter::assets::Textures;
@@ -50,30 +50,23 @@ pub fn dream(
     for step in 0..context + horizon {
         frames.extend_from_slice(&env.obs);
         led.push(prev);
-        let obs = frames_tensor(&g, &env.obs, &[1])?;
-        let mut hot = vec![0.0f32; a_n];
-        hot[prev] = 1.0;
-        let action = g.upload("action", &[1, a_n], &hot)?;
-        let first = g.full(&[1], if step == 0 { 1.0 } else { 0.0 })?;
-        let st = wm.observe_step(
-            &obs,
+        let st = observe(
+            agent,
+            &env.obs,
+            &[prev as u8],
+            &[step == 0],
             state.as_ref(),
-            &action,
-            &first,
             seed,
             rng::stream_id(step as u64, 0x0D01),
         )?;
-        let a = g.no_grad(|| -> Result<Tensor> {
-            let l = agent.ac.policy_logits(&st.z, &st.h)?;
-            ops::argmax(&ops::categorical_sample(
-                &l,
-                cfg.agent.unimix,
-                seed,
-                rng::stream_id(step as u64, 0x0D02),
-            )?)
-        })?;
+        prev = policy_actions(
+            agent,
+            &st,
+            cfg.agent.unimix,
+            seed,
+            rng::stream_id(step as u64, 0x0D02),
+        )?[0];
         state = Some(st);
-        prev = a.item()? as usize;
         if env.step(&[prev])?[0].done {
             break;
         }

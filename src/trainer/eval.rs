@@ -4,9 +4,9 @@
 //! rates s_a in percent, per-achievement rates, return and length statistics.
 
 use super::config::TrainConfig;
-use super::run::{crafter_envs, frames_tensor};
+use super::run::{crafter_envs, observe, policy_actions};
 use crate::agent::Agent;
-use crate::engine::{ops, rng};
+use crate::engine::rng;
 use crate::envs::crafter::{assets::Textures, data};
 use crate::error::Result;
 use std::sync::Arc;
@@ -149,35 +149,24 @@ fn run_episodes(
                     .collect()
             }
             Some(ag) => {
-                let g = ag.wm.params.group.params()[0].gpu().clone();
-                let obs = frames_tensor(&g, &envs.obs, &[n])?;
-                let mut hot = vec![0.0f32; n * a_n];
-                for (i, &a) in prev_a.iter().enumerate() {
-                    hot[i * a_n + a as usize] = 1.0;
-                }
-                let action = g.upload("prev action", &[n, a_n], &hot)?;
-                let fl: Vec<f32> = first.iter().map(|&f| f as u8 as f32).collect();
-                let fl = g.upload("is_first", &[n], &fl)?;
-                let st = ag.wm.observe_step(
-                    &obs,
+                let st = observe(
+                    ag,
+                    &envs.obs,
+                    &prev_a,
+                    &first,
                     state.as_ref(),
-                    &action,
-                    &fl,
                     seed,
                     rng::stream_id(step, 0x3E01),
                 )?;
-                let a = g.no_grad(|| -> Result<_> {
-                    let logits = ag.ac.policy_logits(&st.z, &st.h)?;
-                    let h = ops::categorical_sample(
-                        &logits,
-                        cfg.agent.unimix,
-                        seed,
-                        rng::stream_id(step, 0x3E02),
-                    )?;
-                    ops::argmax(&h)
-                })?;
+                let a = policy_actions(
+                    ag,
+                    &st,
+                    cfg.agent.unimix,
+                    seed,
+                    rng::stream_id(step, 0x3E02),
+                )?;
                 state = Some(st);
-                a.to_vec()?.iter().map(|&x| x as usize).collect()
+                a
             }
         };
         let steps = envs.step(&actions)?;

@@ -116,6 +116,45 @@ fn one_hot_host(idx: &[u8], k: usize) -> Vec<f32> {
     v
 }
 
+/// One acting observation for N envs: the frames on show, the action that led to each and
+/// whether each starts an episode, through `WorldModel::observe_step` (latent sampled from
+/// stream `stream`).
+pub(crate) fn observe(
+    agent: &Agent,
+    frames: &[u8],
+    prev: &[u8],
+    first: &[bool],
+    state: Option<&ActState>,
+    seed: u64,
+    stream: u64,
+) -> Result<ActState> {
+    let g = agent.wm.params.group.params()[0].gpu().clone();
+    let (n, a_n) = (prev.len(), agent.wm.cfg.actions);
+    let obs = frames_tensor(&g, frames, &[n])?;
+    let action = g.upload("prev action", &[n, a_n], &one_hot_host(prev, a_n))?;
+    let fl: Vec<f32> = first.iter().map(|&f| f as u8 as f32).collect();
+    let fl = g.upload("is_first", &[n], &fl)?;
+    agent
+        .wm
+        .observe_step(&obs, state, &action, &fl, seed, stream)
+}
+
+/// The actor's sampled action (unimixed by `mix`, stream `stream`) for each env of `state`:
+/// one readback of N values.
+pub(crate) fn policy_actions(
+    agent: &Agent,
+    state: &ActState,
+    mix: f32,
+    seed: u64,
+    stream: u64,
+) -> Result<Vec<usize>> {
+    let a = state.z.gpu().no_grad(|| -> Result<Tensor> {
+        let logits = agent.ac.policy_logits(&state.z, &state.h)?;
+        ops::argmax(&ops::categorical_sample(&logits, mix, seed, stream)?)
+    })?;
+    Ok(a.to_vec()?.iter().map(|&x| x as usize).collect())
+}
+
 /// A host batch as the world model's tensors (B, T, …).
 fn batch_tensors(g: &Gpu, hb: &HostBatch, b: usize, t: usize, actions: usize) -> Result<Batch> {
     Ok(Batch {
@@ -293,19 +332,16 @@ impl Trainer {
                 },
             )?;
         }
-        let g = self.gpu.clone();
         let a_n = self.cfg.wm.actions;
-        let obs = frames_tensor(&g, &self.envs.obs, &[n])?;
         let prev_a: Vec<u8> = self.tracks.iter().map(|t| t.action).collect();
-        let action = g.upload("prev action", &[n, a_n], &one_hot_host(&prev_a, a_n))?;
-        let first: Vec<f32> = self.tracks.iter().map(|t| t.first as u8 as f32).collect();
-        let first = g.upload("is_first", &[n], &first)?;
+        let first: Vec<bool> = self.tracks.iter().map(|t| t.first).collect();
         let seed = self.cfg.seed;
-        let state = self.agent.wm.observe_step(
-            &obs,
-            self.act.as_ref(),
-            &action,
+        let state = observe(
+            &self.agent,
+            &self.envs.obs,
+            &prev_a,
             &first,
+            self.act.as_ref(),
             seed,
             self.act_stream(1),
         )?;
@@ -315,13 +351,13 @@ impl Trainer {
                 .map(|i| (rng::bits(key, i as u64) % a_n as u32) as usize)
                 .collect()
         } else {
-            let stream = self.act_stream(3);
-            let a = g.no_grad(|| -> Result<Tensor> {
-                let logits = self.agent.ac.policy_logits(&state.z, &state.h)?;
-                let hot = ops::categorical_sample(&logits, self.cfg.agent.unimix, seed, stream)?;
-                ops::argmax(&hot)
-            })?;
-            a.to_vec()?.iter().map(|&x| x as usize).collect()
+            policy_actions(
+                &self.agent,
+                &state,
+                self.cfg.agent.unimix,
+                seed,
+                self.act_stream(3),
+            )?
         };
         self.act = Some(state);
         let steps = self.envs.step(&actions)?;

@@ -59,11 +59,7 @@ pub fn maskgit_select(conf: &Tensor, n: Count<'_>) -> Result<Tensor> {
         .u(fixed)
         .u(conf.off())
         .u(counts.off());
-    let groups = if samples <= 65535 {
-        [samples as u32, 1, 1]
-    } else {
-        [65535, samples.div_ceil(65535) as u32, 1]
-    };
+    let groups = crate::engine::gpu::groups_split(samples);
     gpu.dispatch(
         "maskgit",
         "maskgit_select",

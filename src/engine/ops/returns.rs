@@ -53,12 +53,8 @@ pub fn lambda_returns(
         .u(con_logits.off())
         .u(cont0.off())
         .u(val.off());
-    let g = n.div_ceil(64);
-    let groups = if g <= 65535 {
-        [g as u32, 1, 1]
-    } else {
-        [65535, g.div_ceil(65535) as u32, 1]
-    };
+    // 64-wide workgroups (the shader's), one invocation per start.
+    let groups = crate::engine::gpu::groups_split(n.div_ceil(64));
     gpu.dispatch(
         "returns",
         "lambda_returns",
