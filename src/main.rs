@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 use emerald_wgpu::Gpu;
 use emerald_wgpu::engine::device::{ADAPTER_ENV, list_adapters};
+use emerald_wgpu::envs::{EnvMaker, EnvSpec};
 use emerald_wgpu::error::human_bytes;
 use std::process::ExitCode;
 
@@ -36,12 +37,16 @@ enum Command {
         #[arg(long, requires = "preset")]
         measure_step: bool,
     },
-    /// Train EMERALD on Crafter: acting, replay, world-model and actor-critic updates,
-    /// progress, metrics.jsonl, checkpoints (every `checkpoint_every` updates and on Ctrl-C).
+    /// Train EMERALD on Crafter or Atari: acting, replay, world-model and actor-critic
+    /// updates, progress, metrics.jsonl, checkpoints (every `checkpoint_every` updates and on
+    /// Ctrl-C).
     Train {
-        /// Environment: crafter (the native Rust port).
-        #[arg(long, default_value = "crafter")]
-        env: String,
+        /// Environment: crafter (the native Rust port, default), crafter-py (stock crafter
+        /// 1.8.3 in Python workers) or atari:GAME (one of the 26 Atari 100k games, e.g.
+        /// atari:Breakout, through ALE). Python envs set up their venv on first use
+        /// ($EMERALD_VENV, default ~/.cache/emerald-wgpu/venv).
+        #[arg(long)]
+        env: Option<String>,
         /// auto (paper on a discrete GPU, small elsewhere), paper, small or tiny.
         #[arg(long, default_value = "auto")]
         preset: String,
@@ -83,6 +88,10 @@ enum Command {
         /// A uniform random policy instead of an agent (the baseline).
         #[arg(long, conflicts_with_all = ["run_dir", "checkpoint"])]
         random: bool,
+        /// With --random: the environment (crafter, crafter-py, atari:GAME); an agent is
+        /// evaluated on the environment it was trained on.
+        #[arg(long, requires = "random")]
+        env: Option<String>,
         #[arg(long, default_value_t = 256)]
         episodes: usize,
         /// Seed of the evaluation environments.
@@ -206,6 +215,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             run_dir,
             checkpoint,
             random,
+            env,
             episodes,
             seed,
             json,
@@ -215,6 +225,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             run_dir,
             checkpoint,
             random,
+            env,
             episodes,
             seed,
             json,
@@ -235,21 +246,17 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             seed,
             crafter_assets,
         } => {
-            use emerald_wgpu::Error;
-            use emerald_wgpu::envs::crafter::assets::Textures;
             use emerald_wgpu::trainer::checkpoint as ck;
             let file = checkpoint_file(
                 checkpoint,
                 run_dir,
                 "dream needs --checkpoint FILE or --run-dir DIR",
             )?;
-            let tex = std::sync::Arc::new(
-                Textures::find(crafter_assets.as_deref()).map_err(Error::Invalid)?,
-            );
             let gpu = Gpu::from_arg(cli.adapter.as_deref())?;
             let (cfg, agent) = ck::load_agent(&gpu, &file)?;
+            let maker = EnvMaker::new(EnvSpec::parse(&cfg.env)?, crafter_assets.as_deref())?;
             let (n, d) =
-                emerald_wgpu::trainer::dream(&agent, &cfg, seed, context, horizon, &out, tex)?;
+                emerald_wgpu::trainer::dream(&agent, &cfg, seed, context, horizon, &out, &maker)?;
             println!(
                 "{}: {n} real frames (top), {context} reconstructed and {d} imagined (bottom)",
                 out.display()
@@ -288,7 +295,7 @@ fn checkpoint_file(
 }
 
 struct TrainArgs {
-    env: String,
+    env: Option<String>,
     preset: String,
     steps: Option<u64>,
     seed: Option<u64>,
@@ -316,14 +323,8 @@ fn parse_sets(set: &[String]) -> emerald_wgpu::Result<Vec<(String, String)>> {
 
 fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
     use emerald_wgpu::Error;
-    use emerald_wgpu::envs::crafter::assets::Textures;
     use emerald_wgpu::trainer::{PRESETS, TrainConfig, Trainer, auto_preset};
-    if a.env != "crafter" {
-        return Err(Error::Invalid(format!(
-            "--env {}: only `crafter` (the native port) is available; stock Crafter and Atari through the Python bridge are not built yet",
-            a.env
-        )));
-    }
+    let env = EnvSpec::parse(a.env.as_deref().unwrap_or("crafter"))?;
     if a.preset != "auto" && !PRESETS.contains(&a.preset.as_str()) {
         return Err(Error::Invalid(format!(
             "--preset {}: choose auto, {}",
@@ -339,16 +340,13 @@ fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
         let dir = a.run_dir.ok_or_else(|| {
             Error::Invalid("--resume needs --run-dir DIR (the run to continue)".into())
         })?;
-        if a.seed.is_some() || a.config.is_some() || a.preset != "auto" {
+        if a.seed.is_some() || a.config.is_some() || a.preset != "auto" || a.env.is_some() {
             return Err(Error::Invalid(
-                "--resume continues a run with its own configuration: drop --seed, --config and --preset".into(),
+                "--resume continues a run with its own configuration: drop --seed, --config, --preset and --env".into(),
             ));
         }
-        let tex = std::sync::Arc::new(
-            Textures::find(a.crafter_assets.as_deref()).map_err(Error::Invalid)?,
-        );
         let gpu = Gpu::from_arg(adapter)?;
-        let mut t = Trainer::resume(gpu, &dir, tex, &sets)?;
+        let mut t = Trainer::resume(gpu, &dir, a.crafter_assets.as_deref(), &sets)?;
         eprintln!(
             "resuming {} at {} frames, {} updates",
             dir.display(),
@@ -376,18 +374,21 @@ fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
     if let Some(s) = a.seed {
         cfg.seed = s;
     }
+    if a.env.is_some() || a.config.is_none() {
+        cfg.env = env.name();
+    }
     for (k, v) in &sets {
         cfg.set(k, v)?;
     }
     cfg.validate()?;
     let dir = a.run_dir.unwrap_or_else(|| {
-        std::path::PathBuf::from(format!("runs/{}-{}-seed{}", a.env, cfg.preset, cfg.seed))
+        let env = cfg.env.replace(':', "-").to_lowercase();
+        std::path::PathBuf::from(format!("runs/{env}-{}-seed{}", cfg.preset, cfg.seed))
     });
-    let tex =
-        std::sync::Arc::new(Textures::find(a.crafter_assets.as_deref()).map_err(Error::Invalid)?);
     eprintln!(
-        "training `{}` on {} ({:?}) into {}: {} envs, batch {}×{}, {} frames",
+        "training `{}` on {} on {} ({:?}) into {}: {} envs, batch {}×{}, {} frames",
         cfg.preset,
+        cfg.env,
         gpu.adapter_info().name,
         gpu.adapter_info().device_type,
         dir.display(),
@@ -396,7 +397,7 @@ fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
         cfg.seq,
         cfg.steps
     );
-    let mut t = Trainer::create(cfg, gpu, &dir, tex)?;
+    let mut t = Trainer::create(cfg, gpu, &dir, a.crafter_assets.as_deref())?;
     let s = t.run(a.quiet)?;
     eprintln!(
         "{} frames, {} updates, {} episodes{}; checkpoint in {}",
@@ -415,20 +416,23 @@ fn eval(
     run_dir: Option<std::path::PathBuf>,
     checkpoint: Option<std::path::PathBuf>,
     random: bool,
+    env: Option<String>,
     episodes: usize,
     seed: u64,
     json: Option<std::path::PathBuf>,
     assets: Option<std::path::PathBuf>,
 ) -> emerald_wgpu::Result<()> {
     use emerald_wgpu::Error;
-    use emerald_wgpu::envs::crafter::assets::Textures;
     use emerald_wgpu::trainer::{TrainConfig, checkpoint as ck, evaluate, evaluate_random};
     if episodes == 0 {
         return Err(Error::Invalid("--episodes must be at least 1".into()));
     }
-    let tex = std::sync::Arc::new(Textures::find(assets.as_deref()).map_err(Error::Invalid)?);
     let report = if random {
-        evaluate_random(&TrainConfig::preset("small")?, episodes, seed, Some(tex))?
+        let spec = EnvSpec::parse(env.as_deref().unwrap_or("crafter"))?;
+        let maker = EnvMaker::new(spec, assets.as_deref())?;
+        let mut cfg = TrainConfig::preset("small")?;
+        cfg.env = spec.name();
+        evaluate_random(&cfg, &maker, episodes, seed)?
     } else {
         let file = checkpoint_file(
             checkpoint,
@@ -437,8 +441,13 @@ fn eval(
         )?;
         let gpu = Gpu::from_arg(adapter)?;
         let (cfg, agent) = ck::load_agent(&gpu, &file)?;
-        eprintln!("evaluating {} over {episodes} episodes …", file.display());
-        evaluate(&agent, &cfg, episodes, seed, Some(tex))?
+        let maker = EnvMaker::new(EnvSpec::parse(&cfg.env)?, assets.as_deref())?;
+        eprintln!(
+            "evaluating {} on {} over {episodes} episodes …",
+            file.display(),
+            cfg.env
+        );
+        evaluate(&agent, &cfg, &maker, episodes, seed)?
     };
     print!("{}", report.table());
     if let Some(f) = json {

@@ -1,9 +1,15 @@
 //! Environments for the trainer: the `Env` trait, a vectorised set stepped on worker
 //! threads, and the native Crafter.
 
+pub mod atari;
 pub mod crafter;
+pub mod make;
+pub mod python;
+pub mod spec;
 pub mod vec_env;
 
+pub use make::EnvMaker;
+pub use spec::EnvSpec;
 pub use vec_env::VecEnv;
 
 /// What a step reports beside the observation (Crafter's `info`).
@@ -18,6 +24,10 @@ pub struct StepInfo {
     pub discount: f32,
     /// The reward even when the env returns 0 (reward disabled).
     pub reward: f64,
+    /// Lives left, for games that have them (Atari).
+    pub lives: Option<i32>,
+    /// The game's raw score of the episode so far, where the env reports one (Python envs).
+    pub raw_score: Option<f64>,
 }
 
 pub struct Transition<'a> {
@@ -46,5 +56,11 @@ pub trait Env: Send {
     fn restore(&mut self, episode: u64, actions: &[usize]) -> bool {
         let _ = (episode, actions);
         false
+    }
+    /// A failure that made this env unusable (a Python worker that failed again after its
+    /// restart), reported once after the `reset` or `step` it happened in; the transition
+    /// that call returned is a placeholder (done). Native envs never fail.
+    fn take_error(&mut self) -> Option<crate::error::Error> {
+        None
     }
 }

@@ -27,6 +27,8 @@ struct Reply {
     obs: Vec<u8>,
     last_obs: Vec<u8>,
     steps: Vec<EnvStep>,
+    /// An env's `take_error` after the command.
+    error: Option<Error>,
 }
 
 struct Worker {
@@ -57,6 +59,7 @@ fn run(mut envs: Vec<Box<dyn Env>>, rx: Receiver<Cmd>, tx: Sender<Reply>) {
             obs: Vec::with_capacity(obs_len * envs.len()),
             last_obs: Vec::with_capacity(obs_len * envs.len()),
             steps: Vec::new(),
+            error: None,
         };
         match cmd {
             Cmd::Quit => return,
@@ -96,6 +99,7 @@ fn run(mut envs: Vec<Box<dyn Env>>, rx: Receiver<Cmd>, tx: Sender<Reply>) {
                 }
             }
         }
+        reply.error = envs.iter_mut().find_map(|e| e.take_error());
         if tx.send(reply).is_err() {
             return;
         }
@@ -146,6 +150,9 @@ impl VecEnv {
     pub fn is_empty(&self) -> bool {
         self.n == 0
     }
+    pub fn num_actions(&self) -> usize {
+        self.num_actions
+    }
 
     /// Sends each worker the command `make` builds for its envs' range (start, count).
     fn send(&self, make: impl Fn(usize, usize) -> Cmd) -> Result<()> {
@@ -163,12 +170,18 @@ impl VecEnv {
     fn gather(&mut self, short: &str) -> Result<Vec<EnvStep>> {
         let mut steps = Vec::with_capacity(self.n);
         let mut off = 0;
+        let mut failure = None;
         for w in &self.workers {
             let r = w
                 .rx
                 .recv()
                 .map_err(|_| Error::Invalid("an env worker thread died (it panicked)".into()))?;
             let len = w.count * self.obs_len;
+            if let Some(e) = r.error {
+                failure.get_or_insert(e);
+                off += len;
+                continue;
+            }
             if r.obs.len() != len {
                 return Err(Error::Invalid(short.into()));
             }
@@ -177,7 +190,10 @@ impl VecEnv {
             off += len;
             steps.extend(r.steps);
         }
-        Ok(steps)
+        match failure {
+            Some(e) => Err(e),
+            None => Ok(steps),
+        }
     }
 
     /// Resets every env (next episode of its seed); observations land in `self.obs`.

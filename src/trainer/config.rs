@@ -10,6 +10,8 @@ use crate::model::WmConfig;
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainConfig {
     pub preset: String,
+    /// The `--env` value in canonical form (`crafter`, `crafter-py`, `atari:Breakout`).
+    pub env: String,
     pub wm: WmConfig,
     pub agent: AgentConfig,
     /// Environments stepped together (16 in `paper`).
@@ -72,6 +74,7 @@ impl TrainConfig {
         let cfg = match name {
             "paper" => TrainConfig {
                 preset: name.into(),
+                env: "crafter".into(),
                 wm: WmConfig::paper(),
                 agent,
                 envs: 16,
@@ -90,6 +93,7 @@ impl TrainConfig {
             },
             "small" => TrainConfig {
                 preset: name.into(),
+                env: "crafter".into(),
                 wm: WmConfig::cpu(),
                 agent,
                 envs: 4,
@@ -108,6 +112,7 @@ impl TrainConfig {
             },
             "tiny" => TrainConfig {
                 preset: name.into(),
+                env: "crafter".into(),
                 wm: tiny_wm(),
                 agent: AgentConfig {
                     horizon: 4,
@@ -164,6 +169,7 @@ impl TrainConfig {
             "log_every" => num!(self.log_every),
             "episode_length" => num!(self.episode_length),
             "preset" => self.preset = value.trim().trim_matches('"').to_string(),
+            "env" => self.env = crate::envs::EnvSpec::parse(value.trim().trim_matches('"'))?.name(),
             "agent.horizon" => num!(self.agent.horizon),
             "agent.img_stride" => num!(self.agent.img_stride),
             "agent.mask_steps" => num!(self.agent.mask_steps),
@@ -229,7 +235,7 @@ impl TrainConfig {
         let w = &self.wm;
         format!(
             "# emerald-wgpu training configuration (resolved)\n\
-             preset = \"{}\"\nenvs = {}\nbatch = {}\nseq = {}\nframes_per_update = {}\n\
+             preset = \"{}\"\nenv = \"{}\"\nenvs = {}\nbatch = {}\nseq = {}\nframes_per_update = {}\n\
              prefill = {}\nreplay = {}\nsteps = {}\nseed = {}\ncheckpoint_every = {}\n\
              eval_every = {}\neval_episodes = {}\nlog_every = {}\nepisode_length = {}\n\n\
              [agent]\nhorizon = {}\nimg_stride = {}\nmask_steps = {}\ngamma = {}\nlambda = {}\n\
@@ -238,6 +244,7 @@ impl TrainConfig {
              [wm]\nwidth = {}\nblocks = {}\nheads = {}\nffn = {}\ncontext = {}\ndropout = {}\n\
              mask_blocks = {}\n",
             self.preset,
+            self.env,
             self.envs,
             self.batch,
             self.seq,
@@ -314,6 +321,7 @@ impl TrainConfig {
 
 /// Every key `set` takes.
 pub const KEYS: &[&str] = &[
+    "env",
     "envs",
     "batch",
     "seq",

@@ -1,19 +1,18 @@
-//! `emerald-wgpu dream`: what the world model sees and imagines. One Crafter episode played
-//! by the agent: `context` real frames observed (top row) and reconstructed (bottom row),
+//! `emerald-wgpu dream`: what the world model sees and imagines. One episode played by the
+//! agent: `context` real frames observed (top row) and reconstructed (bottom row),
 //! then the world model's open-loop continuation for the next `horizon` frames under the
 //! actions the agent actually took, decoded (bottom row, after the red line), beside the
 //! real frames that followed (top row).
 
 use super::config::TrainConfig;
-use super::run::{FRAME, crafter_envs, frames_tensor, observe, policy_actions};
+use super::run::{FRAME, frames_tensor, make_envs, observe, policy_actions};
 use crate::agent::Agent;
 use crate::engine::{Tensor, ops, rng};
-use crate::envs::crafter::assets::Textures;
+use crate::envs::EnvMaker;
 use crate::error::{Error, Result};
 use crate::model::Batch;
 use crate::nn::Dropout;
 use std::path::Path;
-use std::sync::Arc;
 
 /// (N, 64, 64, 3) in [−0.5, 0.5] → N frames of bytes.
 fn to_bytes(t: &Tensor) -> Result<Vec<u8>> {
@@ -31,7 +30,7 @@ pub fn dream(
     context: usize,
     horizon: usize,
     out: &Path,
-    textures: Arc<Textures>,
+    maker: &EnvMaker,
 ) -> Result<(usize, usize)> {
     if context == 0 || horizon == 0 {
         return Err(Error::Invalid(
@@ -41,7 +40,7 @@ pub fn dream(
     let wm = &agent.wm;
     let g = wm.params.group.params()[0].gpu().clone();
     let a_n = cfg.wm.actions;
-    let mut env = crafter_envs(cfg, seed, 1, &textures)?;
+    let mut env = make_envs(maker, cfg, seed, 1)?;
     env.reset()?;
     // Play: frames[i] and the action that led to it (0 for the first).
     let (mut frames, mut led) = (Vec::new(), Vec::new());

@@ -4,12 +4,13 @@
 //! rates s_a in percent, per-achievement rates, return and length statistics.
 
 use super::config::TrainConfig;
-use super::run::{crafter_envs, observe, policy_actions};
+use super::run::{make_envs, observe, policy_actions};
 use crate::agent::Agent;
 use crate::engine::rng;
-use crate::envs::crafter::{assets::Textures, data};
+use crate::envs::atari::AtariGame;
+use crate::envs::crafter::data;
+use crate::envs::{EnvMaker, EnvSpec};
 use crate::error::Result;
-use std::sync::Arc;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalReport {
@@ -22,6 +23,17 @@ pub struct EvalReport {
     pub return_sd: f64,
     pub length_mean: f64,
     pub length_sd: f64,
+    /// Atari only: raw episode scores and their human-normalised mean.
+    pub atari: Option<AtariScores>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct AtariScores {
+    pub game: &'static AtariGame,
+    pub raw_mean: f64,
+    pub raw_sd: f64,
+    /// Human-normalised score of the mean raw score, in percent (paper's Random/Human).
+    pub human_normalized: f64,
 }
 
 fn mean_sd(v: &[f64]) -> (f64, f64) {
@@ -55,10 +67,38 @@ impl EvalReport {
             return_sd,
             length_mean,
             length_sd,
+            atari: None,
         }
     }
 
+    /// Adds Atari's raw and human-normalised scores.
+    pub fn with_atari(mut self, game: &'static AtariGame, raw: &[f64]) -> EvalReport {
+        let (raw_mean, raw_sd) = mean_sd(raw);
+        self.atari = Some(AtariScores {
+            game,
+            raw_mean,
+            raw_sd,
+            human_normalized: 100.0 * game.human_normalized(raw_mean),
+        });
+        self
+    }
+
     pub fn to_json(&self) -> serde_json::Value {
+        if let Some(a) = &self.atari {
+            return serde_json::json!({
+                "episodes": self.episodes,
+                "game": a.game.name,
+                "raw_score_mean": a.raw_mean,
+                "raw_score_sd": a.raw_sd,
+                "human_normalized_percent": a.human_normalized,
+                "random_reference": a.game.random,
+                "human_reference": a.game.human,
+                "return_mean": self.return_mean,
+                "return_sd": self.return_sd,
+                "length_mean": self.length_mean,
+                "length_sd": self.length_sd,
+            });
+        }
         let per: serde_json::Map<String, serde_json::Value> = data::ACHIEVEMENT_NAMES
             .iter()
             .zip(self.success)
@@ -77,6 +117,20 @@ impl EvalReport {
 
     /// The terminal table.
     pub fn table(&self) -> String {
+        if let Some(a) = &self.atari {
+            return format!(
+                "episodes {}\ngame     {}\nscore    {:.1} ± {:.1} (sd, raw)\nhuman-normalised {:.1} % (paper's Random {} / Human {})\nlength   {:.1} ± {:.1} (sd, agent steps)\n",
+                self.episodes,
+                a.game.name,
+                a.raw_mean,
+                a.raw_sd,
+                a.human_normalized,
+                a.game.random,
+                a.game.human,
+                self.length_mean,
+                self.length_sd
+            );
+        }
         let mut s = format!(
             "episodes {}\nscore    {:.2} %\nreturn   {:.2} ± {:.2} (sd)\nlength   {:.1} ± {:.1} (sd)\n\nachievement              success\n",
             self.episodes,
@@ -93,47 +147,52 @@ impl EvalReport {
     }
 }
 
-/// Plays `episodes` episodes with the agent's policy on Crafter seeds `seed`, `seed + 1`, …
-/// (up to 16 envs, each playing its share of the episodes in turn).
+/// Plays `episodes` episodes with the agent's policy on seeds `seed`, `seed + 1`, … of the
+/// run's environment (up to 16 envs, each playing its share of the episodes in turn).
 pub fn evaluate(
     agent: &Agent,
     cfg: &TrainConfig,
+    maker: &EnvMaker,
     episodes: usize,
     seed: u64,
-    textures: Option<Arc<Textures>>,
 ) -> Result<EvalReport> {
-    run_episodes(Some(agent), cfg, episodes, seed, textures)
+    run_episodes(Some(agent), cfg, maker, episodes, seed)
 }
 
 /// A uniform random policy's evaluation (the baseline of crafter.md §3.2).
 pub fn evaluate_random(
     cfg: &TrainConfig,
+    maker: &EnvMaker,
     episodes: usize,
     seed: u64,
-    textures: Option<Arc<Textures>>,
 ) -> Result<EvalReport> {
-    run_episodes(None, cfg, episodes, seed, textures)
+    run_episodes(None, cfg, maker, episodes, seed)
 }
 
 fn run_episodes(
     agent: Option<&Agent>,
     cfg: &TrainConfig,
+    maker: &EnvMaker,
     episodes: usize,
     seed: u64,
-    textures: Option<Arc<Textures>>,
 ) -> Result<EvalReport> {
-    let tex = match textures {
-        Some(t) => t,
-        None => Arc::new(Textures::find(None).map_err(crate::Error::Invalid)?),
-    };
     let n = episodes.clamp(1, 16);
     let mut quota: Vec<usize> = (0..n)
         .map(|i| episodes / n + usize::from(i < episodes % n))
         .collect();
-    let mut envs = crafter_envs(cfg, seed, n, &tex)?;
+    let mut envs = match agent {
+        Some(_) => make_envs(maker, cfg, seed, n)?,
+        // A random policy takes whatever actions the env has.
+        None => maker.make(
+            seed,
+            n,
+            (cfg.episode_length > 0).then_some(cfg.episode_length),
+        )?,
+    };
     envs.reset()?;
-    let a_n = cfg.wm.actions;
+    let a_n = envs.num_actions();
     let (mut returns, mut lengths, mut unlocked) = (Vec::new(), Vec::new(), Vec::new());
+    let mut raw = Vec::new();
     let mut ret = vec![0.0f64; n];
     let mut len = vec![0u64; n];
     let mut prev_a = vec![0u8; n];
@@ -185,6 +244,7 @@ fn run_episodes(
                         u[k] = c > 0;
                     }
                     unlocked.push(u);
+                    raw.push(s.info.raw_score.unwrap_or(ret[i]));
                 }
                 ret[i] = 0.0;
                 len[i] = 0;
@@ -194,5 +254,9 @@ fn run_episodes(
         }
         step += 1;
     }
-    Ok(EvalReport::from_episodes(&returns, &lengths, &unlocked))
+    let report = EvalReport::from_episodes(&returns, &lengths, &unlocked);
+    Ok(match maker.spec {
+        EnvSpec::Atari(g) => report.with_atari(g, &raw),
+        _ => report,
+    })
 }

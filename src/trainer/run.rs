@@ -7,15 +7,14 @@ use super::checkpoint;
 use super::config::TrainConfig;
 use crate::agent::{Agent, AgentReport};
 use crate::engine::{Gpu, Tensor, ops, rng};
-use crate::envs::crafter::{Crafter, CrafterConfig, assets::Textures, data};
-use crate::envs::{Env, VecEnv};
+use crate::envs::crafter::data;
+use crate::envs::{EnvMaker, EnvSpec, VecEnv};
 use crate::error::{Error, Result};
 use crate::model::{ActState, Batch, Memory};
 use crate::replay::{HostBatch, Replay, Step};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
@@ -69,6 +68,7 @@ pub struct Trainer {
     pub agent: Agent,
     pub(crate) replay: Replay,
     pub(crate) envs: VecEnv,
+    pub(crate) maker: EnvMaker,
     pub(crate) tracks: Vec<EnvTrack>,
     pub(crate) act: Option<ActState>,
     pub(crate) memory: Option<Memory>,
@@ -77,27 +77,29 @@ pub struct Trainer {
     last: Option<AgentReport>,
 }
 
-/// Crafter environments of the run: env i plays seed `seed + i`.
-pub fn crafter_envs(
-    cfg: &TrainConfig,
-    seed: u64,
-    n: usize,
-    textures: &Arc<Textures>,
-) -> Result<VecEnv> {
-    let list: Vec<Box<dyn Env>> = (0..n as u64)
-        .map(|i| {
-            let c = CrafterConfig {
-                seed: seed + i,
-                length: (cfg.episode_length > 0).then_some(cfg.episode_length),
-                reward: true,
-            };
-            Box::new(Crafter::new(c, textures.clone())) as Box<dyn Env>
-        })
-        .collect();
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
-    VecEnv::new(list, threads)
+/// The run's environments: env i plays seed `seed + i`.
+pub fn make_envs(maker: &EnvMaker, cfg: &TrainConfig, seed: u64, n: usize) -> Result<VecEnv> {
+    if maker.spec.name() != cfg.env {
+        return Err(Error::Invalid(format!(
+            "the run's environment is {}, the env maker's {}",
+            cfg.env,
+            maker.spec.name()
+        )));
+    }
+    let envs = maker.make(
+        seed,
+        n,
+        (cfg.episode_length > 0).then_some(cfg.episode_length),
+    )?;
+    if envs.num_actions() != cfg.wm.actions {
+        return Err(Error::Invalid(format!(
+            "{} has {} actions, the world model {}",
+            cfg.env,
+            envs.num_actions(),
+            cfg.wm.actions
+        )));
+    }
+    Ok(envs)
 }
 
 /// Frames (n × 64×64×3 bytes) → (n, 64, 64, 3) in [−0.5, 0.5] (spec §1).
@@ -181,14 +183,16 @@ fn install_ctrlc() {
 }
 
 impl Trainer {
-    /// A fresh run in `run_dir` (created; it must not hold a run already).
+    /// A fresh run in `run_dir` (created; it must not hold a run already) on `cfg.env`
+    /// (`crafter_assets`: the native Crafter's textures, else found in the venv).
     pub fn create(
         cfg: TrainConfig,
         gpu: Gpu,
         run_dir: &Path,
-        textures: Arc<Textures>,
+        crafter_assets: Option<&Path>,
     ) -> Result<Trainer> {
         cfg.validate()?;
+        let maker = EnvMaker::new(EnvSpec::parse(&cfg.env)?, crafter_assets)?;
         std::fs::create_dir_all(run_dir).map_err(|e| {
             Error::Invalid(format!(
                 "cannot create the run directory {}: {e}",
@@ -207,17 +211,19 @@ impl Trainer {
                 run_dir.display()
             ))
         })?;
-        let mut t = Self::build(cfg, gpu, run_dir, textures)?;
+        let mut t = Self::build(cfg, gpu, run_dir, maker)?;
         t.envs.reset()?;
         Ok(t)
     }
 
-    fn build(
-        cfg: TrainConfig,
-        gpu: Gpu,
-        run_dir: &Path,
-        textures: Arc<Textures>,
-    ) -> Result<Trainer> {
+    fn build(mut cfg: TrainConfig, gpu: Gpu, run_dir: &Path, maker: EnvMaker) -> Result<Trainer> {
+        // The action count is the env's (Atari's minimal sets differ per game).
+        let envs = maker.make(
+            cfg.seed,
+            cfg.envs,
+            (cfg.episode_length > 0).then_some(cfg.episode_length),
+        )?;
+        cfg.wm.actions = envs.num_actions();
         let agent = Agent::new(&gpu, cfg.wm.clone(), cfg.agent, cfg.seed)?;
         // Between two checkpoints a stream gets at most two frames per env step (a terminal
         // frame and the next episode's first).
@@ -233,7 +239,6 @@ impl Trainer {
             slack,
             cfg.seed,
         )?;
-        let envs = crafter_envs(&cfg, cfg.seed, cfg.envs, &textures)?;
         let tracks = (0..cfg.envs)
             .map(|_| EnvTrack {
                 episode: 1,
@@ -252,6 +257,7 @@ impl Trainer {
             agent,
             replay,
             envs,
+            maker,
             tracks,
             act: None,
             memory: None,
@@ -273,7 +279,7 @@ impl Trainer {
     pub fn resume(
         gpu: Gpu,
         run_dir: &Path,
-        textures: Arc<Textures>,
+        crafter_assets: Option<&Path>,
         overrides: &[(String, String)],
     ) -> Result<Trainer> {
         let text = std::fs::read_to_string(run_dir.join("config.toml")).map_err(|e| {
@@ -300,8 +306,25 @@ impl Trainer {
             cfg.set(k, v)?;
         }
         cfg.validate()?;
-        let mut t = Self::build(cfg, gpu, run_dir, textures)?;
+        let maker = EnvMaker::new(EnvSpec::parse(&cfg.env)?, crafter_assets)?;
+        let mut t = Self::build(cfg, gpu, run_dir, maker)?;
         checkpoint::load(&mut t)?;
+        if t.maker.spec.is_python() {
+            // Python envs cannot be rebuilt mid-episode (stock Crafter is not even
+            // replayable): the run goes on with new episodes, flagged as starts.
+            eprintln!(
+                "{}: the episodes in progress at the checkpoint are cut; new ones start",
+                t.cfg.env
+            );
+            t.envs.reset()?;
+            for tr in &mut t.tracks {
+                tr.actions.clear();
+                (tr.action, tr.reward, tr.cont, tr.first) = (0, 0.0, true, true);
+                (tr.ret, tr.len) = (0.0, 0);
+            }
+            t.act = None;
+            return Ok(t);
+        }
         let states: Vec<(u64, Vec<usize>)> = t
             .tracks
             .iter()
@@ -384,21 +407,26 @@ impl Trainer {
                 if self.counters.recent_returns.len() > 20 {
                     self.counters.recent_returns.remove(0);
                 }
-                let unlocked: Vec<&str> = s
-                    .info
-                    .achievements
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, c)| **c > 0)
-                    .map(|(k, _)| data::ACHIEVEMENT_NAMES[k])
-                    .collect();
-                let rec = serde_json::json!({
+                let mut rec = serde_json::json!({
                     "env_frames": self.counters.env_frames,
                     "env": i,
                     "return": t.ret,
                     "length": t.len,
-                    "achievements": unlocked,
                 });
+                if self.maker.spec.is_crafter() {
+                    let unlocked: Vec<&str> = s
+                        .info
+                        .achievements
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, c)| **c > 0)
+                        .map(|(k, _)| data::ACHIEVEMENT_NAMES[k])
+                        .collect();
+                    rec["achievements"] = serde_json::json!(unlocked);
+                }
+                if let Some(score) = s.info.raw_score {
+                    rec["score"] = serde_json::json!(score);
+                }
                 append_line(&self.run_dir.join("episodes.jsonl"), &rec.to_string())?;
                 t.episode += 1;
                 t.actions.clear();
@@ -501,7 +529,15 @@ impl Trainer {
                 interrupted = true;
                 break;
             }
-            self.env_step()?;
+            if let Err(e) = self.env_step() {
+                // An env that failed beyond its restart (a Python worker): keep what the
+                // run has learned, then stop with the reason.
+                checkpoint::save(self)?;
+                return Err(Error::Invalid(format!(
+                    "training stopped: {e}\nThe checkpoint in {} holds the run up to here; `--resume` continues it.",
+                    self.run_dir.display()
+                )));
+            }
             let ready = self.counters.env_frames >= self.cfg.prefill as u64
                 && self.replay.ready(self.cfg.seq)
                 && self.counters.frames_since_update >= self.cfg.frames_per_update as u64;
@@ -534,9 +570,9 @@ impl Trainer {
                 let rep = super::eval::evaluate(
                     &self.agent,
                     &self.cfg,
+                    &self.maker,
                     self.cfg.eval_episodes,
                     self.cfg.seed + 1_000_000,
-                    None,
                 )?;
                 let mut j = rep.to_json();
                 j["updates"] = serde_json::json!(self.counters.updates);

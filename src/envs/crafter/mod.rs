@@ -121,6 +121,8 @@ impl Crafter {
             player_pos: p.pos,
             discount: if dead { 0.0 } else { 1.0 },
             reward,
+            lives: None,
+            raw_score: None,
         }
     }
 }
