@@ -249,7 +249,11 @@ fn bad_arguments_get_clear_errors() {
         ),
         (
             &["train", "--env", "atari", "--run-dir", &ds],
-            "only `crafter`",
+            "unknown environment; use crafter",
+        ),
+        (
+            &["train", "--env", "atari:Tetris2", "--run-dir", &ds],
+            "is not one of the 26 Atari 100k games: Alien, Amidar",
         ),
         (
             &[

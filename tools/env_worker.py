@@ -141,9 +141,9 @@ class AtariWorker:
         from ale_py import ALEInterface, roms
 
         self.np = np
-        self.ale = ALEInterface()
         if hasattr(ale_py, "LoggerMode"):
             ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)
+        self.ale = ALEInterface()
         self.ale.setInt("random_seed", seed % (2**31))
         self.ale.setFloat("repeat_action_probability", 0.0)
         self.ale.setInt("frame_skip", 1)
