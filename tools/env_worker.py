@@ -39,6 +39,10 @@ import os
 import struct
 import sys
 
+# One worker per env: numpy's BLAS must not start a thread per core in each of them.
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 VERSION = 1
 KIND_CRAFTER = 0
 KIND_ATARI = 1
@@ -159,8 +163,9 @@ class AtariWorker:
         self.noop_max = noop_max
         self.max_frames = max_frames
         h, w, _ = self.ale.getScreenRGB().shape
-        self.wy = _area_weights(h, size)
-        self.wx = _area_weights(w, size)
+        self.wy = _area_weights(h, size)  # (64, 210)
+        # Columns and channels in one matrix: (w*3, 64*3), channel c of column x to (j, c).
+        self.kx = np.kron(_area_weights(w, size).T, np.eye(3, dtype=np.float32))
         self.shape = (size, size, 3)
         self.rng = np.random.default_rng(seed)
         self.buf = [np.zeros((h, w, 3), np.uint8), np.zeros((h, w, 3), np.uint8)]
@@ -176,8 +181,7 @@ class AtariWorker:
         np = self.np
         img = np.maximum(self.buf[0], self.buf[1]).astype(np.float32)
         h, w, c = img.shape
-        rows = (self.wy @ img.reshape(h, w * c)).reshape(-1, w, c)  # (64, w, 3)
-        out = (rows.transpose(0, 2, 1) @ self.wx.T).transpose(0, 2, 1)  # (64, 64, 3)
+        out = (self.wy @ img.reshape(h, w * c)) @ self.kx  # (64, 64*3)
         return np.clip(np.rint(out), 0, 255).astype(np.uint8).tobytes()
 
     def info_block(self):
