@@ -7,7 +7,7 @@
 
 use criterion::{Criterion, Throughput};
 use emerald_wgpu::envs::crafter::rng::Mt19937;
-use emerald_wgpu::envs::python::{DEFAULT_TIMEOUT, PythonEnv, worker_command};
+use emerald_wgpu::envs::python::{DEFAULT_TIMEOUT, Launcher, PythonEnv};
 use emerald_wgpu::envs::{Env, EnvMaker, EnvSpec, atari};
 use std::time::{Duration, Instant};
 
@@ -36,7 +36,9 @@ fn python_loop(kind: &str, steps: u32) {
 
 fn one_worker(c: &mut Criterion, name: &str, game: Option<&'static atari::AtariGame>) {
     let mut env = PythonEnv::start(
-        worker_command(game, 0, Some(10_000)).expect("venv"),
+        Launcher::new()
+            .expect("venv")
+            .command(game, 0, Some(10_000)),
         DEFAULT_TIMEOUT,
     )
     .expect("worker");

@@ -12,7 +12,7 @@ use emerald_wgpu::envs::crafter::{Crafter, CrafterConfig, data};
 use emerald_wgpu::envs::python::protocol::{
     self, Hello, Info, Kind, Reply, decode_hello, decode_reply, encode_hello, encode_reply,
 };
-use emerald_wgpu::envs::python::{PythonEnv, WorkerCommand, worker_command};
+use emerald_wgpu::envs::python::{Launcher, PythonEnv, WorkerCommand};
 use emerald_wgpu::envs::{Env, EnvMaker, EnvSpec, atari};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -241,7 +241,7 @@ fn stock_crafter_through_the_bridge() {
     };
     let seed = 11;
     let mut py = PythonEnv::start(
-        worker_command(None, seed, Some(10_000)).unwrap(),
+        Launcher::new().unwrap().command(None, seed, Some(10_000)),
         Duration::from_secs(120),
     )
     .unwrap();
@@ -331,7 +331,7 @@ fn breakout_and_pong_shapes_and_reward_signs() {
     let start = |game| {
         let g = atari::find(game).unwrap();
         PythonEnv::start(
-            worker_command(Some(g), 3, None).unwrap(),
+            Launcher::new().unwrap().command(Some(g), 3, None),
             Duration::from_secs(120),
         )
         .unwrap()
@@ -387,7 +387,7 @@ fn a_hung_then_killed_worker_is_restarted_once_then_reported() {
     }
     let g = atari::find("Pong").unwrap();
     let mut env = PythonEnv::start(
-        worker_command(Some(g), 5, None).unwrap(),
+        Launcher::new().unwrap().command(Some(g), 5, None),
         Duration::from_secs(3),
     )
     .unwrap();

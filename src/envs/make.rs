@@ -2,7 +2,7 @@
 //! or one Python worker process per env (one thread each: they mostly wait on pipes).
 
 use super::crafter::{Crafter, CrafterConfig, assets::Textures};
-use super::python::{self, DEFAULT_TIMEOUT, PythonEnv};
+use super::python::{DEFAULT_TIMEOUT, Launcher, PythonEnv};
 use super::{Env, EnvSpec, VecEnv};
 use crate::error::{Error, Result};
 use std::path::Path;
@@ -12,6 +12,7 @@ use std::time::Duration;
 pub struct EnvMaker {
     pub spec: EnvSpec,
     textures: Option<Arc<Textures>>,
+    launcher: Option<Launcher>,
     /// Reply timeout of Python workers.
     pub timeout: Duration,
 }
@@ -21,14 +22,14 @@ impl EnvMaker {
     /// (`crafter_assets` or the venv's crafter package), the Python venv (made on first use)
     /// for Python envs.
     pub fn new(spec: EnvSpec, crafter_assets: Option<&Path>) -> Result<EnvMaker> {
-        let textures = match spec {
-            EnvSpec::Crafter => Some(Arc::new(
-                Textures::find(crafter_assets).map_err(Error::Invalid)?,
-            )),
-            _ => {
-                python::venv::ensure()?;
-                None
-            }
+        let (textures, launcher) = match spec {
+            EnvSpec::Crafter => (
+                Some(Arc::new(
+                    Textures::find(crafter_assets).map_err(Error::Invalid)?,
+                )),
+                None,
+            ),
+            _ => (None, Some(Launcher::new()?)),
         };
         let timeout = match std::env::var("EMERALD_WORKER_TIMEOUT_S") {
             Ok(v) => Duration::from_secs_f64(v.parse::<f64>().map_err(|_| {
@@ -41,6 +42,7 @@ impl EnvMaker {
         Ok(EnvMaker {
             spec,
             textures,
+            launcher,
             timeout,
         })
     }
@@ -67,9 +69,13 @@ impl EnvMaker {
             EnvSpec::Atari(g) => Some(g),
             _ => None,
         };
-        let cmds = (0..n as u64)
-            .map(|i| python::worker_command(game, seed + i, length))
-            .collect::<Result<Vec<_>>>()?;
+        let launcher = self
+            .launcher
+            .as_ref()
+            .ok_or_else(|| Error::Invalid(format!("{}: no Python launcher", self.spec.name())))?;
+        let cmds: Vec<_> = (0..n as u64)
+            .map(|i| launcher.command(game, seed + i, length))
+            .collect();
         // Workers start in parallel: each imports its packages for a second or more.
         let started: Vec<Result<PythonEnv>> = std::thread::scope(|s| {
             let hs: Vec<_> = cmds

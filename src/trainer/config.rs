@@ -91,15 +91,23 @@ impl TrainConfig {
                 log_every: 100,
                 episode_length: 10_000,
             },
+            // Two hours on a 2-core CPU adapter are ~1 000 updates: a higher replay ratio
+            // than the paper's model size allows (64 trained frames per 8 collected) and
+            // actor/critic steps of 1e-4 instead of 3e-5, so they move within that budget.
             "small" => TrainConfig {
                 preset: name.into(),
                 env: "crafter".into(),
                 wm: WmConfig::cpu(),
-                agent,
+                agent: {
+                    let mut a = agent;
+                    a.actor_adam.lr = 1e-4;
+                    a.critic_adam.lr = 1e-4;
+                    a
+                },
                 envs: 4,
                 batch: 4,
                 seq: 16,
-                frames_per_update: 16,
+                frames_per_update: 8,
                 prefill: 1_024,
                 replay: 100_000,
                 steps: 100_000,
@@ -182,6 +190,7 @@ impl TrainConfig {
             "agent.wm_lr" => num!(self.agent.wm_adam.lr),
             "agent.actor_lr" => num!(self.agent.actor_adam.lr),
             "agent.critic_lr" => num!(self.agent.critic_adam.lr),
+            "wm.actions" => num!(self.wm.actions),
             "wm.width" => num!(self.wm.width),
             "wm.blocks" => num!(self.wm.blocks),
             "wm.heads" => num!(self.wm.heads),
@@ -241,7 +250,7 @@ impl TrainConfig {
              [agent]\nhorizon = {}\nimg_stride = {}\nmask_steps = {}\ngamma = {}\nlambda = {}\n\
              entropy = {}\nslow_reg = {}\nslow_rate = {}\nunimix = {}\nwm_lr = {}\n\
              actor_lr = {}\ncritic_lr = {}\n\n\
-             [wm]\nwidth = {}\nblocks = {}\nheads = {}\nffn = {}\ncontext = {}\ndropout = {}\n\
+             [wm]\nactions = {}\nwidth = {}\nblocks = {}\nheads = {}\nffn = {}\ncontext = {}\ndropout = {}\n\
              mask_blocks = {}\n",
             self.preset,
             self.env,
@@ -270,6 +279,7 @@ impl TrainConfig {
             a.wm_adam.lr,
             a.actor_adam.lr,
             a.critic_adam.lr,
+            w.actions,
             w.width,
             w.blocks,
             w.heads,
@@ -347,6 +357,7 @@ pub const KEYS: &[&str] = &[
     "agent.wm_lr",
     "agent.actor_lr",
     "agent.critic_lr",
+    "wm.actions",
     "wm.width",
     "wm.blocks",
     "wm.heads",

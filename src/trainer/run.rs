@@ -205,13 +205,17 @@ impl Trainer {
                 run_dir.display()
             )));
         }
-        std::fs::write(run_dir.join("config.toml"), cfg.to_toml()).map_err(|e| {
+        let probe = run_dir.join("config.toml");
+        std::fs::write(&probe, cfg.to_toml()).map_err(|e| {
             Error::Invalid(format!(
                 "cannot write into the run directory {}: {e}",
                 run_dir.display()
             ))
         })?;
         let mut t = Self::build(cfg, gpu, run_dir, maker)?;
+        // Again, now with the env's action count.
+        std::fs::write(&probe, t.cfg.to_toml())
+            .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", probe.display())))?;
         t.envs.reset()?;
         Ok(t)
     }

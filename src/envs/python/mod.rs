@@ -19,6 +19,7 @@ use crate::error::{Error, Result};
 use process::Process;
 pub use process::WorkerCommand;
 use protocol::{Hello, Info, Reply};
+use std::path::PathBuf;
 use std::time::Duration;
 
 /// Default reply timeout: stock Crafter's world generation takes ~1 s without numba and a
@@ -28,35 +29,47 @@ pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(60);
 /// Restarts allowed before a failure is final.
 pub const MAX_RESTARTS: u32 = 1;
 
-/// The worker command of stock Crafter (`crafter-py`) or an Atari game for `seed`, from the
-/// project's venv (made on first use).
-pub fn worker_command(
-    game: Option<&AtariGame>,
-    seed: u64,
-    length: Option<u64>,
-) -> Result<WorkerCommand> {
-    let (py, script) = venv::ensure()?;
-    let mut args = vec!["-u".to_string(), script.display().to_string()];
-    match game {
-        None => {
-            args.extend([
+/// Starts workers from the venv (made on first use: `venv::ensure`).
+#[derive(Debug, Clone)]
+pub struct Launcher {
+    pub python: PathBuf,
+    pub script: PathBuf,
+}
+
+impl Launcher {
+    pub fn new() -> Result<Launcher> {
+        let (python, script) = venv::ensure()?;
+        Ok(Launcher { python, script })
+    }
+
+    /// The worker command of stock Crafter (`game` None; episodes of at most `length`
+    /// steps) or of an Atari game, for `seed`.
+    pub fn command(
+        &self,
+        game: Option<&AtariGame>,
+        seed: u64,
+        length: Option<u64>,
+    ) -> WorkerCommand {
+        let mut args = vec!["-u".to_string(), self.script.display().to_string()];
+        match game {
+            None => args.extend([
                 "crafter".into(),
                 "--length".into(),
                 length.unwrap_or(0).to_string(),
-            ]);
+            ]),
+            Some(g) => args.extend(["atari".into(), "--game".into(), g.rom.into()]),
         }
-        Some(g) => args.extend(["atari".into(), "--game".into(), g.rom.into()]),
+        args.extend(["--seed".into(), seed.to_string()]);
+        let label = match game {
+            None => format!("crafter-py seed {seed}"),
+            Some(g) => format!("atari:{} seed {seed}", g.name),
+        };
+        WorkerCommand {
+            program: self.python.clone(),
+            args,
+            label,
+        }
     }
-    args.extend(["--seed".into(), seed.to_string()]);
-    let label = match game {
-        None => format!("crafter-py seed {seed}"),
-        Some(g) => format!("atari:{} seed {seed}", g.name),
-    };
-    Ok(WorkerCommand {
-        program: py,
-        args,
-        label,
-    })
 }
 
 pub struct PythonEnv {
