@@ -543,10 +543,8 @@ fn crafter(
     length: u64,
     assets: Option<&std::path::Path>,
 ) -> emerald_wgpu::Result<()> {
-    use emerald_wgpu::envs::crafter::{
-        Crafter, CrafterConfig, assets::Textures, data, rng::Mt19937,
-    };
-    use emerald_wgpu::envs::{Env, VecEnv};
+    use emerald_wgpu::envs::VecEnv;
+    use emerald_wgpu::envs::crafter::{assets::Textures, data, rng::Mt19937};
     use std::sync::Arc;
     if envs == 0 {
         return Err(emerald_wgpu::Error::Invalid(
@@ -560,16 +558,7 @@ fn crafter(
             .unwrap_or(1)
     });
     let length = (length > 0).then_some(length);
-    let list: Vec<Box<dyn Env>> = (0..envs as u64)
-        .map(|i| {
-            let cfg = CrafterConfig {
-                seed: seed + i,
-                length,
-                reward: true,
-            };
-            Box::new(Crafter::new(cfg, tex.clone())) as Box<dyn Env>
-        })
-        .collect();
+    let list = emerald_wgpu::envs::make::native_crafters(&tex, seed, envs, length);
     let mut vec = VecEnv::new(list, threads)?;
     println!("textures: {}", tex.dir.display());
     println!(

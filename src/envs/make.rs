@@ -9,6 +9,25 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// `n` native Crafter envs, env i seeded `seed + i`, reward on.
+pub fn native_crafters(
+    tex: &Arc<Textures>,
+    seed: u64,
+    n: usize,
+    length: Option<u64>,
+) -> Vec<Box<dyn Env>> {
+    (0..n as u64)
+        .map(|i| {
+            let c = CrafterConfig {
+                seed: seed + i,
+                length,
+                reward: true,
+            };
+            Box::new(Crafter::new(c, tex.clone())) as Box<dyn Env>
+        })
+        .collect()
+}
+
 pub struct EnvMaker {
     pub spec: EnvSpec,
     textures: Option<Arc<Textures>>,
@@ -50,16 +69,7 @@ impl EnvMaker {
     /// `n` envs, env i seeded `seed + i`; Crafter episodes last at most `length` steps.
     pub fn make(&self, seed: u64, n: usize, length: Option<u64>) -> Result<VecEnv> {
         if let (EnvSpec::Crafter, Some(tex)) = (self.spec, &self.textures) {
-            let list: Vec<Box<dyn Env>> = (0..n as u64)
-                .map(|i| {
-                    let c = CrafterConfig {
-                        seed: seed + i,
-                        length,
-                        reward: true,
-                    };
-                    Box::new(Crafter::new(c, tex.clone())) as Box<dyn Env>
-                })
-                .collect();
+            let list = native_crafters(tex, seed, n, length);
             let threads = std::thread::available_parallelism()
                 .map(|n| n.get())
                 .unwrap_or(1);

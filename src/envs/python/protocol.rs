@@ -115,28 +115,25 @@ impl<'a> Cursor<'a> {
         self.at += n;
         Ok(s)
     }
+    fn arr<const N: usize>(&mut self, f: &str) -> Result<[u8; N], String> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(N, f)?);
+        Ok(a)
+    }
     fn u8(&mut self, f: &str) -> Result<u8, String> {
-        Ok(self.take(1, f)?[0])
+        Ok(self.arr::<1>(f)?[0])
     }
     fn u16(&mut self, f: &str) -> Result<u16, String> {
-        Ok(u16::from_le_bytes(
-            self.take(2, f)?.try_into().unwrap_or([0; 2]),
-        ))
+        self.arr(f).map(u16::from_le_bytes)
     }
     fn u32(&mut self, f: &str) -> Result<u32, String> {
-        Ok(u32::from_le_bytes(
-            self.take(4, f)?.try_into().unwrap_or([0; 4]),
-        ))
+        self.arr(f).map(u32::from_le_bytes)
     }
     fn i32(&mut self, f: &str) -> Result<i32, String> {
-        Ok(i32::from_le_bytes(
-            self.take(4, f)?.try_into().unwrap_or([0; 4]),
-        ))
+        self.arr(f).map(i32::from_le_bytes)
     }
     fn f64(&mut self, f: &str) -> Result<f64, String> {
-        Ok(f64::from_le_bytes(
-            self.take(8, f)?.try_into().unwrap_or([0; 8]),
-        ))
+        self.arr(f).map(f64::from_le_bytes)
     }
     fn names(&mut self, f: &str) -> Result<Vec<String>, String> {
         let n = self.u16(f)? as usize;
