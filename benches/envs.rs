@@ -34,14 +34,14 @@ fn python_loop(kind: &str, steps: u32) {
     }
 }
 
-fn one_worker(c: &mut Criterion, name: &str, game: Option<&'static atari::AtariGame>) {
-    let mut env = PythonEnv::start(
-        Launcher::new()
-            .expect("venv")
-            .command(game, 0, Some(10_000)),
-        DEFAULT_TIMEOUT,
-    )
-    .expect("worker");
+fn one_worker(
+    c: &mut Criterion,
+    launcher: &Launcher,
+    name: &str,
+    game: Option<&'static atari::AtariGame>,
+) {
+    let mut env =
+        PythonEnv::start(launcher.command(game, 0, Some(10_000)), DEFAULT_TIMEOUT).expect("worker");
     env.reset(None);
     let n = env.num_actions() as u64;
     let mut policy = Mt19937::new(0);
@@ -74,20 +74,18 @@ fn one_worker(c: &mut Criterion, name: &str, game: Option<&'static atari::AtariG
 }
 
 fn main() {
-    // SAFETY: before any thread starts.
-    unsafe {
-        std::env::set_var(
-            "EMERALD_VENV",
-            concat!(env!("CARGO_MANIFEST_DIR"), "/.venv"),
-        )
-    };
+    let launcher = Launcher::at(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/.venv"
+    )))
+    .expect("the project's venv (tools/setup-python.sh)");
     python_loop("crafter", 3000);
     python_loop("atari:breakout", 3000);
     let mut c = Criterion::default().configure_from_args();
-    one_worker(&mut c, "crafter-py", None);
-    one_worker(&mut c, "atari:Breakout", atari::find("breakout"));
+    one_worker(&mut c, &launcher, "crafter-py", None);
+    one_worker(&mut c, &launcher, "atari:Breakout", atari::find("breakout"));
 
-    let maker = EnvMaker::new(EnvSpec::CrafterPy, None).expect("venv");
+    let maker = EnvMaker::python(EnvSpec::CrafterPy, launcher).expect("maker");
     let mut vec = maker.make(0, 16, Some(10_000)).expect("16 workers");
     vec.reset().expect("reset");
     let mut policy = Mt19937::new(1);

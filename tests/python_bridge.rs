@@ -17,11 +17,18 @@ use emerald_wgpu::envs::{Env, EnvMaker, EnvSpec, atari};
 use std::path::PathBuf;
 use std::time::Duration;
 
-/// Points the bridge at the project's venv; false (with a reason) when it is incomplete.
+fn venv_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv")
+}
+
+/// Workers from the project's venv.
+fn launcher() -> Launcher {
+    Launcher::at(&venv_dir()).expect("the venv")
+}
+
+/// Whether the project's venv is complete; false (with a reason) when not.
 fn venv() -> bool {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv");
-    // SAFETY: set before any worker starts; every test sets the same value.
-    unsafe { std::env::set_var("EMERALD_VENV", &dir) };
+    let dir = venv_dir();
     let ok = std::process::Command::new(dir.join("bin/python"))
         .args(["-c", "import crafter, ale_py, numba"])
         .output()
@@ -241,7 +248,7 @@ fn stock_crafter_through_the_bridge() {
     };
     let seed = 11;
     let mut py = PythonEnv::start(
-        Launcher::new().unwrap().command(None, seed, Some(10_000)),
+        launcher().command(None, seed, Some(10_000)),
         Duration::from_secs(120),
     )
     .unwrap();
@@ -331,7 +338,7 @@ fn breakout_and_pong_shapes_and_reward_signs() {
     let start = |game| {
         let g = atari::find(game).unwrap();
         PythonEnv::start(
-            Launcher::new().unwrap().command(Some(g), 3, None),
+            launcher().command(Some(g), 3, None),
             Duration::from_secs(120),
         )
         .unwrap()
@@ -386,11 +393,8 @@ fn a_hung_then_killed_worker_is_restarted_once_then_reported() {
         return;
     }
     let g = atari::find("Pong").unwrap();
-    let mut env = PythonEnv::start(
-        Launcher::new().unwrap().command(Some(g), 5, None),
-        Duration::from_secs(3),
-    )
-    .unwrap();
+    let mut env =
+        PythonEnv::start(launcher().command(Some(g), 5, None), Duration::from_secs(3)).unwrap();
     env.reset(None);
     let (_, _, _) = play(&mut env, 10, 1);
     // Hung (stopped): the step times out, the episode is cut, a new worker takes over.
@@ -433,7 +437,7 @@ fn vectorised_python_envs_step_together() {
     if !venv() {
         return;
     }
-    let maker = EnvMaker::new(EnvSpec::parse("atari:Pong").unwrap(), None).unwrap();
+    let maker = EnvMaker::python(EnvSpec::parse("atari:Pong").unwrap(), launcher()).unwrap();
     let mut envs = maker.make(0, 3, None).unwrap();
     envs.reset().unwrap();
     assert_eq!(envs.num_actions(), 6);
@@ -503,6 +507,7 @@ fn training_survives_one_worker_failure_and_stops_cleanly_at_the_second() {
             &ds,
         ])
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .env("EMERALD_VENV", venv_dir())
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
@@ -560,6 +565,7 @@ fn training_survives_one_worker_failure_and_stops_cleanly_at_the_second() {
             "--quiet",
         ])
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .env("EMERALD_VENV", venv_dir())
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
@@ -570,4 +576,25 @@ fn training_survives_one_worker_failure_and_stops_cleanly_at_the_second() {
     );
     let _ = std::fs::remove_dir_all(&d);
     let _ = std::fs::remove_file(&log);
+}
+
+/// No Python to make the venv with: a clear error before any work, not a panic.
+#[test]
+fn a_missing_python_is_a_clear_error() {
+    let empty = std::env::temp_dir().join(format!("emerald-no-venv-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_emerald-wgpu"))
+        .args(["eval", "--random", "--env", "atari:Pong", "--episodes", "1"])
+        .env("EMERALD_VENV", &empty)
+        .env("EMERALD_PYTHON", "/nonexistent/python3")
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(
+        e.contains("need Python 3") && e.contains("`/nonexistent/python3` was not found"),
+        "{e}"
+    );
+    assert!(!empty.exists(), "nothing is created without Python");
 }

@@ -66,6 +66,22 @@ impl EnvMaker {
         })
     }
 
+    /// A Python env (`crafter-py`, `atari:GAME`) started by `launcher`.
+    pub fn python(spec: EnvSpec, launcher: Launcher) -> Result<EnvMaker> {
+        if !spec.is_python() {
+            return Err(Error::Invalid(format!(
+                "{} is not a Python environment",
+                spec.name()
+            )));
+        }
+        Ok(EnvMaker {
+            spec,
+            textures: None,
+            launcher: Some(launcher),
+            timeout: DEFAULT_TIMEOUT,
+        })
+    }
+
     /// `n` envs, env i seeded `seed + i`; Crafter episodes last at most `length` steps.
     pub fn make(&self, seed: u64, n: usize, length: Option<u64>) -> Result<VecEnv> {
         if let (EnvSpec::Crafter, Some(tex)) = (self.spec, &self.textures) {

@@ -37,8 +37,15 @@ pub struct Launcher {
 }
 
 impl Launcher {
+    /// From the venv of `venv::venv_dir` (`$EMERALD_VENV`, else the user's cache).
     pub fn new() -> Result<Launcher> {
         let (python, script) = venv::ensure()?;
+        Ok(Launcher { python, script })
+    }
+
+    /// From the venv in `dir`.
+    pub fn at(dir: &std::path::Path) -> Result<Launcher> {
+        let (python, script) = venv::ensure_at(dir)?;
         Ok(Launcher { python, script })
     }
 

@@ -72,7 +72,12 @@ fn run(cmd: &mut Command, what: &str) -> Result<()> {
 /// The venv's interpreter and the worker script in it, creating or completing the venv
 /// first when needed (once; a message says so).
 pub fn ensure() -> Result<(PathBuf, PathBuf)> {
-    let dir = venv_dir();
+    ensure_at(&venv_dir())
+}
+
+/// `ensure` for the venv in `dir`.
+pub fn ensure_at(dir: &Path) -> Result<(PathBuf, PathBuf)> {
+    let dir = dir.to_path_buf();
     let py = interpreter(&dir);
     if !complete(&py) {
         let base = std::env::var("EMERALD_PYTHON").unwrap_or_else(|_| "python3".into());
