@@ -385,3 +385,47 @@ fn eval_of_the_random_policy_matches_the_reference() {
     );
     let _ = std::fs::remove_file(json);
 }
+
+/// Periodic evaluation: every `eval_every` updates a line in evals.jsonl and a dream image.
+#[test]
+fn periodic_evaluation_writes_evals_and_dreams() {
+    if !ready() {
+        return;
+    }
+    let d = dir("evals");
+    let ds = d.display().to_string();
+    let out = run(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "64",
+        "--quiet",
+        "--set",
+        "eval_every=4",
+        "--set",
+        "eval_episodes=1",
+        "--run-dir",
+        &ds,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Updates at 32, 36, …, 64 frames: 9, evaluated at 4 and 8.
+    let evals = std::fs::read_to_string(d.join("evals.jsonl")).expect("evals.jsonl");
+    let lines: Vec<serde_json::Value> = evals
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    assert_eq!(lines.len(), 2, "{evals}");
+    assert_eq!(lines[1]["updates"], 8);
+    assert_eq!(lines[1]["episodes"], 1);
+    assert!(lines[1]["score"].as_f64().is_some_and(f64::is_finite));
+    for u in [4, 8] {
+        let png = d.join("dreams").join(format!("dream-{u:07}.png"));
+        assert!(png.exists(), "{} missing", png.display());
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -582,6 +582,20 @@ impl Trainer {
                 j["updates"] = serde_json::json!(self.counters.updates);
                 j["env_frames"] = serde_json::json!(self.counters.env_frames);
                 append_line(&self.run_dir.join("evals.jsonl"), &j.to_string())?;
+                // And a picture of what the world model sees and imagines at this point.
+                let dreams = self.run_dir.join("dreams");
+                std::fs::create_dir_all(&dreams).map_err(|e| {
+                    Error::Invalid(format!("cannot create {}: {e}", dreams.display()))
+                })?;
+                super::dream::dream(
+                    &self.agent,
+                    &self.cfg,
+                    self.cfg.seed + 2_000_000,
+                    16,
+                    32,
+                    &dreams.join(format!("dream-{:07}.png", self.counters.updates)),
+                    &self.maker,
+                )?;
                 if !quiet {
                     eprintln!(
                         "\neval at {} updates: score {:.2} %, return {:.2}",
