@@ -429,3 +429,38 @@ fn periodic_evaluation_writes_evals_and_dreams() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The guard: updates with non-finite losses or gradients are skipped and named; three in a
+/// row stop the run with a checkpoint and an explanation. A learning rate of 1e30 makes the
+/// world model's parameters explode after its first step, so every later loss is NaN.
+#[test]
+fn non_finite_updates_are_skipped_then_stop_the_run() {
+    if !ready() {
+        return;
+    }
+    let d = dir("nan");
+    let ds = d.display().to_string();
+    let out = run(&[
+        "train",
+        "--preset",
+        "tiny",
+        "--steps",
+        "96",
+        "--quiet",
+        "--set",
+        "agent.wm_lr=1e30",
+        "--run-dir",
+        &ds,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("non-finite"), "{err}");
+    assert!(err.contains("world-model gradient"), "{err}");
+    assert!(err.contains("(3 in a row)"), "{err}");
+    assert!(
+        err.contains("training stopped: 3 updates in a row had non-finite losses or gradients"),
+        "{err}"
+    );
+    assert!(d.join("checkpoint.safetensors").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}

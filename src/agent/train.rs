@@ -34,6 +34,9 @@ pub struct AgentReport {
     pub ret: f32,
     pub reward: f32,
     pub scale: f32,
+    /// Global gradient norms (before clipping) of the world model, actor and critic; a
+    /// non-finite one means Adam skipped that group's update.
+    pub grad_norms: [f32; 3],
 }
 
 pub struct Agent {
@@ -210,6 +213,9 @@ impl Agent {
                 &l.ret.detach(),
                 &l.reward.detach(),
                 &l.scale,
+                self.wm.params.group.grad_norm(),
+                self.ac.actor_params.group.grad_norm(),
+                self.ac.critic_params.group.grad_norm(),
             ],
             0,
         )?;
@@ -223,6 +229,7 @@ impl Agent {
                 ret: v[3],
                 reward: v[4],
                 scale: v[5],
+                grad_norms: [v[6], v[7], v[8]],
             },
             memory,
         ))

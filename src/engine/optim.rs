@@ -287,6 +287,11 @@ impl ParamGroup {
         self.norm.item()
     }
 
+    /// That norm as a (1,) tensor on the GPU, to read back together with other values.
+    pub fn grad_norm(&self) -> &Tensor {
+        &self.norm
+    }
+
     /// Adam's first and second moments, one pair per chunk (for checkpoints).
     pub fn moments(&self) -> Vec<(&Tensor, &Tensor)> {
         self.chunks.iter().map(|c| (&c.m, &c.v)).collect()

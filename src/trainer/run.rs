@@ -21,7 +21,7 @@ use std::time::Instant;
 /// Bytes of one 64×64×3 frame.
 pub const FRAME: usize = 64 * 64 * 3;
 
-/// Updates in a row with a non-finite loss after which the run stops.
+/// Updates in a row with a non-finite loss or gradient after which the run stops.
 const MAX_BAD_UPDATES: u32 = 3;
 
 /// One environment's episode so far and the step it is showing.
@@ -461,15 +461,18 @@ impl Trainer {
         self.counters.frames_since_update = 0;
         let w = &report.wm;
         let named = [
-            ("world model total", w.total),
-            ("reconstruction", w.rec),
-            ("reward", w.rew),
-            ("continue", w.con),
-            ("dynamics KL", w.dyn_),
-            ("representation KL", w.rep),
-            ("MaskGIT KL", w.mask),
-            ("actor", report.actor),
-            ("critic", report.critic),
+            ("world model total loss", w.total),
+            ("reconstruction loss", w.rec),
+            ("reward loss", w.rew),
+            ("continue loss", w.con),
+            ("dynamics KL loss", w.dyn_),
+            ("representation KL loss", w.rep),
+            ("MaskGIT KL loss", w.mask),
+            ("actor loss", report.actor),
+            ("critic loss", report.critic),
+            ("world-model gradient", report.grad_norms[0]),
+            ("actor gradient", report.grad_norms[1]),
+            ("critic gradient", report.grad_norms[2]),
         ];
         let bad: Vec<&str> = named
             .iter()
@@ -484,7 +487,7 @@ impl Trainer {
         }
         self.counters.bad_streak += 1;
         eprintln!(
-            "\nupdate {}: non-finite {} loss; the optimizers skipped it ({} in a row)",
+            "\nupdate {}: non-finite {}; the optimizers skipped it ({} in a row)",
             self.counters.updates,
             bad.join(", "),
             self.counters.bad_streak
@@ -515,6 +518,9 @@ impl Trainer {
             "imagined_return": r.ret,
             "imagined_reward": r.reward,
             "return_scale": r.scale,
+            "grad_norm_wm": r.grad_norms[0],
+            "grad_norm_actor": r.grad_norms[1],
+            "grad_norm_critic": r.grad_norms[2],
             "episode_return_recent": mean_ret,
         });
         append_line(&self.run_dir.join("metrics.jsonl"), &rec.to_string())
@@ -558,7 +564,7 @@ impl Trainer {
             if self.counters.bad_streak >= MAX_BAD_UPDATES {
                 checkpoint::save(self)?;
                 return Err(Error::Invalid(format!(
-                    "training stopped: {MAX_BAD_UPDATES} updates in a row had non-finite losses (see above); the checkpoint in {} holds the parameters from before them. Lower the learning rates (--set agent.wm_lr=…) or check the data.",
+                    "training stopped: {MAX_BAD_UPDATES} updates in a row had non-finite losses or gradients (see above); the checkpoint in {} holds the parameters from before them. Lower the learning rates (--set agent.wm_lr=…) or check the data.",
                     self.run_dir.display()
                 )));
             }
