@@ -1,7 +1,8 @@
 //! Evaluation on Crafter (spec §8): episodes of the agent's policy (sampled, as when
 //! training: EMERALD's evaluation mode is `[?]`; TWISTER takes the mode) or of a uniform
 //! random policy; the score exp(mean_a ln(1 + s_a)) − 1 over the 22 achievements' success
-//! rates s_a in percent, per-achievement rates, return and length statistics.
+//! rates s_a in percent, per-achievement rates, return and length statistics. On Atari:
+//! the raw score and the human-normalised score against the paper's Random and Human.
 
 use super::config::TrainConfig;
 use super::run::{make_envs, observe, policy_actions};

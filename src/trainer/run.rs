@@ -205,8 +205,8 @@ impl Trainer {
                 run_dir.display()
             )));
         }
-        let probe = run_dir.join("config.toml");
-        std::fs::write(&probe, cfg.to_toml()).map_err(|e| {
+        let config_file = run_dir.join("config.toml");
+        std::fs::write(&config_file, cfg.to_toml()).map_err(|e| {
             Error::Invalid(format!(
                 "cannot write into the run directory {}: {e}",
                 run_dir.display()
@@ -214,8 +214,8 @@ impl Trainer {
         })?;
         let mut t = Self::build(cfg, gpu, run_dir, maker)?;
         // Again, now with the env's action count.
-        std::fs::write(&probe, t.cfg.to_toml())
-            .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", probe.display())))?;
+        std::fs::write(&config_file, t.cfg.to_toml())
+            .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", config_file.display())))?;
         t.envs.reset()?;
         Ok(t)
     }
