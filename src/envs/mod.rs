@@ -1,5 +1,6 @@
 //! Environments for the trainer: the `Env` trait, a vectorised set stepped on worker
-//! threads, and the native Crafter.
+//! threads, the native Crafter, and stock Crafter and Atari in Python worker processes;
+//! `EnvSpec` names them (`--env`), `EnvMaker` builds them.
 
 pub mod atari;
 pub mod crafter;
