@@ -520,9 +520,16 @@ fn info(adapter: Option<&str>, all: bool) -> emerald_wgpu::Result<()> {
         human_bytes(max_t)
     );
     println!("features: {:?}", gpu.features());
+    let auto = emerald_wgpu::trainer::auto_preset(i.device_type);
+    let wm = emerald_wgpu::trainer::TrainConfig::preset(auto)?.wm;
+    let (_, wm_total) = emerald_wgpu::model::WorldModel::component_counts(
+        &emerald_wgpu::model::WorldModel::listing(&wm)?,
+    );
+    let (_, agent_total) = emerald_wgpu::model::WorldModel::component_counts(
+        &emerald_wgpu::model::WorldModel::agent_listing(&wm)?,
+    );
     println!(
-        "train --preset auto picks: {}",
-        emerald_wgpu::trainer::auto_preset(i.device_type)
+        "train --preset auto picks: {auto} ({wm_total} world-model parameters, {agent_total} with actor and critic; `info --preset paper|cpu|tiny` for the split)"
     );
     println!(
         "shaders:  {}",
