@@ -386,6 +386,20 @@ fn eval_of_the_random_policy_matches_the_reference() {
     let _ = std::fs::remove_file(json);
 }
 
+/// `train --preset tiny --steps STEPS --quiet --set S … --run-dir D`.
+fn tiny_train(d: &Path, steps: u64, sets: &[&str]) -> Output {
+    let mut args: Vec<String> = ["train", "--preset", "tiny", "--quiet", "--steps"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.push(steps.to_string());
+    for s in sets {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    args.extend(["--run-dir".to_string(), d.display().to_string()]);
+    run(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 /// Periodic evaluation: every `eval_every` updates a line in evals.jsonl and a dream image.
 #[test]
 fn periodic_evaluation_writes_evals_and_dreams() {
@@ -393,21 +407,7 @@ fn periodic_evaluation_writes_evals_and_dreams() {
         return;
     }
     let d = dir("evals");
-    let ds = d.display().to_string();
-    let out = run(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--steps",
-        "64",
-        "--quiet",
-        "--set",
-        "eval_every=4",
-        "--set",
-        "eval_episodes=1",
-        "--run-dir",
-        &ds,
-    ]);
+    let out = tiny_train(&d, 64, &["eval_every=4", "eval_episodes=1"]);
     assert!(
         out.status.success(),
         "{}",
@@ -439,19 +439,7 @@ fn non_finite_updates_are_skipped_then_stop_the_run() {
         return;
     }
     let d = dir("nan");
-    let ds = d.display().to_string();
-    let out = run(&[
-        "train",
-        "--preset",
-        "tiny",
-        "--steps",
-        "96",
-        "--quiet",
-        "--set",
-        "agent.wm_lr=1e30",
-        "--run-dir",
-        &ds,
-    ]);
+    let out = tiny_train(&d, 96, &["agent.wm_lr=1e30"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(err.contains("non-finite"), "{err}");
