@@ -40,42 +40,7 @@ enum Command {
     /// Train EMERALD on Crafter or Atari: acting, replay, world-model and actor-critic
     /// updates, progress, metrics.jsonl, checkpoints (every `checkpoint_every` updates and on
     /// Ctrl-C).
-    Train {
-        /// Environment: crafter (the native Rust port, default), crafter-py (stock crafter
-        /// 1.8.3 in Python workers) or atari:GAME (one of the 26 Atari 100k games, e.g.
-        /// atari:Breakout, through ALE). Python envs set up their venv on first use
-        /// ($EMERALD_VENV, default ~/.cache/emerald-wgpu/venv).
-        #[arg(long)]
-        env: Option<String>,
-        /// auto (paper on a discrete GPU, small elsewhere), paper, small or tiny.
-        #[arg(long, default_value = "auto")]
-        preset: String,
-        /// Environment frames in total (overrides the preset's).
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Seed of the environments, initialisation and every random draw.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Run directory: config.toml, checkpoints, replay.bin, metrics.jsonl, episodes.jsonl
-        /// (default: runs/<env>-<preset>-seed<seed>).
-        #[arg(long, value_name = "DIR")]
-        run_dir: Option<std::path::PathBuf>,
-        /// Continue the run in --run-dir from its checkpoint.
-        #[arg(long)]
-        resume: bool,
-        /// A configuration file (the format of a run's config.toml).
-        #[arg(long, value_name = "FILE.toml")]
-        config: Option<std::path::PathBuf>,
-        /// Override one value, e.g. --set agent.horizon=15 --set envs=8 (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// The `assets` folder of the crafter 1.8.3 Python package (see `crafter --help`).
-        #[arg(long, value_name = "DIR")]
-        crafter_assets: Option<std::path::PathBuf>,
-        /// No progress line.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Train(TrainArgs),
     /// Evaluate a trained agent (or a uniform random policy) on Crafter: score,
     /// per-achievement success rates, return and length.
     Eval {
@@ -185,32 +150,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
                 _ => Ok(()),
             }
         }
-        Command::Train {
-            env,
-            preset,
-            steps,
-            seed,
-            run_dir,
-            resume,
-            config,
-            set,
-            crafter_assets,
-            quiet,
-        } => train(
-            cli.adapter.as_deref(),
-            TrainArgs {
-                env,
-                preset,
-                steps,
-                seed,
-                run_dir,
-                resume,
-                config,
-                set,
-                crafter_assets,
-                quiet,
-            },
-        ),
+        Command::Train(args) => train(cli.adapter.as_deref(), args),
         Command::Eval {
             run_dir,
             checkpoint,
@@ -294,16 +234,41 @@ fn checkpoint_file(
     }
 }
 
+#[derive(clap::Args)]
 struct TrainArgs {
+    /// Environment: crafter (the native Rust port, default), crafter-py (stock crafter
+    /// 1.8.3 in Python workers) or atari:GAME (one of the 26 Atari 100k games, e.g.
+    /// atari:Breakout, through ALE). Python envs set up their venv on first use
+    /// ($EMERALD_VENV, default ~/.cache/emerald-wgpu/venv).
+    #[arg(long)]
     env: Option<String>,
+    /// auto (paper on a discrete GPU, small elsewhere), paper, small or tiny.
+    #[arg(long, default_value = "auto")]
     preset: String,
+    /// Environment frames in total (overrides the preset's).
+    #[arg(long)]
     steps: Option<u64>,
+    /// Seed of the environments, initialisation and every random draw.
+    #[arg(long)]
     seed: Option<u64>,
+    /// Run directory: config.toml, checkpoints, replay.bin, metrics.jsonl, episodes.jsonl
+    /// (default: runs/<env>-<preset>-seed<seed>).
+    #[arg(long, value_name = "DIR")]
     run_dir: Option<std::path::PathBuf>,
+    /// Continue the run in --run-dir from its checkpoint.
+    #[arg(long)]
     resume: bool,
+    /// A configuration file (the format of a run's config.toml).
+    #[arg(long, value_name = "FILE.toml")]
     config: Option<std::path::PathBuf>,
+    /// Override one value, e.g. --set agent.horizon=15 --set envs=8 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
+    /// The `assets` folder of the crafter 1.8.3 Python package (see `crafter --help`).
+    #[arg(long, value_name = "DIR")]
     crafter_assets: Option<std::path::PathBuf>,
+    /// No progress line.
+    #[arg(long)]
     quiet: bool,
 }
 

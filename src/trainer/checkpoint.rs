@@ -259,31 +259,22 @@ pub fn load(t: &mut Trainer) -> Result<()> {
     let dir = t.run_dir.clone();
     let file = path(&dir);
     let prev = prev_path(&dir);
+    let hint = if prev.exists() {
+        format!(
+            " The previous checkpoint {} is kept; rename it to {} to resume from it.",
+            prev.display(),
+            file.display()
+        )
+    } else {
+        String::new()
+    };
     let bytes = std::fs::read(&file).map_err(|e| {
-        let hint = if prev.exists() {
-            format!(
-                "; the previous checkpoint {} is still there (rename it to {} to resume from it)",
-                prev.display(),
-                file.display()
-            )
-        } else {
-            String::new()
-        };
         Error::Invalid(format!(
-            "--resume: cannot read {} ({e}){hint}",
+            "--resume: cannot read {} ({e}).{hint}",
             file.display()
         ))
     })?;
     let refuse = |why: String| {
-        let hint = if prev.exists() {
-            format!(
-                " The previous checkpoint {} is kept; rename it to {} to resume from it.",
-                prev.display(),
-                file.display()
-            )
-        } else {
-            String::new()
-        };
         Error::Invalid(format!(
             "checkpoint {} is corrupt or truncated: {why}.{hint}",
             file.display()

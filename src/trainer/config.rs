@@ -208,6 +208,11 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// Crafter's episode limit as envs take it (`episode_length` 0: none).
+    pub fn episode_limit(&self) -> Option<u64> {
+        (self.episode_length > 0).then_some(self.episode_length)
+    }
+
     /// Checks the values fit together; the message names the offending ones.
     pub fn validate(&self) -> Result<()> {
         let err = |m: String| Err(Error::Invalid(format!("configuration: {m}")));

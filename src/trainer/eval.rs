@@ -184,11 +184,7 @@ fn run_episodes(
     let mut envs = match agent {
         Some(_) => make_envs(maker, cfg, seed, n)?,
         // A random policy takes whatever actions the env has.
-        None => maker.make(
-            seed,
-            n,
-            (cfg.episode_length > 0).then_some(cfg.episode_length),
-        )?,
+        None => maker.make(seed, n, cfg.episode_limit())?,
     };
     envs.reset()?;
     let a_n = envs.num_actions();

@@ -86,11 +86,7 @@ pub fn make_envs(maker: &EnvMaker, cfg: &TrainConfig, seed: u64, n: usize) -> Re
             maker.spec.name()
         )));
     }
-    let envs = maker.make(
-        seed,
-        n,
-        (cfg.episode_length > 0).then_some(cfg.episode_length),
-    )?;
+    let envs = maker.make(seed, n, cfg.episode_limit())?;
     if envs.num_actions() != cfg.wm.actions {
         return Err(Error::Invalid(format!(
             "{} has {} actions, the world model {}",
@@ -222,11 +218,7 @@ impl Trainer {
 
     fn build(mut cfg: TrainConfig, gpu: Gpu, run_dir: &Path, maker: EnvMaker) -> Result<Trainer> {
         // The action count is the env's (Atari's minimal sets differ per game).
-        let envs = maker.make(
-            cfg.seed,
-            cfg.envs,
-            (cfg.episode_length > 0).then_some(cfg.episode_length),
-        )?;
+        let envs = maker.make(cfg.seed, cfg.envs, cfg.episode_limit())?;
         cfg.wm.actions = envs.num_actions();
         let agent = Agent::new(&gpu, cfg.wm.clone(), cfg.agent, cfg.seed)?;
         // Between two checkpoints a stream gets at most two frames per env step (a terminal
