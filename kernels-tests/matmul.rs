@@ -1,4 +1,5 @@
-//! Batched matmul with transposes: GPU vs CPU on awkward and aligned shapes (both kernels),
+//! Batched matmul with transposes: GPU vs CPU on awkward and aligned shapes, every variant
+//! forced in turn (general, fast, tiled, tiled_vec4: the CPU adapter's and the GPUs'),
 //! backward vs CPU, CPU backward vs finite differences.
 //!
 //! Tolerance: a length-K f32 dot product of values in [−1, 1] has rounding error growing
@@ -43,9 +44,26 @@ fn cases() -> Vec<Case> {
     ]
 }
 
+/// Every `matmul` variant, by name.
+fn variants() -> Vec<&'static str> {
+    emerald_wgpu::engine::variants::family("matmul")
+        .expect("matmul family")
+        .variants
+        .iter()
+        .map(|v| v.name)
+        .collect()
+}
+
 #[test]
-fn matmul_matches_cpu_for_every_transpose_and_batch_layout() {
+fn matmul_matches_cpu_for_every_variant_transpose_and_batch_layout() {
     let Some(g) = gpu() else { return };
+    for v in variants() {
+        g.force_kernels(&format!("matmul={v}")).expect("force");
+        matmul_matches_cpu(&g, v);
+    }
+}
+
+fn matmul_matches_cpu(g: &emerald_wgpu::Gpu, variant: &str) {
     let mut r = rng(10);
     for (ba, bb, m, k, n) in cases() {
         for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
@@ -59,13 +77,13 @@ fn matmul_matches_cpu_for_every_transpose_and_batch_layout() {
             } else {
                 shape(&bb, k, n)
             };
-            let (a, ac) = pair(&g, &mut r, &sa, -1.0, 1.0);
-            let (b, bc) = pair(&g, &mut r, &sb, -1.0, 1.0);
+            let (a, ac) = pair(g, &mut r, &sa, -1.0, 1.0);
+            let (b, bc) = pair(g, &mut r, &sb, -1.0, 1.0);
             let c = ops::matmul(&a, &b, ta, tb).expect("matmul");
             let want = cpu::matmul(&ac, &bc, ta, tb);
             assert_eq!(c.shape(), want.shape.as_slice());
             assert_close(
-                &format!("{sa:?}{ta} · {sb:?}{tb}"),
+                &format!("{variant}: {sa:?}{ta} · {sb:?}{tb}"),
                 &read(&c),
                 &want,
                 tol(k),
@@ -76,25 +94,36 @@ fn matmul_matches_cpu_for_every_transpose_and_batch_layout() {
 }
 
 #[test]
-fn matmul_large_square_matches_cpu() {
+fn matmul_large_matches_cpu_for_every_variant() {
     let Some(g) = gpu() else { return };
     let mut r = rng(11);
     let (m, k, n) = (512, 1024, 516);
     let (a, ac) = pair(&g, &mut r, &[m, k], -1.0, 1.0);
     let (b, bc) = pair(&g, &mut r, &[k, n], -1.0, 1.0);
-    let c = ops::matmul(&a, &b, false, false).expect("matmul");
-    assert_close(
-        "512×1024·1024×516",
-        &read(&c),
-        &cpu::matmul(&ac, &bc, false, false),
-        tol(k),
-        1e-5,
-    );
+    let want = cpu::matmul(&ac, &bc, false, false);
+    for v in variants() {
+        g.force_kernels(&format!("matmul={v}")).expect("force");
+        let c = ops::matmul(&a, &b, false, false).expect("matmul");
+        assert_close(
+            &format!("{v}: 512×1024·1024×516"),
+            &read(&c),
+            &want,
+            tol(k),
+            1e-5,
+        );
+    }
 }
 
 #[test]
-fn matmul_backward_matches_cpu_and_finite_differences() {
+fn matmul_backward_matches_cpu_and_finite_differences_for_every_variant() {
     let Some(g) = gpu() else { return };
+    for v in variants() {
+        g.force_kernels(&format!("matmul={v}")).expect("force");
+        matmul_backward(&g, v);
+    }
+}
+
+fn matmul_backward(g: &emerald_wgpu::Gpu, variant: &str) {
     let mut r = rng(12);
     for (ba, bb, m, k, n) in cases() {
         for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
@@ -108,8 +137,8 @@ fn matmul_backward_matches_cpu_and_finite_differences() {
             } else {
                 shape(&bb, k, n)
             };
-            let (a, ac) = param_pair(&g, &mut r, &sa, -1.0, 1.0);
-            let (b, bc) = param_pair(&g, &mut r, &sb, -1.0, 1.0);
+            let (a, ac) = param_pair(g, &mut r, &sa, -1.0, 1.0);
+            let (b, bc) = param_pair(g, &mut r, &sb, -1.0, 1.0);
             let out = cpu::matmul(&ac, &bc, ta, tb).shape;
             let w = cpu_rand(&mut r, &out, -1.0, 1.0);
             let (da, db) = cpu::matmul_backward(&ac, &bc, ta, tb, &w);
@@ -118,7 +147,7 @@ fn matmul_backward_matches_cpu_and_finite_differences() {
             let wt = g.upload("w", &out, &w.to_f32()).expect("w");
             tape.backward(&ops::sum_all(&c.mul(&wt).expect("mul")).expect("sum"))
                 .expect("backward");
-            let what = format!("{sa:?}{ta} · {sb:?}{tb}");
+            let what = format!("{variant}: {sa:?}{ta} · {sb:?}{tb}");
             let big = m.max(n).max(k) as f64;
             assert_close(
                 &format!("da {what}"),
@@ -134,7 +163,7 @@ fn matmul_backward_matches_cpu_and_finite_differences() {
                 tol(big as usize),
                 1e-5,
             );
-            if m * k * n <= 2000 {
+            if m * k * n <= 2000 && variant == "general" {
                 check_fd(&format!("a {what}"), &ac, &da, |x| {
                     dot(&cpu::matmul(x, &bc, ta, tb), &w)
                 });

@@ -84,9 +84,26 @@ fn cases() -> Vec<Case> {
     ]
 }
 
+/// Every `attention` variant (launch shapes), by name.
+fn attention_variants() -> Vec<&'static str> {
+    emerald_wgpu::engine::variants::family("attention")
+        .expect("attention family")
+        .variants
+        .iter()
+        .map(|v| v.name)
+        .collect()
+}
+
 #[test]
-fn forward_matches_cpu() {
+fn forward_matches_cpu_for_every_variant() {
     let Some(g) = gpu() else { return };
+    for v in attention_variants() {
+        g.force_kernels(&format!("attention={v}")).expect("force");
+        forward_matches_cpu(&g, v);
+    }
+}
+
+fn forward_matches_cpu(g: &emerald_wgpu::Gpu, variant: &str) {
     let mut r = rng(130);
     for c in cases() {
         let (ts, fl, flc) = inputs(&g, &mut r, &c);
@@ -117,7 +134,7 @@ fn forward_matches_cpu() {
             key,
         );
         let what = format!(
-            "B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
+            "{variant}: B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
             c.b, c.t, c.th, c.heads, c.d, c.ctx, c.shifted, c.drop
         );
         assert_close(&what, &read(&y), &want, 1e-5, 1e-4);
@@ -125,8 +142,15 @@ fn forward_matches_cpu() {
 }
 
 #[test]
-fn gradients_match_cpu_and_finite_differences() {
+fn gradients_match_cpu_and_finite_differences_for_every_variant() {
     let Some(g) = gpu() else { return };
+    for v in attention_variants() {
+        g.force_kernels(&format!("attention={v}")).expect("force");
+        gradients_match_cpu_and_finite_differences(&g, v);
+    }
+}
+
+fn gradients_match_cpu_and_finite_differences(g: &emerald_wgpu::Gpu, variant: &str) {
     let mut r = rng(131);
     let names = ["dq", "dk", "dv", "dpos", "du", "dvb"];
     for c in cases() {
@@ -165,7 +189,7 @@ fn gradients_match_cpu_and_finite_differences() {
             &w,
         );
         let what = format!(
-            "B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
+            "{variant}: B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
             c.b, c.t, c.th, c.heads, c.d, c.ctx, c.shifted, c.drop
         );
         let n = c.b * c.t;

@@ -11,6 +11,8 @@
 // W = C + 1 values hold probabilities and score gradients for the backward kernels.
 
 override SHIFTED: bool = false;
+// Invocations per workgroup: the launch shape of variants wg256 / wg64 (engine/variants.rs).
+override WG: u32 = 256u;
 
 struct P {
     b: u32,
@@ -35,7 +37,7 @@ struct P {
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
-    return gid.x + gid.y * nwg.x * 256u;
+    return gid.x + gid.y * nwg.x * WG;
 }
 
 //! include threefry
@@ -54,7 +56,7 @@ fn keep(pp: P, bi: u32, hh: u32, i: u32, j: u32) -> f32 {
 @group(0) @binding(1) var<storage, read> flags: array<f32>;
 @group(0) @binding(2) var<storage, read_write> lo_out: array<f32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WG)
 fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= pb.b * pb.t) { return; }
@@ -82,7 +84,7 @@ fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 @group(0) @binding(7) var<storage, read> lob: array<f32>;
 @group(0) @binding(8) var<storage, read_write> out: array<f32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WG)
 fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= p.b * p.t * p.h) { return; }
@@ -145,7 +147,7 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
 @group(0) @binding(11) var<storage, read_write> dq_content: array<f32>;
 @group(0) @binding(12) var<storage, read_write> dq_pos: array<f32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WG)
 fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= pq.b * pq.t * pq.h) { return; }
@@ -225,7 +227,7 @@ fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
 @group(0) @binding(6) var<storage, read_write> dk: array<f32>;
 @group(0) @binding(7) var<storage, read_write> dv: array<f32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WG)
 fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= pk.b * pk.s * pk.h) { return; }
@@ -262,7 +264,7 @@ fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
 @group(0) @binding(3) var<storage, read> pds: array<f32>;
 @group(0) @binding(4) var<storage, read_write> dpos: array<f32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WG)
 fn attn_backward_pos(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     let hd = pp.h * pp.d;

@@ -9,6 +9,7 @@ use super::kernels;
 use super::params::{PARAMS_BYTES, Params};
 use super::pool::{GpuBuffer, Pool, PoolStats};
 use super::tape::TapeState;
+use super::variants::{self, KERNELS_ENV, Selection, TunePolicy};
 use crate::error::{Error, Result};
 use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
@@ -69,6 +70,8 @@ pub(crate) struct GpuInner {
     pub(crate) next_id: Cell<u64>,
     /// Per-kernel wall time while profiling (see `profile_start`).
     profile: RefCell<Option<HashMap<String, (u64, f64)>>>,
+    /// The kernel variants decided on this device (`variants`, `tune`).
+    pub(crate) selection: RefCell<Selection>,
 }
 
 /// Time spent in one kernel (shader file and entry point) while profiling.
@@ -113,8 +116,16 @@ impl Gpu {
         let checked = std::env::var(CHECKED_ENV)
             .map(|v| v == "1")
             .unwrap_or(false);
-        Ok(Gpu(Rc::new(GpuInner {
-            info: adapter.get_info(),
+        let info = adapter.get_info();
+        let forced =
+            variants::parse_choices(&std::env::var(KERNELS_ENV).unwrap_or_default(), KERNELS_ENV)?;
+        let selection = Selection::new(
+            info.device_type == wgpu::DeviceType::Cpu,
+            TunePolicy::from_env()?,
+            forced,
+        );
+        let gpu = Gpu(Rc::new(GpuInner {
+            info,
             features: device.features(),
             limits,
             device,
@@ -130,7 +141,11 @@ impl Gpu {
             tape: RefCell::default(),
             next_id: Cell::new(1),
             profile: RefCell::default(),
-        })))
+            selection: RefCell::new(selection),
+        }));
+        // A forced variant this adapter cannot run is refused now, not at first use.
+        gpu.check_forced()?;
+        Ok(gpu)
     }
 
     /// `Gpu::new` with `--adapter`-style text (or `EMERALD_ADAPTER` when `None`).

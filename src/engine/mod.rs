@@ -10,6 +10,8 @@ pub mod pool;
 pub mod rng;
 pub mod tape;
 pub mod tensor;
+pub mod tune;
+pub mod variants;
 
 pub use device::AdapterChoice;
 pub use gpu::{ExecStats, Gpu, KernelTime};

@@ -60,15 +60,38 @@ fn dims(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Dims> {
     })
 }
 
-/// C = op(A)·op(B) with no tape; output (batch…, M, N).
+/// The `matmul` shape class (engine/variants.rs) of a product of `batch` (M, K)·(K, N).
+pub(crate) fn shape_class(batch: usize, m: usize, k: usize, n: usize) -> &'static str {
+    if batch * m * n * k < 1 << 18 || m < 16 || n < 16 {
+        "small"
+    } else if m < 64 || n < 64 {
+        "thin"
+    } else {
+        "large"
+    }
+}
+
+/// C = op(A)·op(B) with no tape; output (batch…, M, N). `variant`: a `matmul` variant by
+/// name, else the device's choice for the shape class.
 fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
+    mm_variant(a, b, ta, tb, None)
+}
+
+/// `mm_raw` with a named variant (tuning, tests).
+pub(crate) fn mm_variant(
+    a: &Tensor,
+    b: &Tensor,
+    ta: bool,
+    tb: bool,
+    variant: Option<&'static str>,
+) -> Result<Tensor> {
     let d = dims(a, b, ta, tb)?;
     let (m, k, n) = (d.m, d.k, d.n);
     // A weight shared over the batch with A untransposed: fold the batch into M (one GEMM).
     if d.batch_b.is_empty() && !d.batch_a.is_empty() && !ta {
         let rows: usize = d.batch_a.iter().product::<usize>() * m;
         let a2 = super::reshape(&a.detach(), &[rows, k])?;
-        let c = mm_raw(&a2, b, false, tb)?;
+        let c = mm_variant(&a2, b, false, tb, variant)?;
         let mut out = d.batch_a.clone();
         out.extend([m, n]);
         return super::reshape(&c, &out);
@@ -108,7 +131,7 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
             let len = MAX_K.min(k - start);
             let ap = super::slice(&a.detach(), ka, start, len)?;
             let bp = super::slice(&b.detach(), kb, start, len)?;
-            let part = mm_raw(&ap, &bp, ta, tb)?;
+            let part = mm_variant(&ap, &bp, ta, tb, variant)?;
             acc = Some(match acc {
                 None => part,
                 Some(c) => super::add(&c, &part)?,
@@ -117,16 +140,22 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
         }
         return acc.ok_or_else(|| Error::Shape("matmul: empty K".into()));
     }
+    let variant = match variant {
+        Some(v) => v,
+        None => gpu.variant("matmul", shape_class(batch, m, k, n))?,
+    };
     let a_sb = if d.batch_a.is_empty() { 0 } else { m * k };
     let b_sb = if d.batch_b.is_empty() { 0 } else { k * n };
-    let fast_ok = k % 4 == 0
-        && (tb || n % 4 == 0)
-        && b.off().is_multiple_of(4)
-        && m * n * k >= FAST_MIN_MACS
-        && m >= 16
-        && n >= 16;
-    if fast_ok {
-        // The fast kernel wants A rows contiguous along K: transpose a transposed A first
+    // vec4 loads: A rows along K and B along N (or K when transposed) in whole quads.
+    let vec4_ok = k % 4 == 0 && (tb || n % 4 == 0) && b.off().is_multiple_of(4);
+    let fast_ok = vec4_ok && m * n * k >= FAST_MIN_MACS && m >= 16 && n >= 16;
+    let vec4_entry = match variant {
+        "fast" if fast_ok => Some(("matmul_fast", 64)),
+        "tiled_vec4" if vec4_ok => Some(("matmul_tiled_vec4", 64)),
+        _ => None,
+    };
+    if let Some((entry, tile)) = vec4_entry {
+        // The vec4 kernels want A rows contiguous along K: transpose a transposed A first
         // (O(MK) next to the O(MNK) product).
         let a_c = if ta {
             let r = a.rank();
@@ -152,10 +181,14 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
                 .u(b_sb)
                 .u(b_sk)
                 .u(b_sn);
-            let groups = [n.div_ceil(64) as u32, m.div_ceil(64) as u32, batch as u32];
+            let groups = [
+                n.div_ceil(tile) as u32,
+                m.div_ceil(tile) as u32,
+                batch as u32,
+            ];
             gpu.dispatch(
                 "matmul",
-                "matmul_fast",
+                entry,
                 &[("BT", if tb { 1.0 } else { 0.0 })],
                 &[a_c.buf(), b.buf(), c.buf()],
                 &p,
@@ -164,6 +197,15 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
             return Ok(c);
         }
     }
+    let (entry, tile) = match variant {
+        "tiled" | "tiled_vec4" => ("matmul_tiled", 64),
+        "general" | "fast" => ("matmul_general", 32),
+        v => {
+            return Err(Error::Invalid(format!(
+                "matmul: no variant `{v}` (general, fast, tiled, tiled_vec4)"
+            )));
+        }
+    };
     let (a_sm, a_sk) = if ta { (1, m) } else { (k, 1) };
     let (b_sk, b_sn) = if tb { (1, k) } else { (n, 1) };
     let p = Params::new()
@@ -180,10 +222,14 @@ fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
         .u(b_sb)
         .u(b_sk)
         .u(b_sn);
-    let groups = [n.div_ceil(32) as u32, m.div_ceil(32) as u32, batch as u32];
+    let groups = [
+        n.div_ceil(tile) as u32,
+        m.div_ceil(tile) as u32,
+        batch as u32,
+    ];
     gpu.dispatch(
         "matmul",
-        "matmul_general",
+        entry,
         &[],
         &[a.buf(), b.buf(), c.buf()],
         &p,

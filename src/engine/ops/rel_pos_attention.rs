@@ -8,7 +8,7 @@
 //! imagination query step for N caches at once (B = N, T = 1), no tape.
 
 use super::same_gpu;
-use crate::engine::gpu::groups_1d;
+use crate::engine::gpu::groups_split;
 use crate::engine::params::Params;
 use crate::engine::rng;
 use crate::engine::tensor::Tensor;
@@ -75,6 +75,36 @@ pub fn rel_pos_attention(
     flags: &Tensor,
     cfg: &RelAttention,
 ) -> Result<Tensor> {
+    let variant = q.gpu().variant("attention", "all")?;
+    rel_pos_attention_variant(q, k, v, pos, u, vb, flags, cfg, variant)
+}
+
+/// Invocations per workgroup of an `attention` variant (engine/variants.rs).
+fn variant_wg(variant: &str) -> Result<usize> {
+    match variant {
+        "wg256" => Ok(256),
+        "wg64" => Ok(64),
+        v => Err(Error::Invalid(format!(
+            "rel_pos_attention: no variant `{v}` (wg256, wg64)"
+        ))),
+    }
+}
+
+/// `rel_pos_attention` with the named `attention` variant (for tuning).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn rel_pos_attention_variant(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    pos: &Tensor,
+    u: &Tensor,
+    vb: &Tensor,
+    flags: &Tensor,
+    cfg: &RelAttention,
+    variant: &str,
+) -> Result<Tensor> {
+    let wg = variant_wg(variant)?;
+    let groups = move |n: usize| groups_split(n.div_ceil(wg));
     for t in [k, v, pos, u, vb, flags] {
         same_gpu("rel_pos_attention", q, t)?;
     }
@@ -126,7 +156,10 @@ pub fn rel_pos_attention(
     let gpu = q.gpu();
     let key = rng::stream_key(cfg.seed, cfg.stream);
     let lo = gpu.empty("attention bounds", &[b, t], false)?;
-    let shifted = [("SHIFTED", if cfg.shifted { 1.0 } else { 0.0 })];
+    let shifted = [
+        ("SHIFTED", if cfg.shifted { 1.0 } else { 0.0 }),
+        ("WG", wg as f64),
+    ];
     let ins = [q.off(), k.off(), v.off(), pos.off(), u.off(), vb.off()];
     let dims = [b, t, s, cfg.heads, d, cfg.context];
     let params = |off_lo: usize, off_out: usize, off_g: usize| {
@@ -138,7 +171,7 @@ pub fn rel_pos_attention(
         &shifted,
         &[flags.buf(), lo.buf()],
         &params(0, 0, flags.off()),
-        groups_1d(b * t),
+        groups(b * t),
     )?;
     let wants = gpu.wants_grad(&[q, k, v, pos, u, vb]);
     let out = gpu.empty("rel_pos_attention", &[b, t, hd], wants)?;
@@ -157,7 +190,7 @@ pub fn rel_pos_attention(
             out.buf(),
         ],
         &params(lo.off(), out.off(), 0),
-        groups_1d(b * t * cfg.heads),
+        groups(b * t * cfg.heads),
     )?;
     if wants {
         if b * t > super::LOOP_CHUNK {
@@ -176,6 +209,7 @@ pub fn rel_pos_attention(
             vb.detach(),
         );
         let cfg = *cfg;
+        let wg_const = [("WG", wg as f64)];
         gpu.record(
             &out,
             vec![
@@ -197,7 +231,7 @@ pub fn rel_pos_attention(
                 gpu.dispatch(
                     "rel_pos_attention",
                     "attn_backward_q",
-                    &[],
+                    &wg_const,
                     &[
                         qd.buf(),
                         kd.buf(),
@@ -213,7 +247,7 @@ pub fn rel_pos_attention(
                         dqp.buf(),
                     ],
                     &p,
-                    groups_1d(b * t * cfg.heads),
+                    groups(b * t * cfg.heads),
                 )?;
                 let mut r = vec![None; 6];
                 if needs[1] || needs[2] {
@@ -222,7 +256,7 @@ pub fn rel_pos_attention(
                     gpu.dispatch(
                         "rel_pos_attention",
                         "attn_backward_kv",
-                        &[],
+                        &wg_const,
                         &[
                             qd.buf(),
                             ud.buf(),
@@ -233,7 +267,7 @@ pub fn rel_pos_attention(
                             dv.buf(),
                         ],
                         &p,
-                        groups_1d(b * s * cfg.heads),
+                        groups(b * s * cfg.heads),
                     )?;
                     r[1] = Some(dk);
                     r[2] = Some(dv);
@@ -243,10 +277,10 @@ pub fn rel_pos_attention(
                     gpu.dispatch(
                         "rel_pos_attention",
                         "attn_backward_pos",
-                        &[],
+                        &wg_const,
                         &[qd.buf(), vbd.buf(), ds.buf(), dpos.buf()],
                         &p,
-                        groups_1d(s * hd),
+                        groups(s * hd),
                     )?;
                     r[3] = Some(dpos);
                 }

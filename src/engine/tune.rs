@@ -1,0 +1,593 @@
+//! Choosing kernel variants on a device: the order of `variants` (forced, recorded, tuned,
+//! rule), the one-time autotune and its cache.
+//!
+//! Autotune: the first time a family is needed on an adapter whose policy tunes, every
+//! variant the adapter can run is timed on a few shapes of each class (the model's own:
+//! the MaskGIT linears, the thin im2col GEMMs, the per-head products; an imagination query
+//! step), the fastest per class is kept, and the choice is written to
+//! `$EMERALD_CACHE_DIR` (default `$XDG_CACHE_HOME/emerald-wgpu`, else `~/.cache/emerald-wgpu`)
+//! `/kernels.json`, keyed by the adapter, its driver and driver version, and a hash of the
+//! kernel sources: a new driver or a new binary's kernels tune again.
+
+use super::gpu::Gpu;
+use super::ops;
+use super::variants::{self, Choice, FAMILIES, Source};
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Environment variable: the directory of the autotune cache.
+pub const CACHE_ENV: &str = "EMERALD_CACHE_DIR";
+
+/// The directory of the autotune cache.
+pub fn cache_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os(CACHE_ENV).filter(|v| !v.is_empty()) {
+        return PathBuf::from(d);
+    }
+    std::env::var_os("XDG_CACHE_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(|| PathBuf::from(".cache"))
+        .join("emerald-wgpu")
+}
+
+/// The autotune cache file.
+pub fn cache_file() -> PathBuf {
+    cache_dir().join("kernels.json")
+}
+
+/// One timing of the autotune.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Timing {
+    pub family: String,
+    pub class: String,
+    pub variant: String,
+    pub shape: String,
+    pub seconds: f64,
+}
+
+/// What identifies an adapter for the cache.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Eq)]
+pub struct AdapterKey {
+    pub adapter: String,
+    pub backend: String,
+    pub vendor: u32,
+    pub device: u32,
+    pub driver: String,
+    pub driver_info: String,
+    /// FNV-1a of every kernel source and the variant table.
+    pub kernels: String,
+}
+
+impl AdapterKey {
+    pub fn of(info: &wgpu::AdapterInfo) -> AdapterKey {
+        AdapterKey {
+            adapter: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            vendor: info.vendor,
+            device: info.device,
+            driver: info.driver.clone(),
+            driver_info: info.driver_info.clone(),
+            kernels: kernels_hash(),
+        }
+    }
+}
+
+fn kernels_hash() -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for (name, src) in super::kernels::SHADERS
+        .iter()
+        .chain(super::kernels::INCLUDES)
+    {
+        eat(name.as_bytes());
+        eat(src.as_bytes());
+    }
+    for f in FAMILIES {
+        for v in f.variants {
+            eat(f.name.as_bytes());
+            eat(v.name.as_bytes());
+        }
+    }
+    format!("{h:016x}")
+}
+
+/// One adapter's tuned choices.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct CacheEntry {
+    pub key: AdapterKey,
+    /// `family.class=variant,…`
+    pub choices: String,
+    pub timings: Vec<Timing>,
+    /// Seconds the tuning took, per family.
+    pub tuned_seconds: Vec<(String, f64)>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Cache {
+    pub entries: Vec<CacheEntry>,
+}
+
+impl Cache {
+    /// The cache file's contents; a missing or unreadable file is an empty cache (it is
+    /// only a cache: the worst case is tuning again).
+    pub fn load() -> Cache {
+        std::fs::read_to_string(cache_file())
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default()
+    }
+
+    pub fn entry(&self, key: &AdapterKey) -> Option<&CacheEntry> {
+        self.entries.iter().find(|e| &e.key == key)
+    }
+
+    /// Writes the cache atomically (a temporary file renamed into place).
+    pub fn save(&self) -> Result<()> {
+        let dir = cache_dir();
+        let io = |e: std::io::Error| {
+            Error::Invalid(format!(
+                "writing the kernel autotune cache in {}: {e} (set {CACHE_ENV} to a writable directory)",
+                dir.display()
+            ))
+        };
+        std::fs::create_dir_all(&dir).map_err(io)?;
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Invalid(format!("autotune cache: {e}")))?;
+        let tmp = dir.join(format!("kernels.json.{}.tmp", std::process::id()));
+        std::fs::write(&tmp, text).map_err(io)?;
+        std::fs::rename(&tmp, cache_file()).map_err(io)
+    }
+}
+
+impl Gpu {
+    /// Why `family`'s `variant` cannot run on this adapter, or `None`.
+    pub fn variant_unsupported(&self, family: &str, variant: &str) -> Option<String> {
+        let v = variants::family(family)?
+            .variants
+            .iter()
+            .find(|v| v.name == variant)?;
+        variants::unsupported(v, self.limits(), self.features())
+    }
+
+    fn runnable(&self, family: &str) -> Vec<&'static str> {
+        variants::family(family)
+            .map(|f| {
+                f.variants
+                    .iter()
+                    .filter(|v| variants::unsupported(v, self.limits(), self.features()).is_none())
+                    .map(|v| v.name)
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Refuses forced variants (`EMERALD_KERNELS`) this adapter cannot run.
+    pub(crate) fn check_forced(&self) -> Result<()> {
+        for f in FAMILIES {
+            for c in f.classes {
+                let forced = self.0.selection.borrow().forced(f.name, c);
+                if let Some(v) = forced {
+                    self.set_choice(f.name, c, v, Source::Forced)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The variant of (family, class) on this device, decided once (see `variants`).
+    pub fn variant(&self, family: &'static str, class: &'static str) -> Result<&'static str> {
+        if let Some((v, _)) = self.0.selection.borrow().get(family, class) {
+            return Ok(v);
+        }
+        let (forced, tunes, cpu) = {
+            let s = self.0.selection.borrow();
+            (s.forced(family, class), s.policy.tunes(s.cpu), s.cpu)
+        };
+        if let Some(v) = forced {
+            self.set_choice(family, class, v, Source::Forced)?;
+            return Ok(v);
+        }
+        if tunes {
+            self.tune_family(family, false)?;
+            if let Some((v, _)) = self.0.selection.borrow().get(family, class) {
+                return Ok(v);
+            }
+        }
+        let ok = self.runnable(family);
+        let v = variants::rule(family, class, cpu, |v| ok.contains(&v));
+        self.set_choice(family, class, v, Source::Rule)?;
+        Ok(v)
+    }
+
+    fn set_choice(
+        &self,
+        family: &'static str,
+        class: &'static str,
+        variant: &'static str,
+        source: Source,
+    ) -> Result<()> {
+        if let Some(why) = self.variant_unsupported(family, variant) {
+            return Err(Error::Invalid(format!(
+                "kernel variant {family}={variant} ({source}) cannot run on {}: it {why}; \
+                 choose another (`emerald-wgpu kernels` lists them)",
+                self.adapter_info().name
+            )));
+        }
+        self.0.selection.borrow_mut().set(
+            Choice {
+                family,
+                class,
+                variant,
+            },
+            source,
+        );
+        Ok(())
+    }
+
+    /// Forces variants from now on (`EMERALD_KERNELS`'s syntax), replacing earlier choices
+    /// of the same (family, class): how tests run every variant on one device.
+    pub fn force_kernels(&self, text: &str) -> Result<()> {
+        for c in variants::parse_choices(text, "force_kernels")? {
+            self.set_choice(c.family, c.class, c.variant, Source::Forced)?;
+        }
+        Ok(())
+    }
+
+    /// Every (family, class) decided now (tuning where the policy says), in the form runs
+    /// record (`kernels` in config.toml).
+    pub fn kernel_choices(&self) -> Result<String> {
+        for f in FAMILIES {
+            for c in f.classes {
+                self.variant(f.name, c)?;
+            }
+        }
+        Ok(variants::format_choices(
+            &self
+                .kernel_report()
+                .into_iter()
+                .map(|(c, _)| c)
+                .collect::<Vec<_>>(),
+        ))
+    }
+
+    /// The decided choices with their sources, in `FAMILIES` order.
+    pub fn kernel_report(&self) -> Vec<(Choice, Source)> {
+        let s = self.0.selection.borrow();
+        let mut out = Vec::new();
+        for f in FAMILIES {
+            for c in f.classes {
+                if let Some((v, src)) = s.get(f.name, c) {
+                    out.push((
+                        Choice {
+                            family: f.name,
+                            class: c,
+                            variant: v,
+                        },
+                        src,
+                    ));
+                }
+            }
+        }
+        out
+    }
+
+    /// Applies a run's recorded choices (`kernels` of its config.toml), so a resumed run
+    /// computes with the kernels it started with. `EMERALD_KERNELS` still wins; a recorded
+    /// variant this adapter cannot run is left to the usual order. Returns what was not
+    /// applied and why, for the caller to say.
+    pub fn apply_recorded_kernels(&self, text: &str) -> Result<Vec<String>> {
+        let mut notes = Vec::new();
+        for c in variants::parse_choices(text, "the run's recorded `kernels`")? {
+            let forced = self.0.selection.borrow().forced(c.family, c.class);
+            if let Some(f) = forced.filter(|f| *f != c.variant) {
+                notes.push(format!(
+                    "{}.{}: the run recorded {}, EMERALD_KERNELS forces {f}",
+                    c.family, c.class, c.variant
+                ));
+                continue;
+            }
+            if let Some(why) = self.variant_unsupported(c.family, c.variant) {
+                notes.push(format!(
+                    "{}.{}: the run recorded {}, which this adapter cannot run ({why})",
+                    c.family, c.class, c.variant
+                ));
+                continue;
+            }
+            self.set_choice(c.family, c.class, c.variant, Source::Recorded)?;
+        }
+        Ok(notes)
+    }
+
+    /// Tunes every family now, ignoring the cache, and writes the result into it.
+    pub fn retune(&self) -> Result<Vec<Timing>> {
+        let mut all = Vec::new();
+        for f in FAMILIES {
+            all.extend(self.tune_family(f.name, true)?);
+        }
+        Ok(all)
+    }
+
+    /// Decides every class of `family` from the cache or, when it has no entry for this
+    /// adapter (or `fresh`), by timing; forced and recorded choices are kept.
+    fn tune_family(&self, family: &'static str, fresh: bool) -> Result<Vec<Timing>> {
+        let key = AdapterKey::of(self.adapter_info());
+        let mut cache = Cache::load();
+        let f = variants::family(family)
+            .ok_or_else(|| Error::Invalid(format!("no kernel family `{family}`")))?;
+        if !fresh {
+            let cached = cache
+                .entry(&key)
+                .and_then(|e| variants::parse_choices(&e.choices, "the autotune cache").ok())
+                .unwrap_or_default();
+            let mine: Vec<&Choice> = cached.iter().filter(|c| c.family == family).collect();
+            if mine.len() == f.classes.len()
+                && mine
+                    .iter()
+                    .all(|c| self.variant_unsupported(c.family, c.variant).is_none())
+            {
+                for c in mine {
+                    self.keep_or_set(c.family, c.class, c.variant)?;
+                }
+                return Ok(Vec::new());
+            }
+        }
+        let runnable = self.runnable(family);
+        eprintln!(
+            "tuning `{family}` kernels on {} (once per adapter and driver; cached in {}): \
+             timing {} …",
+            self.adapter_info().name,
+            cache_file().display(),
+            runnable.join(", ")
+        );
+        let t0 = Instant::now();
+        let timings = match family {
+            "matmul" => tune_matmul(self, &runnable)?,
+            "attention" => tune_attention(self, &runnable)?,
+            _ => Vec::new(),
+        };
+        let secs = t0.elapsed().as_secs_f64();
+        let mut picked = Vec::new();
+        for class in f.classes {
+            // The variant with the least total time over the class's shapes.
+            let mut best: Option<(&'static str, f64)> = None;
+            for v in &runnable {
+                let total: f64 = timings
+                    .iter()
+                    .filter(|t| t.class == *class && t.variant == *v)
+                    .map(|t| t.seconds)
+                    .sum();
+                if total > 0.0 && best.is_none_or(|(_, b)| total < b) {
+                    best = Some((v, total));
+                }
+            }
+            let cpu = self.0.selection.borrow().cpu;
+            let v = best
+                .map(|(v, _)| v)
+                .unwrap_or_else(|| variants::rule(family, class, cpu, |v| runnable.contains(&v)));
+            picked.push(Choice {
+                family,
+                class,
+                variant: v,
+            });
+        }
+        eprintln!(
+            "tuned `{family}` in {secs:.1} s: {}",
+            picked
+                .iter()
+                .map(|c| format!("{}={}", c.class, c.variant))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        for c in &picked {
+            self.keep_or_set(c.family, c.class, c.variant)?;
+        }
+        // Merge into this adapter's entry.
+        let mut entry = cache.entry(&key).cloned().unwrap_or(CacheEntry {
+            key: key.clone(),
+            choices: String::new(),
+            timings: Vec::new(),
+            tuned_seconds: Vec::new(),
+        });
+        let mut choices =
+            variants::parse_choices(&entry.choices, "the autotune cache").unwrap_or_default();
+        choices.retain(|c| c.family != family);
+        choices.extend(picked);
+        entry.choices = variants::format_choices(&choices);
+        entry.timings.retain(|t| t.family != family);
+        entry.timings.extend(timings.iter().cloned());
+        entry.tuned_seconds.retain(|(f, _)| f != family);
+        entry.tuned_seconds.push((family.to_string(), secs));
+        cache.entries.retain(|e| e.key != key);
+        cache.entries.push(entry);
+        if let Err(e) = cache.save() {
+            eprintln!("warning: {e}; the choice holds for this process only");
+        }
+        Ok(timings)
+    }
+
+    /// Sets a tuned choice unless a forced or recorded one already holds.
+    fn keep_or_set(
+        &self,
+        family: &'static str,
+        class: &'static str,
+        variant: &'static str,
+    ) -> Result<()> {
+        let (held, forced) = {
+            let s = self.0.selection.borrow();
+            (s.get(family, class), s.forced(family, class))
+        };
+        match (held, forced) {
+            (Some((_, Source::Forced | Source::Recorded)), _) => Ok(()),
+            (_, Some(f)) => self.set_choice(family, class, f, Source::Forced),
+            _ => self.set_choice(family, class, variant, Source::Tuned),
+        }
+    }
+}
+
+/// Least wall time of `run` (which waits for the device) over a few repetitions within
+/// about a quarter of a second, after one untimed run (pipeline compilation, buffers).
+fn time_it(gpu: &Gpu, mut run: impl FnMut() -> Result<()>) -> Result<f64> {
+    run()?;
+    gpu.finish()?;
+    let mut best = f64::INFINITY;
+    let start = Instant::now();
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        run()?;
+        gpu.finish()?;
+        best = best.min(t0.elapsed().as_secs_f64());
+        if start.elapsed().as_secs_f64() > 0.25 {
+            break;
+        }
+    }
+    Ok(best)
+}
+
+/// The shapes each `matmul` class is tuned on: (label, M, K, N, B transposed).
+pub const MATMUL_TUNE_SHAPES: &[(&str, &str, usize, usize, usize, bool)] = &[
+    ("small", "per-head scores 16×64·64×16ᵀ ×8", 16, 64, 16, true),
+    ("small", "head MLP 16×256·256×32", 16, 256, 32, false),
+    (
+        "thin",
+        "im2col of the first conv 4096×48·48×32",
+        4096,
+        48,
+        32,
+        false,
+    ),
+    (
+        "thin",
+        "latent → tokens 32×512·512×512",
+        32,
+        512,
+        512,
+        false,
+    ),
+    (
+        "large",
+        "MaskGIT linear 1024×256·256×768",
+        1024,
+        256,
+        768,
+        false,
+    ),
+    (
+        "large",
+        "backward-shaped 512×512·(512×512)ᵀ",
+        512,
+        512,
+        512,
+        true,
+    ),
+];
+
+fn tune_matmul(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
+    let mut out = Vec::new();
+    for &(class, label, m, k, n, tb) in MATMUL_TUNE_SHAPES {
+        let a = ops::uniform(gpu, &[m, k], 7, 1)?;
+        let b = if tb {
+            ops::uniform(gpu, &[n, k], 7, 2)?
+        } else {
+            ops::uniform(gpu, &[k, n], 7, 2)?
+        };
+        for &v in runnable {
+            let s = time_it(gpu, || {
+                gpu.no_grad(|| ops::matmul::mm_variant(&a, &b, false, tb, Some(v)))
+                    .map(drop)
+            })?;
+            out.push(Timing {
+                family: "matmul".into(),
+                class: class.into(),
+                variant: v.into(),
+                shape: label.into(),
+                seconds: s,
+            });
+        }
+    }
+    Ok(out)
+}
+
+fn tune_attention(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
+    let mut out = Vec::new();
+    // An imagination query step (starts, 1 query, 64 cached keys + 1) and a training
+    // segment (16 × 64 queries over 64 memory keys + the segment), paper widths.
+    for (label, b, t, s) in [
+        ("imagination step, 256 starts", 256, 1, 65),
+        ("training segment 16×64", 16, 64, 128),
+    ] {
+        let hd = 512;
+        let q = ops::uniform(gpu, &[b, t, hd], 9, 1)?;
+        let kv = ops::uniform(gpu, &[b, s, hd], 9, 2)?;
+        let pos = ops::uniform(gpu, &[s, hd], 9, 3)?;
+        let u = ops::uniform(gpu, &[hd], 9, 4)?;
+        let flags = gpu.zeros(&[b, s])?;
+        let cfg = ops::RelAttention {
+            heads: 8,
+            context: 64,
+            shifted: t == 1,
+            dropout: 0.0,
+            seed: 0,
+            stream: 0,
+        };
+        for &v in runnable {
+            let secs = time_it(gpu, || {
+                gpu.no_grad(|| {
+                    ops::rel_pos_attention::rel_pos_attention_variant(
+                        &q, &kv, &kv, &pos, &u, &u, &flags, &cfg, v,
+                    )
+                })
+                .map(drop)
+            })?;
+            out.push(Timing {
+                family: "attention".into(),
+                class: "all".into(),
+                variant: v.into(),
+                shape: label.into(),
+                seconds: secs,
+            });
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cache_key_changes_with_the_driver_version() {
+        let mut info = wgpu::AdapterInfo {
+            name: "card".into(),
+            vendor: 1,
+            device: 2,
+            device_type: wgpu::DeviceType::DiscreteGpu,
+            device_pci_bus_id: String::new(),
+            driver: "drv".into(),
+            driver_info: "1.0".into(),
+            backend: wgpu::Backend::Vulkan,
+            subgroup_min_size: 32,
+            subgroup_max_size: 32,
+            transient_saves_memory: None,
+        };
+        let k1 = AdapterKey::of(&info);
+        let cache = Cache {
+            entries: vec![CacheEntry {
+                key: k1.clone(),
+                choices: "matmul=tiled".into(),
+                timings: Vec::new(),
+                tuned_seconds: Vec::new(),
+            }],
+        };
+        assert!(cache.entry(&k1).is_some());
+        info.driver_info = "1.1".into();
+        assert!(cache.entry(&AdapterKey::of(&info)).is_none());
+    }
+}
