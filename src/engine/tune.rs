@@ -564,19 +564,10 @@ mod tests {
 
     #[test]
     fn the_cache_key_changes_with_the_driver_version() {
-        let mut info = wgpu::AdapterInfo {
-            name: "card".into(),
-            vendor: 1,
-            device: 2,
-            device_type: wgpu::DeviceType::DiscreteGpu,
-            device_pci_bus_id: String::new(),
-            driver: "drv".into(),
-            driver_info: "1.0".into(),
-            backend: wgpu::Backend::Vulkan,
-            subgroup_min_size: 32,
-            subgroup_max_size: 32,
-            transient_saves_memory: None,
-        };
+        let mut info = wgpu::AdapterInfo::new(wgpu::DeviceType::DiscreteGpu, wgpu::Backend::Vulkan);
+        info.name = "card".into();
+        info.driver = "drv".into();
+        info.driver_info = "1.0".into();
         let k1 = AdapterKey::of(&info);
         let cache = Cache {
             entries: vec![CacheEntry {
