@@ -4,6 +4,7 @@
 //! every kernel is tested against).
 
 pub mod agent;
+pub mod bench;
 pub mod cpu;
 pub mod engine;
 pub mod envs;

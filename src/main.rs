@@ -7,6 +7,8 @@ use emerald_wgpu::envs::{EnvMaker, EnvSpec};
 use emerald_wgpu::error::human_bytes;
 use std::process::ExitCode;
 
+mod cli;
+
 #[derive(Parser)]
 #[command(
     name = "emerald-wgpu",
@@ -98,6 +100,51 @@ enum Command {
         /// Output file (default: DIR/curves.png).
         #[arg(long, value_name = "FILE.png")]
         out: Option<std::path::PathBuf>,
+    },
+    /// Compare every op family's GPU kernels (forward and backward, every variant this
+    /// adapter can run) with the CPU reference on seeded inputs; non-zero exit on a mismatch.
+    Selftest {
+        /// Only these families (repeatable): elementwise, reduce, softmax, layer_norm,
+        /// matmul, conv2d, attention, categorical_kl, symlog_twohot, maskgit, embedding,
+        /// random.
+        #[arg(long, value_name = "FAMILY")]
+        only: Vec<String>,
+        /// Also write the results as JSON to this file.
+        #[arg(long, value_name = "FILE")]
+        json: Option<std::path::PathBuf>,
+    },
+    /// Measure this adapter: matmul GFLOP/s, µs per dispatch, convolutions, attention,
+    /// imagined frames/s, seconds per world-model and agent update, Crafter steps/s.
+    Bench {
+        /// matmul, dispatch, conv, attention, imagination, wm-step, agent-step, crafter or
+        /// all (default; several may be given).
+        #[arg(value_name = "PART")]
+        parts: Vec<String>,
+        /// Model for imagination and the updates: auto (paper on a discrete GPU, small
+        /// elsewhere), paper, small or tiny.
+        #[arg(long, default_value = "auto")]
+        preset: String,
+        /// Imagination starts (default: 1024 on a GPU, 64 on a CPU adapter).
+        #[arg(long)]
+        starts: Option<usize>,
+        /// Tiny sizes (seconds on any adapter; for testing the command itself).
+        #[arg(long)]
+        quick: bool,
+        /// Also write every figure as JSON to this file.
+        #[arg(long, value_name = "FILE")]
+        json: Option<std::path::PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        crafter_assets: Option<std::path::PathBuf>,
+    },
+    /// The kernel variants, what each needs, which one runs on this adapter and why
+    /// (forced by EMERALD_KERNELS, recorded with a run, tuned, or by rule).
+    Kernels {
+        /// Time every variant now (ignoring the autotune cache) and cache the choice.
+        #[arg(long)]
+        tune: bool,
+        /// Delete the autotune cache first.
+        #[arg(long)]
+        clear_cache: bool,
     },
     /// Play the native Crafter with a uniform random policy: speed and episode statistics.
     Crafter {
@@ -202,6 +249,30 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
                 out.display()
             );
             Ok(())
+        }
+        Command::Selftest { only, json } => {
+            cli::selftest::run(cli.adapter.as_deref(), &only, json.as_deref())
+        }
+        Command::Bench {
+            parts,
+            preset,
+            starts,
+            quick,
+            json,
+            crafter_assets,
+        } => cli::bench::run(
+            cli.adapter.as_deref(),
+            cli::bench::Args {
+                parts,
+                preset: &preset,
+                starts,
+                json: json.as_deref(),
+                quick,
+                crafter_assets: crafter_assets.as_deref(),
+            },
+        ),
+        Command::Kernels { tune, clear_cache } => {
+            cli::kernels::run(cli.adapter.as_deref(), tune, clear_cache)
         }
         Command::Crafter {
             seed,

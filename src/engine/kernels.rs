@@ -54,9 +54,32 @@ pub const INCLUDES: &[(&str, &str)] = &[
     ),
 ];
 
-/// The source of kernel file `name` with its includes expanded.
+/// Environment variable: a directory whose `NAME.wgsl` files replace the built-in kernel
+/// files of the same name (shader development without a rebuild; the selftest's own test
+/// breaks a kernel this way).
+pub const SHADERS_DIR_ENV: &str = "EMERALD_SHADERS_DIR";
+
+/// The source of kernel file `name` with its includes expanded: `$EMERALD_SHADERS_DIR/NAME.wgsl`
+/// when that file exists (said on stderr), else the built-in one.
 pub fn expanded(name: &str) -> Option<String> {
-    let raw = SHADERS.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)?;
+    let builtin = SHADERS.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)?;
+    let over = std::env::var_os(SHADERS_DIR_ENV)
+        .filter(|d| !d.is_empty())
+        .map(|d| std::path::PathBuf::from(d).join(format!("{name}.wgsl")))
+        .filter(|f| f.is_file());
+    match over.and_then(|f| std::fs::read_to_string(&f).ok().map(|t| (f, t))) {
+        Some((f, text)) => {
+            eprintln!(
+                "kernel file `{name}` from {} ({SHADERS_DIR_ENV})",
+                f.display()
+            );
+            expand(&text)
+        }
+        None => expand(builtin),
+    }
+}
+
+fn expand(raw: &str) -> Option<String> {
     let mut out = String::with_capacity(raw.len());
     for line in raw.lines() {
         match line.strip_prefix("//! include ") {

@@ -1,5 +1,6 @@
 //! The compute engine: device, pooled tensors, recorded dispatches, tape, ops, optimizer.
 
+pub mod check;
 pub mod device;
 pub mod gpu;
 pub mod kernels;
@@ -8,6 +9,7 @@ pub mod optim;
 pub mod params;
 pub mod pool;
 pub mod rng;
+pub mod selftest;
 pub mod tape;
 pub mod tensor;
 pub mod tune;

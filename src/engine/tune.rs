@@ -258,6 +258,15 @@ impl Gpu {
         ))
     }
 
+    /// Everything decided so far, to put back with `restore_kernel_choices`.
+    pub(crate) fn kernel_choices_raw(&self) -> Vec<(Choice, Source)> {
+        self.0.selection.borrow().decided.clone()
+    }
+
+    pub(crate) fn restore_kernel_choices(&self, decided: Vec<(Choice, Source)>) {
+        self.0.selection.borrow_mut().decided = decided;
+    }
+
     /// The decided choices with their sources, in `FAMILIES` order.
     pub fn kernel_report(&self) -> Vec<(Choice, Source)> {
         let s = self.0.selection.borrow();

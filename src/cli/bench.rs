@@ -1,0 +1,208 @@
+//! `emerald-wgpu bench`: the figures users ask first, on their own adapter.
+
+use emerald_wgpu::bench::{self, Figure, Unit};
+use emerald_wgpu::trainer::{TrainConfig, auto_preset};
+use emerald_wgpu::{Error, Gpu, Result};
+use std::path::Path;
+
+/// What `bench` takes as its first argument.
+pub const PARTS: &[&str] = &[
+    "matmul",
+    "dispatch",
+    "conv",
+    "attention",
+    "imagination",
+    "wm-step",
+    "agent-step",
+    "crafter",
+    "all",
+];
+
+pub struct Args<'a> {
+    pub parts: Vec<String>,
+    pub preset: &'a str,
+    pub starts: Option<usize>,
+    pub json: Option<&'a Path>,
+    pub quick: bool,
+    pub crafter_assets: Option<&'a Path>,
+}
+
+pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
+    let mut parts: Vec<&str> = Vec::new();
+    for p in &a.parts {
+        let p = p.as_str();
+        if !PARTS.contains(&p) {
+            return Err(Error::Invalid(format!(
+                "bench {p}: choose one or more of {}",
+                PARTS.join(", ")
+            )));
+        }
+        if p == "all" {
+            parts.extend(PARTS.iter().filter(|x| **x != "all"));
+        } else if !parts.contains(&p) {
+            parts.push(p);
+        }
+    }
+    if parts.is_empty() {
+        parts.extend(PARTS.iter().filter(|x| **x != "all"));
+    }
+    let gpu = Gpu::from_arg(adapter)?;
+    let info = gpu.adapter_info().clone();
+    let cpu = info.device_type == wgpu::DeviceType::Cpu;
+    let preset_name = match (a.preset, a.quick) {
+        ("auto", true) => "tiny",
+        ("auto", false) => auto_preset(info.device_type),
+        (p, _) => p,
+    };
+    let preset = TrainConfig::preset(preset_name)?;
+    let starts = a.starts.unwrap_or(if a.quick {
+        16
+    } else if cpu {
+        64
+    } else {
+        1024
+    });
+    if starts == 0 {
+        return Err(Error::Invalid("--starts must be at least 1".into()));
+    }
+    println!(
+        "bench on {} ({:?}, {:?}, driver {} {}); preset {preset_name}, {starts} imagination starts{}",
+        info.name,
+        info.device_type,
+        info.backend,
+        info.driver,
+        info.driver_info,
+        if a.quick { ", quick sizes" } else { "" }
+    );
+    if cpu && preset_name == "paper" && parts.iter().any(|p| p.ends_with("step")) {
+        println!(
+            "note: on a CPU adapter one `paper` world-model update takes minutes (8 min on a \
+             2-core Xeon, BENCHMARKS.md) and an agent update longer; `--preset small` measures \
+             the CPU-sized model"
+        );
+    }
+    let kernels = gpu.kernel_choices()?;
+    println!("kernels: {kernels}");
+    let budget = if a.quick { 0.2 } else { 2.0 };
+    let mut figures: Vec<Figure> = Vec::new();
+    let mut skipped: Vec<(String, String)> = Vec::new();
+    let t_all = std::time::Instant::now();
+    for part in parts {
+        let units: Result<Vec<Unit>> = build(&gpu, part, &preset, starts, cpu, &a);
+        let units = match units {
+            Ok(u) => u,
+            Err(e) if part == "crafter" => {
+                println!("{part:<12} skipped: {e}");
+                skipped.push((part.to_string(), e.to_string()));
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        for mut u in units {
+            let (min, max) = if part.ends_with("step") {
+                (2, 5)
+            } else {
+                (3, 50)
+            };
+            let f = bench::measure(&mut u, budget, min, max, |s| eprintln!("{s}"))?;
+            println!(
+                "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs)",
+                f.bench, f.case, f.value, f.unit, f.best, f.worst, f.iterations
+            );
+            figures.push(f);
+            // Each unit's tensors go back to the pool; the next unit starts from the same.
+            drop(u);
+            gpu.trim_pool();
+        }
+    }
+    println!("bench done in {:.1} s", t_all.elapsed().as_secs_f64());
+    if let Some(f) = a.json {
+        let v = serde_json::json!({
+            "adapter": info.name,
+            "device_type": format!("{:?}", info.device_type),
+            "backend": format!("{:?}", info.backend),
+            "driver": info.driver,
+            "driver_info": info.driver_info,
+            "preset": preset_name,
+            "starts": starts,
+            "quick": a.quick,
+            "kernels": kernels,
+            "unix_time": std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+            "figures": figures,
+            "skipped": skipped,
+        });
+        std::fs::write(f, format!("{v:#}\n"))
+            .map_err(|e| Error::Invalid(format!("--json {}: {e}", f.display())))?;
+    }
+    Ok(())
+}
+
+fn build(
+    gpu: &Gpu,
+    part: &str,
+    preset: &TrainConfig,
+    starts: usize,
+    cpu: bool,
+    a: &Args<'_>,
+) -> Result<Vec<Unit>> {
+    let q = a.quick;
+    Ok(match part {
+        "matmul" => {
+            let mut shapes = vec![
+                (1024, 1024, 1024, false),
+                (4096, 256, 768, false),
+                (16384, 1024, 128, false),
+                (1024, 512, 512, true),
+            ];
+            if !cpu {
+                shapes.push((4096, 4096, 4096, false));
+            }
+            if q {
+                shapes = vec![(128, 128, 128, false), (256, 64, 48, true)];
+            }
+            shapes
+                .into_iter()
+                .map(|(m, k, n, tb)| bench::matmul(gpu, m, k, n, tb))
+                .collect::<Result<_>>()?
+        }
+        "dispatch" => vec![bench::dispatch_chain(gpu, if q { 100 } else { 1000 })?],
+        "conv" => {
+            // (frames, H, Cin, Cout, k, transposed): the encoder's first and last layers, a
+            // residual 3×3, and the decoder's first and last (spec §3).
+            let frames = if q { 2 } else { 64 };
+            let cases: &[(usize, usize, usize, usize, bool)] = if q {
+                &[(16, 3, 8, 4, false), (8, 8, 3, 4, true)]
+            } else {
+                &[
+                    (64, 3, 32, 4, false),
+                    (8, 128, 256, 4, false),
+                    (16, 64, 64, 3, false),
+                    (4, 256, 128, 4, true),
+                    (32, 32, 3, 4, true),
+                ]
+            };
+            cases
+                .iter()
+                .map(|&(h, cin, cout, k, t)| bench::conv(gpu, frames, h, cin, cout, k, t))
+                .collect::<Result<_>>()?
+        }
+        "attention" => vec![bench::attention(gpu, &preset.wm, starts)?],
+        "imagination" => vec![
+            bench::imagination(gpu, preset, starts, preset.agent.mask_steps, false)?,
+            bench::imagination(gpu, preset, starts, preset.agent.mask_steps, true)?,
+        ],
+        "wm-step" => vec![bench::wm_step(gpu, preset)?],
+        "agent-step" => vec![bench::agent_step(gpu, preset)?],
+        "crafter" => {
+            let threads = std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1);
+            let (envs, steps) = if q { (2, 64) } else { (16, 4096) };
+            vec![bench::crafter(a.crafter_assets, envs, threads, steps)?]
+        }
+        _ => Vec::new(),
+    })
+}

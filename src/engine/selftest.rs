@@ -1,0 +1,630 @@
+//! `emerald-wgpu selftest`: every op family's GPU-vs-CPU comparison, forward and backward,
+//! on seeded inputs at a few awkward shapes, on this adapter — whether this driver computes
+//! what the CPU reference computes. Variant families (`matmul`, `attention`) are checked
+//! for every variant the adapter can run, each as its own line.
+//!
+//! Tolerances are the kernel tests' (each stated where it is used): f32 against the f64
+//! reference, so a few ulp for elementwise and row ops and √K-growing error for dot products.
+
+use super::check::{Comparison, Seeded, backprop, compare};
+use super::variants;
+use super::{Gpu, ops};
+use crate::cpu::{self, CpuTensor};
+use crate::error::Result;
+use std::time::Instant;
+
+/// One family's outcome.
+#[derive(Debug, Clone)]
+pub struct FamilyResult {
+    /// `matmul:tiled`, `softmax`, …
+    pub family: String,
+    pub comparisons: usize,
+    /// The worst comparison: what it was and its error against its tolerance.
+    pub worst_what: String,
+    pub worst_error: f64,
+    pub worst_tolerance: f64,
+    /// The first failure: a comparison out of tolerance, or an error from the device.
+    pub failure: Option<String>,
+    pub seconds: f64,
+}
+
+impl FamilyResult {
+    pub fn ok(&self) -> bool {
+        self.failure.is_none()
+    }
+}
+
+/// Collects one family's comparisons.
+struct Acc {
+    n: usize,
+    worst: Option<(String, Comparison)>,
+    failure: Option<String>,
+}
+
+impl Acc {
+    fn check(&mut self, what: &str, got: &[f32], want: &CpuTensor, atol: f64, rtol: f64) {
+        let c = compare(got, want, atol, rtol);
+        self.n += 1;
+        if let Some(f) = &c.failure
+            && self.failure.is_none()
+        {
+            self.failure = Some(format!("{what}{f}"));
+        }
+        if self
+            .worst
+            .as_ref()
+            .is_none_or(|(_, w)| c.ratio() > w.ratio())
+        {
+            self.worst = Some((what.to_string(), c));
+        }
+    }
+}
+
+type Check = fn(&Gpu, &mut Acc) -> Result<()>;
+
+/// The families in the order they run: (name, variant family it is checked per, check).
+const FAMILIES: &[(&str, Option<&str>, Check)] = &[
+    ("elementwise", None, elementwise),
+    ("reduce", None, reduce),
+    ("softmax", None, softmax),
+    ("layer_norm", None, layer_norm),
+    ("matmul", Some("matmul"), matmul),
+    ("conv2d", None, conv2d),
+    ("attention", Some("attention"), attention),
+    ("categorical_kl", None, categorical_kl),
+    ("symlog_twohot", None, symlog_twohot),
+    ("maskgit", None, maskgit),
+    ("embedding", None, embedding),
+    ("random", None, random),
+];
+
+/// Names `selftest --only` takes.
+pub fn family_names() -> Vec<&'static str> {
+    FAMILIES.iter().map(|f| f.0).collect()
+}
+
+/// Runs every family (or those named in `only`), reporting each as it ends. Device errors
+/// are failures of the family they happen in, not of the run. The kernel selection of `g`
+/// is restored afterwards for families checked per variant.
+pub fn run(
+    g: &Gpu,
+    only: &[String],
+    mut report: impl FnMut(&FamilyResult),
+) -> Result<Vec<FamilyResult>> {
+    for o in only {
+        if !FAMILIES.iter().any(|f| f.0 == o) {
+            return Err(crate::Error::Invalid(format!(
+                "selftest --only {o}: no such family; families: {}",
+                family_names().join(", ")
+            )));
+        }
+    }
+    let mut out = Vec::new();
+    for &(name, per_variant, check) in FAMILIES {
+        if !only.is_empty() && !only.iter().any(|o| o == name) {
+            continue;
+        }
+        let runs: Vec<(String, Option<String>)> = match per_variant {
+            None => vec![(name.to_string(), None)],
+            Some(fam) => variants::family(fam)
+                .map(|f| f.variants)
+                .unwrap_or(&[])
+                .iter()
+                .filter(|v| g.variant_unsupported(fam, v.name).is_none())
+                .map(|v| {
+                    (
+                        format!("{name}:{}", v.name),
+                        Some(format!("{fam}={}", v.name)),
+                    )
+                })
+                .collect(),
+        };
+        let before = g.kernel_choices_raw();
+        for (label, force) in runs {
+            let t0 = Instant::now();
+            let mut acc = Acc {
+                n: 0,
+                worst: None,
+                failure: None,
+            };
+            let res = force
+                .as_deref()
+                .map_or(Ok(()), |f| g.force_kernels(f))
+                .and_then(|()| check(g, &mut acc))
+                .and_then(|()| g.finish());
+            if let Err(e) = res {
+                // The device must be usable for the next family: drop what the error left.
+                let _ = g.finish();
+                acc.failure.get_or_insert(format!("device error: {e}"));
+            }
+            let (worst_what, worst_error, worst_tolerance) = match &acc.worst {
+                Some((w, c)) => (w.clone(), c.worst_error, c.worst_tolerance),
+                None => (String::new(), 0.0, 0.0),
+            };
+            let r = FamilyResult {
+                family: label,
+                comparisons: acc.n,
+                worst_what,
+                worst_error,
+                worst_tolerance,
+                failure: acc.failure,
+                seconds: t0.elapsed().as_secs_f64(),
+            };
+            report(&r);
+            out.push(r);
+        }
+        g.restore_kernel_choices(before);
+    }
+    Ok(out)
+}
+
+fn read(t: &super::Tensor) -> Result<Vec<f32>> {
+    t.to_vec()
+}
+
+fn grad(t: &super::Tensor) -> Result<Vec<f32>> {
+    match t.grad() {
+        Some(gr) => gr.to_vec(),
+        None => Err(crate::Error::Invalid(format!(
+            "no gradient reached `{}`",
+            t.name()
+        ))),
+    }
+}
+
+/// Unary maps (a few ulp of f32 transcendentals: 1e-5 absolute and relative) and broadcast
+/// binaries, forward and backward, at sizes 1, 17, 257.
+fn elementwise(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    use ops::{BinaryOp, UnaryOp};
+    let mut r = Seeded::new(1);
+    // The last is large: more than one grid row of workgroups.
+    for n in [1, 17, 257, (1 << 20) + 3] {
+        for op in [
+            UnaryOp::Tanh,
+            UnaryOp::Exp,
+            UnaryOp::Sigmoid,
+            UnaryOp::Silu,
+            UnaryOp::Softplus,
+            UnaryOp::Symlog,
+        ] {
+            let (x, xc) = r.pair(g, &[n], -2.0, 2.0, true)?;
+            let w = r.cpu(&[n], -1.0, 1.0);
+            backprop(g, &w, || ops::unary(&x, op))?;
+            let y = g.no_grad(|| ops::unary(&x, op))?;
+            let what = format!("{op:?} ({n})");
+            acc.check(&what, &read(&y)?, &cpu::unary(&xc, op), 1e-5, 1e-5);
+            acc.check(
+                &format!("d {what}"),
+                &grad(&x)?,
+                &cpu::unary_backward(&xc, &w, op),
+                1e-5,
+                1e-5,
+            );
+        }
+    }
+    for (sa, sb) in [(vec![17, 3], vec![3]), (vec![3, 1, 5], vec![1, 17, 5])] {
+        for op in [BinaryOp::Add, BinaryOp::Mul, BinaryOp::Div] {
+            let (a, ac) = r.pair(g, &sa, 0.5, 2.0, true)?;
+            let (b, bc) = r.pair(g, &sb, 0.5, 2.0, true)?;
+            let want = cpu::binary(&ac, &bc, op);
+            let w = r.cpu(&want.shape, -1.0, 1.0);
+            backprop(g, &w, || ops::binary(&a, &b, op))?;
+            let y = g.no_grad(|| ops::binary(&a, &b, op))?;
+            let (da, db) = cpu::binary_backward(&ac, &bc, &w, op);
+            let what = format!("{op:?} {sa:?}·{sb:?}");
+            acc.check(&what, &read(&y)?, &want, 1e-6, 1e-6);
+            // Broadcast gradients are sums over up to 17 terms.
+            acc.check(&format!("da {what}"), &grad(&a)?, &da, 1e-5, 1e-5);
+            acc.check(&format!("db {what}"), &grad(&b)?, &db, 1e-5, 1e-5);
+        }
+    }
+    Ok(())
+}
+
+/// Sum, mean and max over each axis of (3, 17, 5) and a 257-long row; sums of ≤ 257 terms.
+fn reduce(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    use ops::ReduceOp;
+    let mut r = Seeded::new(2);
+    for shape in [vec![3, 17, 5], vec![2, 257]] {
+        for axis in 0..shape.len() {
+            for op in [ReduceOp::Sum, ReduceOp::Mean, ReduceOp::Max] {
+                let (x, xc) = r.pair(g, &shape, -1.0, 1.0, true)?;
+                let want = cpu::reduce(&xc, axis, op, false);
+                let w = r.cpu(&want.shape, -1.0, 1.0);
+                backprop(g, &w, || ops::reduce(&x, axis, op, false))?;
+                let y = g.no_grad(|| ops::reduce(&x, axis, op, false))?;
+                let what = format!("{op:?} axis {axis} of {shape:?}");
+                acc.check(&what, &read(&y)?, &want, 1e-5, 1e-5);
+                acc.check(
+                    &format!("d {what}"),
+                    &grad(&x)?,
+                    &cpu::reduce_backward(&xc, axis, op, &w),
+                    1e-6,
+                    1e-5,
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Softmax and log-softmax over rows of 1, 17 and 257.
+fn softmax(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(3);
+    for shape in [vec![3, 1], vec![5, 17], vec![2, 257]] {
+        for log in [false, true] {
+            let (x, xc) = r.pair(g, &shape, -4.0, 4.0, true)?;
+            let w = r.cpu(&shape, -1.0, 1.0);
+            let f = || {
+                if log {
+                    ops::log_softmax(&x)
+                } else {
+                    ops::softmax(&x)
+                }
+            };
+            backprop(g, &w, f)?;
+            let y = g.no_grad(f)?;
+            let what = format!("softmax log={log} {shape:?}");
+            acc.check(&what, &read(&y)?, &cpu::softmax(&xc, log), 1e-6, 1e-5);
+            acc.check(
+                &format!("d {what}"),
+                &grad(&x)?,
+                &cpu::softmax_backward(&xc, &w, log),
+                1e-6,
+                1e-5,
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Layer norm over rows of 3, 17 and 257 (the kernel tests' tolerances).
+fn layer_norm(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(4);
+    for shape in [vec![4, 3], vec![3, 17], vec![2, 257]] {
+        let c = shape[1];
+        let (x, xc) = r.pair(g, &shape, -2.0, 2.0, true)?;
+        let (gm, gc) = r.pair(g, &[c], 0.5, 1.5, true)?;
+        let (bt, bc) = r.pair(g, &[c], -0.5, 0.5, true)?;
+        let w = r.cpu(&shape, -1.0, 1.0);
+        backprop(g, &w, || ops::layer_norm(&x, &gm, &bt, 1e-5))?;
+        let y = g.no_grad(|| ops::layer_norm(&x, &gm, &bt, 1e-5))?;
+        let what = format!("layer_norm {shape:?}");
+        acc.check(
+            &what,
+            &read(&y)?,
+            &cpu::layer_norm(&xc, &gc, &bc, 1e-5),
+            2e-5,
+            1e-5,
+        );
+        let (dx, dg, db) = cpu::layer_norm_backward(&xc, &gc, &w, 1e-5);
+        acc.check(&format!("dx {what}"), &grad(&x)?, &dx, 1e-4, 1e-4);
+        acc.check(&format!("dgamma {what}"), &grad(&gm)?, &dg, 1e-4, 1e-5);
+        acc.check(&format!("dbeta {what}"), &grad(&bt)?, &db, 1e-4, 1e-5);
+    }
+    Ok(())
+}
+
+/// Batched products with every transpose on awkward shapes, through the variant forced by
+/// `run`; error grows like √K·ulp: 1e-5·(1 + K/64) absolute plus 1e-5 relative.
+fn matmul(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(5);
+    let tol = |k: usize| 1e-5 * (1.0 + k as f64 / 64.0);
+    let shape = |batch: &[usize], a: usize, b: usize| {
+        let mut s = batch.to_vec();
+        s.extend([a, b]);
+        s
+    };
+    // The last is large: many 64×64 tiles, partial at both edges.
+    let cases: [(&[usize], usize, usize, usize); 6] = [
+        (&[], 1, 1, 1),
+        (&[], 17, 3, 257),
+        (&[2], 33, 17, 65),
+        (&[], 100, 68, 36),
+        (&[], 130, 260, 72),
+        (&[], 257, 1024, 300),
+    ];
+    for (batch, m, k, n) in cases {
+        let layouts: &[(bool, bool)] = if m > 200 {
+            &[(false, true)]
+        } else {
+            &[(false, false), (false, true), (true, false), (true, true)]
+        };
+        for &(ta, tb) in layouts {
+            let sa = if ta {
+                shape(batch, k, m)
+            } else {
+                shape(batch, m, k)
+            };
+            let sb = if tb {
+                shape(batch, n, k)
+            } else {
+                shape(batch, k, n)
+            };
+            let (a, ac) = r.pair(g, &sa, -1.0, 1.0, true)?;
+            let (b, bc) = r.pair(g, &sb, -1.0, 1.0, true)?;
+            let want = cpu::matmul(&ac, &bc, ta, tb);
+            let w = r.cpu(&want.shape, -1.0, 1.0);
+            backprop(g, &w, || ops::matmul(&a, &b, ta, tb))?;
+            let y = g.no_grad(|| ops::matmul(&a, &b, ta, tb))?;
+            let (da, db) = cpu::matmul_backward(&ac, &bc, ta, tb, &w);
+            let what = format!(
+                "{sa:?}{} · {sb:?}{}",
+                if ta { "ᵀ" } else { "" },
+                if tb { "ᵀ" } else { "" }
+            );
+            let big = m.max(n).max(k);
+            acc.check(&what, &read(&y)?, &want, tol(k), 1e-5);
+            acc.check(&format!("da {what}"), &grad(&a)?, &da, tol(big), 1e-5);
+            acc.check(&format!("db {what}"), &grad(&b)?, &db, tol(big), 1e-5);
+        }
+    }
+    Ok(())
+}
+
+/// Convolutions (k4 s2 and k3 s1) and a transposed one, forward and backward; dot products
+/// of K²·Cin terms.
+fn conv2d(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(6);
+    let tol = |k: usize| 1e-5 * (1.0 + k as f64 / 64.0);
+    for (b, h, cin, cout, k, s, p) in [(2, 9, 3, 5, 4, 2, 1), (1, 7, 4, 3, 3, 1, 1)] {
+        let (x, xc) = r.pair(g, &[b, h, h, cin], -1.0, 1.0, true)?;
+        let (wt, wc) = r.pair(g, &[k, k, cin, cout], -1.0, 1.0, true)?;
+        let spec = ops::ConvSpec::new(k, s, p);
+        let want = cpu::conv2d(&xc, &wc, None, k, s, [p; 4]);
+        let up = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &up, || ops::conv2d(&x, &wt, None, spec))?;
+        let y = g.no_grad(|| ops::conv2d(&x, &wt, None, spec))?;
+        let (dx, dw, _) = cpu::conv2d_backward(&xc, &wc, &up, k, s, [p; 4]);
+        let what = format!("conv2d x{:?} k{k} s{s}", xc.shape);
+        acc.check(&what, &read(&y)?, &want, tol(k * k * cin), 1e-5);
+        acc.check(
+            &format!("dx {what}"),
+            &grad(&x)?,
+            &dx,
+            tol(k * k * cout),
+            1e-5,
+        );
+        acc.check(
+            &format!("dw {what}"),
+            &grad(&wt)?,
+            &dw,
+            tol(b * h * h),
+            1e-5,
+        );
+    }
+    let (b, h, cin, cout, k, s, p) = (2, 5, 4, 3, 4, 2, 1);
+    let (x, xc) = r.pair(g, &[b, h, h, cin], -1.0, 1.0, true)?;
+    let (wt, wc) = r.pair(g, &[k, k, cin, cout], -1.0, 1.0, true)?;
+    let want = cpu::conv_transpose2d(&xc, &wc, None, k, s, p);
+    let up = r.cpu(&want.shape, -1.0, 1.0);
+    backprop(g, &up, || ops::conv_transpose2d(&x, &wt, None, k, s, p))?;
+    let y = g.no_grad(|| ops::conv_transpose2d(&x, &wt, None, k, s, p))?;
+    let (dx, dw, _) = cpu::conv_transpose2d_backward(&xc, &wc, &up, k, s, p);
+    let what = "conv_transpose2d x[2, 5, 5, 4] k4 s2";
+    acc.check(what, &read(&y)?, &want, tol(k * k * cin), 1e-5);
+    acc.check(
+        &format!("dx {what}"),
+        &grad(&x)?,
+        &dx,
+        tol(k * k * cout),
+        1e-5,
+    );
+    acc.check(
+        &format!("dw {what}"),
+        &grad(&wt)?,
+        &dw,
+        tol(b * 4 * h * h),
+        1e-5,
+    );
+    Ok(())
+}
+
+/// Relative-position attention with cached keys, flags and dropout, all six gradients,
+/// through the variant forced by `run` (the kernel tests' tolerances).
+fn attention(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(7);
+    // (B, T, Th, heads, D, context, shifted, dropout)
+    for (b, t, th, heads, d, ctx, shifted, drop) in [
+        (2, 3, 0, 2, 3, 2, false, 0.0),
+        (1, 5, 4, 1, 4, 3, true, 0.0),
+        (2, 9, 5, 3, 2, 4, false, 0.3),
+        (3, 1, 17, 2, 4, 8, true, 0.0),
+    ] {
+        let (s, hd) = (th + t, heads * d);
+        let shapes = [
+            vec![b, t, hd],
+            vec![b, s, hd],
+            vec![b, s, hd],
+            vec![s, hd],
+            vec![hd],
+            vec![hd],
+        ];
+        let ts = shapes
+            .iter()
+            .map(|sh| r.pair(g, sh, -1.0, 1.0, true))
+            .collect::<Result<Vec<_>>>()?;
+        let fv: Vec<f32> = r
+            .vec(b * s, 0.0, 1.0)
+            .into_iter()
+            .map(|x| if x < 0.1 { 1.0 } else { 0.0 })
+            .collect();
+        let fl = g.upload("flags", &[b, s], &fv)?;
+        let flc = CpuTensor::from_f32(&[b, s], &fv);
+        let cfg = ops::RelAttention {
+            heads,
+            context: ctx,
+            shifted,
+            dropout: drop,
+            seed: 4,
+            stream: 2,
+        };
+        let key = super::rng::stream_key(4, 2);
+        let f = || {
+            ops::rel_pos_attention(
+                &ts[0].0, &ts[1].0, &ts[2].0, &ts[3].0, &ts[4].0, &ts[5].0, &fl, &cfg,
+            )
+        };
+        let (want, _) = cpu::rel_pos_attention(
+            &ts[0].1,
+            &ts[1].1,
+            &ts[2].1,
+            &ts[3].1,
+            &ts[4].1,
+            &ts[5].1,
+            &flc,
+            heads,
+            ctx,
+            shifted,
+            drop as f64,
+            key,
+        );
+        let w = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &w, f)?;
+        let y = g.no_grad(f)?;
+        let what = format!("B{b} T{t} Th{th} H{heads} D{d} C{ctx} shifted={shifted} drop={drop}");
+        acc.check(&what, &read(&y)?, &want, 1e-5, 1e-4);
+        let grads = cpu::rel_pos_attention_backward(
+            &ts[0].1,
+            &ts[1].1,
+            &ts[2].1,
+            &ts[3].1,
+            &ts[4].1,
+            &ts[5].1,
+            &flc,
+            heads,
+            ctx,
+            shifted,
+            drop as f64,
+            key,
+            &w,
+        );
+        for (i, name) in ["dq", "dk", "dv", "dpos", "du", "dvb"].iter().enumerate() {
+            acc.check(
+                &format!("{name} {what}"),
+                &grad(&ts[i].0)?,
+                &grads[i],
+                1e-4,
+                1e-4,
+            );
+        }
+    }
+    Ok(())
+}
+
+/// KL between unimixed categoricals (rows of 1, 17, 32 classes), both gradient sides.
+fn categorical_kl(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(8);
+    for shape in [vec![3, 1], vec![2, 3, 17], vec![17, 32]] {
+        for (side, kg) in [(true, ops::KlGrad::A), (false, ops::KlGrad::B)] {
+            let (la, ac) = r.pair(g, &shape, -3.0, 3.0, true)?;
+            let (lb, bc) = r.pair(g, &shape, -3.0, 3.0, true)?;
+            let want = cpu::categorical_kl(&ac, &bc, None, 0.01);
+            let w = r.cpu(&want.shape, -1.0, 1.0);
+            backprop(g, &w, || ops::categorical_kl(&la, &lb, None, 0.01, kg))?;
+            let y = g.no_grad(|| ops::categorical_kl(&la, &lb, None, 0.01, kg))?;
+            let what = format!("KL {shape:?} grad to {}", if side { "a" } else { "b" });
+            acc.check(&what, &read(&y)?, &want, 1e-5, 1e-4);
+            let d = cpu::categorical_kl_backward(&ac, &bc, None, 0.01, &w, side);
+            let got = grad(if side { &la } else { &lb })?;
+            acc.check(&format!("d {what}"), &got, &d, 1e-5, 1e-4);
+        }
+    }
+    Ok(())
+}
+
+/// Symlog two-hot cross-entropy over 255 bins, targets across the bins' range.
+fn symlog_twohot(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(9);
+    for rows in [1, 17] {
+        let (l, lc) = r.pair(g, &[rows, ops::TWOHOT_BINS], -2.0, 2.0, true)?;
+        let tv: Vec<f32> = r
+            .vec(rows, -1.0, 1.0)
+            .into_iter()
+            .map(|x| x * x.abs() * 400.0)
+            .collect();
+        let t = g.upload("target", &[rows], &tv)?;
+        let tc = CpuTensor::from_f32(&[rows], &tv);
+        let want = cpu::symlog_twohot_loss(&lc, &tc);
+        let w = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &w, || ops::symlog_twohot_loss(&l, &t))?;
+        let y = g.no_grad(|| ops::symlog_twohot_loss(&l, &t))?;
+        // The kernel tests' tolerances: the target's symlog and its two bin weights are
+        // f32 on the GPU (~1e-6 relative), times log-probabilities of a few units.
+        let what = format!("twohot {rows}×255");
+        acc.check(&what, &read(&y)?, &want, 3e-4, 1e-5);
+        acc.check(
+            &format!("d {what}"),
+            &grad(&l)?,
+            &cpu::symlog_twohot_backward(&lc, &tc, &w),
+            3e-5,
+            1e-5,
+        );
+    }
+    Ok(())
+}
+
+/// MaskGIT's lowest-n selection (exact: a 0/1 mask) over rows of 1, 17 and 257 tokens.
+fn maskgit(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(10);
+    for (samples, len) in [(1, 1), (3, 17), (2, 257)] {
+        let (c, cc) = r.pair(g, &[samples, len], -1.0, 1.0, false)?;
+        let counts: Vec<usize> = (0..samples)
+            .map(|i| (i * 7 + len / 2) % (len + 1))
+            .collect();
+        let ct = g.upload(
+            "counts",
+            &[samples],
+            &counts.iter().map(|&x| x as f32).collect::<Vec<_>>(),
+        )?;
+        let m = ops::maskgit_select(&c, ops::Count::PerSample(&ct))?;
+        acc.check(
+            &format!("select {samples}×{len}"),
+            &read(&m)?,
+            &cpu::maskgit_select(&cc, &counts),
+            0.0,
+            0.0,
+        );
+    }
+    Ok(())
+}
+
+/// Embedding rows by index (exact) and the scattered gradient (sums of a few rows).
+fn embedding(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(11);
+    for (v, d, n) in [(1, 1, 3), (17, 5, 33), (257, 3, 17)] {
+        let (t, tc) = r.pair(g, &[v, d], -1.0, 1.0, true)?;
+        let iv: Vec<f32> = (0..n).map(|_| (r.next_u64() % v as u64) as f32).collect();
+        let idx = g.upload("idx", &[n], &iv)?;
+        let ic = CpuTensor::from_f32(&[n], &iv);
+        let want = cpu::embedding(&tc, &ic);
+        let w = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &w, || ops::embedding(&t, &idx))?;
+        let y = g.no_grad(|| ops::embedding(&t, &idx))?;
+        let what = format!("embedding {v}×{d}, {n} indices");
+        acc.check(&what, &read(&y)?, &want, 0.0, 0.0);
+        acc.check(
+            &format!("d {what}"),
+            &grad(&t)?,
+            &cpu::embedding_backward(&[v, d], &ic, &w),
+            1e-6,
+            1e-6,
+        );
+    }
+    Ok(())
+}
+
+/// Threefry uniforms, bit for bit: the same counters on the GPU and the CPU.
+fn random(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    for n in [1, 17, 257, 70_001] {
+        let u = ops::uniform(g, &[n], 123, n as u64)?;
+        acc.check(
+            &format!("uniform ({n})"),
+            &read(&u)?,
+            &cpu::uniform(&[n], 123, n as u64),
+            0.0,
+            0.0,
+        );
+    }
+    Ok(())
+}
