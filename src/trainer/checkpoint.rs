@@ -346,6 +346,9 @@ pub fn load_agent(
         meta.get("config").map(String::as_str).unwrap_or(""),
         "small",
     )?;
+    for note in gpu.apply_recorded_kernels(&cfg.kernels)? {
+        eprintln!("kernels: {note}");
+    }
     let mut agent = crate::agent::Agent::new(gpu, cfg.wm.clone(), cfg.agent, cfg.seed)?;
     let r = Reader {
         st,

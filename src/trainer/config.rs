@@ -36,6 +36,10 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// Crafter's episode limit (10 000 steps, the paper's `time_limit_eval`).
     pub episode_length: u64,
+    /// The kernel variants the run computes with (`family.class=variant,…`, see
+    /// `engine::variants`): empty until the run starts, then recorded, so `--resume`
+    /// uses exactly these and stays bit-identical.
+    pub kernels: String,
 }
 
 /// The presets `--preset` names.
@@ -90,6 +94,7 @@ impl TrainConfig {
                 eval_episodes: 256,
                 log_every: 100,
                 episode_length: 10_000,
+                kernels: String::new(),
             },
             // Two hours on a 2-core CPU adapter are ~1 000 updates: a higher replay ratio
             // than the paper's model size allows (64 trained frames per 8 collected) and
@@ -117,6 +122,7 @@ impl TrainConfig {
                 eval_episodes: 16,
                 log_every: 10,
                 episode_length: 10_000,
+                kernels: String::new(),
             },
             "tiny" => TrainConfig {
                 preset: name.into(),
@@ -139,6 +145,7 @@ impl TrainConfig {
                 eval_episodes: 2,
                 log_every: 5,
                 episode_length: 10_000,
+                kernels: String::new(),
             },
             other => {
                 return Err(Error::Invalid(format!(
@@ -177,6 +184,11 @@ impl TrainConfig {
             "log_every" => num!(self.log_every),
             "episode_length" => num!(self.episode_length),
             "preset" => self.preset = value.trim().trim_matches('"').to_string(),
+            "kernels" => {
+                let v = value.trim().trim_matches('"');
+                crate::engine::variants::parse_choices(v, "kernels")?;
+                self.kernels = v.to_string();
+            }
             "env" => self.env = crate::envs::EnvSpec::parse(value.trim().trim_matches('"'))?.name(),
             "agent.horizon" => num!(self.agent.horizon),
             "agent.img_stride" => num!(self.agent.img_stride),
@@ -251,7 +263,8 @@ impl TrainConfig {
             "# emerald-wgpu training configuration (resolved)\n\
              preset = \"{}\"\nenv = \"{}\"\nenvs = {}\nbatch = {}\nseq = {}\nframes_per_update = {}\n\
              prefill = {}\nreplay = {}\nsteps = {}\nseed = {}\ncheckpoint_every = {}\n\
-             eval_every = {}\neval_episodes = {}\nlog_every = {}\nepisode_length = {}\n\n\
+             eval_every = {}\neval_episodes = {}\nlog_every = {}\nepisode_length = {}\n\
+             kernels = \"{}\"\n\n\
              [agent]\nhorizon = {}\nimg_stride = {}\nmask_steps = {}\ngamma = {}\nlambda = {}\n\
              entropy = {}\nslow_reg = {}\nslow_rate = {}\nunimix = {}\nwm_lr = {}\n\
              actor_lr = {}\ncritic_lr = {}\n\n\
@@ -272,6 +285,7 @@ impl TrainConfig {
             self.eval_episodes,
             self.log_every,
             self.episode_length,
+            self.kernels,
             a.horizon,
             a.img_stride,
             a.mask_steps,
@@ -350,6 +364,7 @@ pub const KEYS: &[&str] = &[
     "eval_episodes",
     "log_every",
     "episode_length",
+    "kernels",
     "agent.horizon",
     "agent.img_stride",
     "agent.mask_steps",

@@ -217,6 +217,14 @@ impl Trainer {
     }
 
     fn build(mut cfg: TrainConfig, gpu: Gpu, run_dir: &Path, maker: EnvMaker) -> Result<Trainer> {
+        // The kernel variants: the run's recorded ones (resume, or `--set kernels=…`), the
+        // rest decided now (tuned or by rule) and recorded with the run.
+        for note in gpu.apply_recorded_kernels(&cfg.kernels)? {
+            eprintln!(
+                "kernels: {note}; this run may not reproduce its earlier updates bit for bit"
+            );
+        }
+        cfg.kernels = gpu.kernel_choices()?;
         // The action count is the env's (Atari's minimal sets differ per game).
         let envs = maker.make(cfg.seed, cfg.envs, cfg.episode_limit())?;
         cfg.wm.actions = envs.num_actions();
