@@ -452,3 +452,93 @@ fn non_finite_updates_are_skipped_then_stop_the_run() {
     assert!(d.join("checkpoint.safetensors").exists());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The kernel variants a run computes with are recorded in config.toml and the checkpoint;
+/// `--resume` applies them, and says so when `EMERALD_KERNELS` overrides one.
+#[test]
+fn runs_record_their_kernel_variants_and_resume_with_them() {
+    if !ready() {
+        return;
+    }
+    let d = dir("kernels");
+    let ds = d.display().to_string();
+    let go = |args: &[&str], kernels: Option<&str>| {
+        let mut c = Command::new(BIN);
+        c.args(args)
+            .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+            .env_remove("EMERALD_TUNE")
+            .env_remove("EMERALD_KERNELS");
+        if let Some(k) = kernels {
+            c.env("EMERALD_KERNELS", k);
+        }
+        c.output().expect("run the binary")
+    };
+    let out = go(
+        &[
+            "train",
+            "--preset",
+            "tiny",
+            "--steps",
+            "40",
+            "--quiet",
+            "--set",
+            "kernels=matmul=tiled,attention=wg64",
+            "--run-dir",
+            &ds,
+        ],
+        None,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want =
+        "kernels = \"matmul.small=tiled,matmul.thin=tiled,matmul.large=tiled,attention.all=wg64\"";
+    let cfg = std::fs::read_to_string(d.join("config.toml")).expect("config");
+    assert!(cfg.contains(want), "{cfg}");
+    let bytes = std::fs::read(d.join("checkpoint.safetensors")).expect("checkpoint");
+    let (_, meta) = SafeTensors::read_metadata(&bytes).expect("parse");
+    let recorded = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("config"))
+        .cloned();
+    assert!(recorded.is_some_and(|c| c.contains(want)));
+    // Resumed with the recorded kernels: nothing to say.
+    let out = go(
+        &[
+            "train",
+            "--resume",
+            "--steps",
+            "44",
+            "--quiet",
+            "--run-dir",
+            &ds,
+        ],
+        None,
+    );
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("kernels:"), "{err}");
+    // EMERALD_KERNELS wins over the record, and the user is told what that costs.
+    let out = go(
+        &[
+            "train",
+            "--resume",
+            "--steps",
+            "48",
+            "--quiet",
+            "--run-dir",
+            &ds,
+        ],
+        Some("matmul=general"),
+    );
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("the run recorded tiled, EMERALD_KERNELS forces general")
+            && err.contains("bit for bit"),
+        "{err}"
+    );
+}
