@@ -1,22 +1,27 @@
-//! Kernel benchmarks: matmul GFLOP/s at square and model shapes, and the cost of a chain of
-//! 1000 small dependent elementwise ops recorded in one phase (µs per op).
+//! Kernel benchmarks: matmul GFLOP/s at square and model shapes, the cost of a chain of 1000
+//! small dependent elementwise ops (µs per op), the model's convolutions, one imagination
+//! attention step and MaskGIT refinement, and the fused losses.
 //!
-//! `cargo bench --bench kernels` — criterion's `thrpt` line reads as GFLOP/s for matmul
-//! (elements = floating-point operations) and as ops/s for the chain. Each iteration records
-//! the work and waits for the device, so submit and wait are included once per iteration.
+//! `cargo bench --bench kernels` — criterion's `thrpt` line reads as GFLOP/s for matmul and
+//! conv (elements = floating-point operations) and as ops/s for the chain. The measured units
+//! are `emerald_wgpu::bench`'s, the same `emerald-wgpu bench` runs: each iteration records
+//! the work and waits for the device.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use emerald_wgpu::Gpu;
+use emerald_wgpu::bench::{self, Per, Unit, data};
 use emerald_wgpu::engine::ops;
+use emerald_wgpu::model::WmConfig;
+use emerald_wgpu::{Gpu, Result};
 use std::time::Duration;
 
 fn gpu() -> Gpu {
     match Gpu::from_arg(None) {
         Ok(g) => {
             eprintln!(
-                "adapter: {} ({:?})",
+                "adapter: {} ({:?}); kernels {}",
                 g.adapter_info().name,
-                g.adapter_info().backend
+                g.adapter_info().backend,
+                g.kernel_choices().unwrap_or_default()
             );
             g
         }
@@ -27,10 +32,14 @@ fn gpu() -> Gpu {
     }
 }
 
-fn data(n: usize) -> Vec<f32> {
-    (0..n)
-        .map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5)
-        .collect()
+/// Benchmarks one library unit under criterion, its work as the throughput.
+fn bench_unit(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    mut u: Unit,
+) {
+    group.throughput(Throughput::Elements(u.work as u64));
+    let name = u.case.clone();
+    group.bench_function(name, |b| b.iter(|| u.run().expect("bench unit")));
 }
 
 fn matmul(c: &mut Criterion) {
@@ -40,29 +49,13 @@ fn matmul(c: &mut Criterion) {
         .sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(6));
-    // (label, m, k, n, b transposed)
-    let cases = [
-        ("512x512x512", 512, 512, 512, false),
-        ("1024x1024x1024", 1024, 1024, 1024, false),
-        ("1024x512 * (512x512)^T", 1024, 512, 512, true),
-        ("16384x1024 * 1024x128", 16384, 1024, 128, false),
-    ];
-    for (label, m, k, n, tb) in cases {
-        let a = g.upload("a", &[m, k], &data(m * k)).expect("a");
-        let b = if tb {
-            g.upload("b", &[n, k], &data(n * k)).expect("b")
-        } else {
-            g.upload("b", &[k, n], &data(k * n)).expect("b")
-        };
-        g.finish().expect("upload");
-        group.throughput(Throughput::Elements((2 * m * k * n) as u64));
-        group.bench_function(label, |bch| {
-            bch.iter(|| {
-                let c = ops::matmul(&a, &b, false, tb).expect("matmul");
-                g.finish().expect("finish");
-                c
-            })
-        });
+    for (m, k, n, tb) in [
+        (512, 512, 512, false),
+        (1024, 1024, 1024, false),
+        (1024, 512, 512, true),
+        (16384, 1024, 128, false),
+    ] {
+        bench_unit(&mut group, bench::matmul(&g, m, k, n, tb).expect("matmul"));
     }
     group.finish();
 }
@@ -73,23 +66,7 @@ fn op_chain(c: &mut Criterion) {
     group
         .sample_size(20)
         .measurement_time(Duration::from_secs(5));
-    let x = g.upload("x", &[256], &data(256)).expect("x");
-    group.throughput(Throughput::Elements(1000));
-    group.bench_function("chain of 1000 dependent elementwise ops", |bch| {
-        bch.iter(|| {
-            let mut h = x.clone();
-            for i in 0..1000 {
-                h = if i % 2 == 0 {
-                    h.tanh()
-                } else {
-                    h.affine(1.5, 0.1)
-                }
-                .expect("op");
-            }
-            g.finish().expect("finish");
-            h
-        })
-    });
+    bench_unit(&mut group, bench::dispatch_chain(&g, 1000).expect("chain"));
     group.finish();
 }
 
@@ -100,89 +77,20 @@ fn conv(c: &mut Criterion) {
         .sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(5));
-    // (label, frames, H, Cin, Cout, k, transposed). The encoder/decoder of spec §3 at 64
-    // frames: 1024 frames of the first encoder layer's output are 128 MiB, one binding's limit
-    // on lavapipe.
-    let cases = [
-        (
-            "encoder 64x64x3 -> 32x32x32 (k4 s2), 64 frames",
-            64,
-            64,
-            3,
-            32,
-            4,
-            false,
-        ),
-        (
-            "encoder 8x8x128 -> 4x4x256 (k4 s2), 64 frames",
-            64,
-            8,
-            128,
-            256,
-            4,
-            false,
-        ),
-        (
-            "resnet 16x16x64 (k3 s1), 64 frames",
-            64,
-            16,
-            64,
-            64,
-            3,
-            false,
-        ),
-        (
-            "decoder 4x4x256 -> 8x8x128 (convT k4 s2), 64 frames",
-            64,
-            4,
-            256,
-            128,
-            4,
-            true,
-        ),
-        (
-            "decoder 32x32x32 -> 64x64x3 (convT k4 s2), 64 frames",
-            64,
-            32,
-            32,
-            3,
-            4,
-            true,
-        ),
-    ];
-    for (label, b, h, cin, cout, k, transposed) in cases {
-        let x = g
-            .upload("x", &[b, h, h, cin], &data(b * h * h * cin))
-            .expect("x");
-        let w = g
-            .upload("w", &[k, k, cin, cout], &data(k * k * cin * cout))
-            .expect("w");
-        g.finish().expect("upload");
-        let (stride, pad) = if k == 3 { (1, 1) } else { (2, 1) };
-        let ho = if transposed {
-            (h - 1) * stride + k - 2 * pad
-        } else {
-            (h + 2 * pad - k) / stride + 1
-        };
-        // Multiply-adds: every output of the transposed conv gathers K²/s² inputs on average.
-        let macs = if transposed {
-            b * h * h * cin * cout * k * k
-        } else {
-            b * ho * ho * cout * k * k * cin
-        };
-        group.throughput(Throughput::Elements(2 * macs as u64));
-        group.bench_function(label, |bch| {
-            bch.iter(|| {
-                let y = if transposed {
-                    ops::conv_transpose2d(&x, &w, None, k, stride, pad)
-                } else {
-                    ops::conv2d(&x, &w, None, ops::ConvSpec::new(k, stride, pad))
-                }
-                .expect("conv");
-                g.finish().expect("finish");
-                y
-            })
-        });
+    // (H, Cin, Cout, k, transposed) at 64 frames: the encoder's first and last layers, a
+    // residual 3×3, the decoder's first and last (spec §3). 1024 frames of the first encoder
+    // layer's output are 128 MiB, one binding's limit on lavapipe.
+    for (h, cin, cout, k, t) in [
+        (64, 3, 32, 4, false),
+        (8, 128, 256, 4, false),
+        (16, 64, 64, 3, false),
+        (4, 256, 128, 4, true),
+        (32, 32, 3, 4, true),
+    ] {
+        bench_unit(
+            &mut group,
+            bench::conv(&g, 64, h, cin, cout, k, t).expect("conv"),
+        );
     }
     group.finish();
 }
@@ -194,61 +102,35 @@ fn imagination_kernels(c: &mut Criterion) {
         .sample_size(10)
         .measurement_time(Duration::from_secs(4));
     for n in [256usize, 1024] {
-        // One query step over caches of 64 keys + the new one: 8 heads of 64. 1024 caches of
-        // 65 × 512 f32 are 136 MB, over one 128 MiB binding on lavapipe: they run as two
-        // halves of 512 (as imagination must split them).
-        let (s, hd) = (65, 512);
-        let parts = if n * s * hd * 4 > g.max_tensor_bytes().0 as usize {
-            2
-        } else {
-            1
-        };
-        let m = n / parts;
-        let q = g.upload("q", &[m, 1, hd], &data(m * hd)).expect("q");
-        let ks: Vec<_> = (0..parts)
-            .map(|_| g.upload("k", &[m, s, hd], &data(m * s * hd)).expect("k"))
-            .collect();
-        let pos = g.upload("pos", &[s, hd], &data(s * hd)).expect("pos");
-        let u = g.upload("u", &[hd], &data(hd)).expect("u");
-        let flags = g.zeros(&[m, s]).expect("flags");
-        let cfg = ops::RelAttention {
-            heads: 8,
-            context: 64,
-            shifted: true,
-            dropout: 0.0,
-            seed: 0,
-            stream: 0,
-        };
-        g.finish().expect("upload");
-        group.throughput(Throughput::Elements(n as u64));
-        group.bench_function(format!("attention step, {n} caches"), |bch| {
-            bch.iter(|| {
-                let ys: Vec<_> = ks
-                    .iter()
-                    .map(|k| {
-                        ops::rel_pos_attention(&q, k, k, &pos, &u, &u, &flags, &cfg).expect("attn")
-                    })
-                    .collect();
-                g.finish().expect("finish");
-                ys
-            })
-        });
+        // One query step over caches of 64 keys + the new one: 8 heads of 64 (split in
+        // halves where one binding cannot hold 1024 caches).
+        bench_unit(
+            &mut group,
+            bench::attention(&g, &WmConfig::paper(), n).expect("attention"),
+        );
         // One MaskGIT refinement: confidences of 512 tokens × 32 classes, then the n lowest.
         let logits = g
             .upload("logits", &[n, 512, 32], &data(n * 512 * 32))
             .expect("logits");
         let stoch = ops::one_hot(&g.zeros(&[n, 512]).expect("z"), 32).expect("stoch");
         let prev = g.full(&[n, 512], 1.0).expect("prev");
-        g.finish().expect("upload");
-        group.bench_function(format!("maskgit refinement, {n} samples"), |bch| {
-            bch.iter(|| {
-                let conf =
-                    ops::maskgit_confidence(&logits, &stoch, Some(&prev), 1, 2).expect("conf");
-                let m = ops::maskgit_select(&conf, ops::Count::Fixed(443)).expect("select");
-                g.finish().expect("finish");
-                m
-            })
-        });
+        let g2 = g.clone();
+        let refine = move || -> Result<()> {
+            let conf = ops::maskgit_confidence(&logits, &stoch, Some(&prev), 1, 2)?;
+            ops::maskgit_select(&conf, ops::Count::Fixed(443))?;
+            g2.finish()
+        };
+        let u = Unit::new(
+            "maskgit",
+            format!("maskgit refinement, {n} samples"),
+            n as f64,
+            Per::Rate {
+                scale: 1.0,
+                unit: "samples/s",
+            },
+            refine,
+        );
+        bench_unit(&mut group, u);
     }
     group.finish();
 }

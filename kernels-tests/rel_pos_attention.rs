@@ -106,7 +106,7 @@ fn forward_matches_cpu_for_every_variant() {
 fn forward_matches_cpu(g: &emerald_wgpu::Gpu, variant: &str) {
     let mut r = rng(130);
     for c in cases() {
-        let (ts, fl, flc) = inputs(&g, &mut r, &c);
+        let (ts, fl, flc) = inputs(g, &mut r, &c);
         let y = ops::rel_pos_attention(
             &ts[0].0,
             &ts[1].0,
@@ -154,7 +154,7 @@ fn gradients_match_cpu_and_finite_differences(g: &emerald_wgpu::Gpu, variant: &s
     let mut r = rng(131);
     let names = ["dq", "dk", "dv", "dpos", "du", "dvb"];
     for c in cases() {
-        let (ts, fl, flc) = inputs(&g, &mut r, &c);
+        let (ts, fl, flc) = inputs(g, &mut r, &c);
         let tape = g.tape().expect("tape");
         let y = ops::rel_pos_attention(
             &ts[0].0,
