@@ -2,8 +2,9 @@
 //! emerald.md §3). Layouts: x (B, H, W, Cin), weights (K, K, Cin, Cout), bias (Cout); NHWC
 //! suits the 4×4×1024 latent read as tokens. A 1×1 convolution runs as a matmul.
 //!
-//! Each convolution is im2col + the fast matmul, over chunks of frames whose patch matrix
-//! fits [`DEFAULT_CHUNK_FLOATS`]; a transposed convolution is the matmul then col2im. One tape
+//! Each convolution is im2col + the matmul (the variant its shape class selects, see
+//! `engine::variants`), over chunks of frames whose patch matrix fits
+//! [`DEFAULT_CHUNK_FLOATS`]; a transposed convolution is the matmul then col2im. One tape
 //! node per call: the backward rebuilds the patches chunk by chunk instead of keeping them,
 //! so a 1024-frame batch holds one chunk of patches at a time, not K²/s² copies of every
 //! activation.
@@ -238,7 +239,7 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> 
         ))
     })?;
     if spec.k == 1 && spec.stride == 1 && spec.pad == [0; 4] {
-        // 1×1: a matmul over pixels (the fast kernel), differentiable as such.
+        // 1×1: a matmul over pixels (the selected matmul variant), differentiable as such.
         let flat = x.reshape(&[s.b * s.h * s.w, s.cin])?;
         let y = flat.matmul(&w.reshape(&[s.cin, s.cout])?)?;
         let y = match bias {
