@@ -71,13 +71,13 @@ pub(crate) fn shape_class(batch: usize, m: usize, k: usize, n: usize) -> &'stati
     }
 }
 
-/// C = op(A)·op(B) with no tape; output (batch…, M, N). `variant`: a `matmul` variant by
-/// name, else the device's choice for the shape class.
+/// C = op(A)·op(B) with no tape; output (batch…, M, N), with the device's `matmul` variant
+/// for the shape class.
 fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
     mm_variant(a, b, ta, tb, None)
 }
 
-/// `mm_raw` with a named variant (tuning, tests).
+/// `mm_raw` with a named `matmul` variant (`None`: the device's choice); tuning times each.
 pub(crate) fn mm_variant(
     a: &Tensor,
     b: &Tensor,
