@@ -52,25 +52,12 @@ pub fn param_pair(
     )
 }
 
-/// |got − want| ≤ atol + rtol·|want| everywhere (llm.c's `tol + |ref|·eps`); NaN must match NaN.
+/// |got − want| ≤ atol + rtol·|want| everywhere (llm.c's `tol + |ref|·eps`); NaN must match
+/// NaN. The library's `engine::check::compare`, the one `emerald-wgpu selftest` uses.
 pub fn assert_close(what: &str, got: &[f32], want: &CpuTensor, atol: f64, rtol: f64) {
-    assert_eq!(got.len(), want.data.len(), "{what}: length");
-    let mut worst = (0usize, 0.0f64);
-    for (i, (&g, &w)) in got.iter().zip(&want.data).enumerate() {
-        if w.is_nan() {
-            assert!(g.is_nan(), "{what}[{i}]: want NaN, got {g}");
-            continue;
-        }
-        let err = (g as f64 - w).abs();
-        let tol = atol + rtol * w.abs();
-        assert!(
-            err <= tol,
-            "{what}[{i}] (shape {:?}): got {g}, want {w}, error {err:.3e} > tolerance {tol:.3e}",
-            want.shape
-        );
-        if err > worst.1 {
-            worst = (i, err);
-        }
+    let c = emerald_wgpu::engine::check::compare(got, want, atol, rtol);
+    if let Some(f) = c.failure {
+        panic!("{what}{f}");
     }
 }
 
