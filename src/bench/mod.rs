@@ -114,10 +114,7 @@ pub fn measure(
     times.sort_by(f64::total_cmp);
     let med = times[times.len() / 2];
     let (lo, hi) = (times[0], times[times.len() - 1]);
-    let (best, worst) = match u.per {
-        Per::Rate { .. } => (u.figure(lo), u.figure(hi)),
-        Per::Time { .. } => (u.figure(lo), u.figure(hi)),
-    };
+    let (best, worst) = (u.figure(lo), u.figure(hi));
     Ok(Figure {
         bench: u.bench.to_string(),
         case: u.case.clone(),
