@@ -1,5 +1,6 @@
 //! Batched matmul with transposes: GPU vs CPU on awkward and aligned shapes, every variant
-//! forced in turn (general, fast, tiled, tiled_vec4: the CPU adapter's and the GPUs'),
+//! forced in turn (general, fast, shuffle, packed: the CPU adapter's; tiled, tiled_vec4: the
+//! GPUs'),
 //! backward vs CPU, CPU backward vs finite differences.
 //!
 //! Tolerance: a length-K f32 dot product of values in [−1, 1] has rounding error growing
@@ -39,6 +40,10 @@ fn cases() -> Vec<Case> {
         (vec![2, 3], vec![2, 3], 40, 20, 44),
         (vec![4], vec![], 33, 128, 68),
         (vec![], vec![], 257, 32, 260),
+        // `packed`: partial row, column and K tiles, more than one group of 4 K tiles (added
+        // into C), batched with a shared weight across K groups.
+        (vec![], vec![], 130, 600, 131),
+        (vec![2], vec![], 20, 520, 40),
         // K above one dispatch's 8192: split and summed.
         (vec![], vec![], 3, 8200, 5),
     ]

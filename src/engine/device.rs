@@ -130,7 +130,9 @@ pub(crate) fn select_adapter(instance: &wgpu::Instance, choice: &AdapterChoice) 
 
 /// Opens the device with the adapter's own limits (not wgpu's conservative defaults).
 pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queue)> {
-    let wanted = wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16;
+    // SUBGROUP: the `shuffle` and `packed` matmul variants (engine/variants.rs).
+    let wanted =
+        wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16 | wgpu::Features::SUBGROUP;
     let desc = wgpu::DeviceDescriptor {
         label: Some("emerald-wgpu"),
         required_features: adapter.features() & wanted,

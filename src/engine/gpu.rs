@@ -42,6 +42,13 @@ enum Cmd {
     },
 }
 
+/// A buffer bound to one binding of a dispatch: `size` bytes from `offset` (`None`: to the end).
+pub(crate) struct Binding<'a> {
+    pub buf: &'a GpuBuffer,
+    pub offset: u64,
+    pub size: Option<u64>,
+}
+
 #[derive(Default)]
 struct Recorder {
     cmds: Vec<Cmd>,
@@ -293,6 +300,27 @@ impl Gpu {
         params: &Params,
         groups: [u32; 3],
     ) -> Result<()> {
+        let whole: Vec<Binding> = bufs
+            .iter()
+            .map(|b| Binding {
+                buf: b,
+                offset: 0,
+                size: None,
+            })
+            .collect();
+        self.dispatch_bindings(shader, entry, consts, &whole, params, groups)
+    }
+
+    /// `dispatch` with byte ranges of buffers (a uniform binding takes at most 64 KiB).
+    pub(crate) fn dispatch_bindings(
+        &self,
+        shader: &'static str,
+        entry: &str,
+        consts: &[(&str, f64)],
+        bufs: &[Binding<'_>],
+        params: &Params,
+        groups: [u32; 3],
+    ) -> Result<()> {
         if groups.contains(&0) {
             return Ok(());
         }
@@ -319,10 +347,14 @@ impl Gpu {
             }),
         });
         for (i, b) in bufs.iter().enumerate() {
-            b.last_use.set(epoch);
+            b.buf.last_use.set(epoch);
             entries.push(wgpu::BindGroupEntry {
                 binding: i as u32 + 1,
-                resource: b.raw().as_entire_binding(),
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: b.buf.raw(),
+                    offset: b.offset,
+                    size: b.size.and_then(wgpu::BufferSize::new),
+                }),
             });
         }
         let group = self.0.device.create_bind_group(&wgpu::BindGroupDescriptor {

@@ -14,6 +14,14 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("layer_norm", include_str!("../../shaders/layer_norm.wgsl")),
     ("matmul", include_str!("../../shaders/matmul.wgsl")),
     (
+        "matmul_shuffle",
+        include_str!("../../shaders/matmul_shuffle.wgsl"),
+    ),
+    (
+        "matmul_pack",
+        include_str!("../../shaders/matmul_pack.wgsl"),
+    ),
+    (
         "strided_copy",
         include_str!("../../shaders/strided_copy.wgsl"),
     ),

@@ -11,6 +11,8 @@ use std::collections::HashMap;
 use std::rc::Rc;
 
 pub(crate) const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    // `matmul_packed` reads its operand tiles through uniform bindings of pooled buffers.
+    .union(wgpu::BufferUsages::UNIFORM)
     .union(wgpu::BufferUsages::COPY_SRC)
     .union(wgpu::BufferUsages::COPY_DST);
 

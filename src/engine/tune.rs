@@ -154,7 +154,13 @@ impl Gpu {
             .variants
             .iter()
             .find(|v| v.name == variant)?;
-        variants::unsupported(v, self.limits(), self.features())
+        let info = self.adapter_info();
+        variants::unsupported(
+            v,
+            self.limits(),
+            self.features(),
+            (info.subgroup_min_size, info.subgroup_max_size),
+        )
     }
 
     fn runnable(&self, family: &str) -> Vec<&'static str> {
@@ -162,7 +168,7 @@ impl Gpu {
             .map(|f| {
                 f.variants
                     .iter()
-                    .filter(|v| variants::unsupported(v, self.limits(), self.features()).is_none())
+                    .filter(|v| self.variant_unsupported(family, v.name).is_none())
                     .map(|v| v.name)
                     .collect()
             })

@@ -35,6 +35,12 @@ pub struct Needs {
     pub invocations: u32,
     /// `wgpu::Features::SUBGROUP` (shuffles, broadcasts).
     pub subgroups: bool,
+    /// Subgroups of exactly this many lanes, made of consecutive `local_invocation_id.x`
+    /// (0: any size). llvmpipe's are 8; a GPU's 32 or 64.
+    pub subgroup_lanes: u32,
+    /// Uniform buffers per shader stage (the params block included), each bound with up
+    /// to 64 KiB.
+    pub uniform_buffers: u32,
 }
 
 impl Needs {
@@ -43,9 +49,14 @@ impl Needs {
             workgroup_bytes: 0,
             invocations,
             subgroups: false,
+            subgroup_lanes: 0,
+            uniform_buffers: 1,
         }
     }
 }
+
+/// Bytes of one uniform tile of `matmul_packed`.
+pub const UNIFORM_TILE_BYTES: u32 = 65536;
 
 /// One variant of a family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -90,6 +101,8 @@ pub const FAMILIES: &[Family] = &[
                     workgroup_bytes: 16384,
                     invocations: 256,
                     subgroups: false,
+                    subgroup_lanes: 0,
+                    uniform_buffers: 1,
                 },
                 about: "GPU-shaped: 64×64 tiles in workgroup memory, K tiles of 16 double-buffered, \
                         4×4 per invocation, any strides",
@@ -100,8 +113,34 @@ pub const FAMILIES: &[Family] = &[
                     workgroup_bytes: 16384,
                     invocations: 256,
                     subgroups: false,
+                    subgroup_lanes: 0,
+                    uniform_buffers: 1,
                 },
                 about: "tiled with vec4 loads (fast's preconditions; falls back to tiled otherwise)",
+            },
+            Variant {
+                name: "shuffle",
+                needs: Needs {
+                    workgroup_bytes: 0,
+                    invocations: 32,
+                    subgroups: true,
+                    subgroup_lanes: 8,
+                    uniform_buffers: 1,
+                },
+                about: "llvmpipe-shaped: A loaded once per 8 k by 8 lanes and shared by constant-index \
+                        subgroupShuffle, 32 rows × 4 columns per lane, any strides, one dispatch",
+            },
+            Variant {
+                name: "packed",
+                needs: Needs {
+                    workgroup_bytes: 0,
+                    invocations: 32,
+                    subgroups: true,
+                    subgroup_lanes: 8,
+                    uniform_buffers: 9,
+                },
+                about: "llvmpipe-shaped: both operands packed on the device into 64 KiB uniform tiles \
+                        (branch-free loads) + shuffle; a dispatch per block of C (up to 128×128) and 4 K tiles",
             },
         ],
     },
@@ -128,8 +167,14 @@ pub fn family(name: &str) -> Option<&'static Family> {
     FAMILIES.iter().find(|f| f.name == name)
 }
 
-/// Why `v` cannot run on an adapter with these limits and features, or `None` if it can.
-pub fn unsupported(v: &Variant, limits: &wgpu::Limits, features: wgpu::Features) -> Option<String> {
+/// Why `v` cannot run on an adapter with these limits, features and subgroup sizes
+/// (`(min, max)` lanes, as `wgpu::AdapterInfo` gives them), or `None` if it can.
+pub fn unsupported(
+    v: &Variant,
+    limits: &wgpu::Limits,
+    features: wgpu::Features,
+    subgroup_sizes: (u32, u32),
+) -> Option<String> {
     let n = v.needs;
     if n.workgroup_bytes > limits.max_compute_workgroup_storage_size {
         return Some(format!(
@@ -146,6 +191,24 @@ pub fn unsupported(v: &Variant, limits: &wgpu::Limits, features: wgpu::Features)
     if n.subgroups && !features.contains(wgpu::Features::SUBGROUP) {
         return Some("needs subgroup operations, which the adapter lacks".into());
     }
+    if n.subgroup_lanes != 0 && subgroup_sizes != (n.subgroup_lanes, n.subgroup_lanes) {
+        return Some(format!(
+            "needs subgroups of exactly {} lanes, the adapter's are {}–{}",
+            n.subgroup_lanes, subgroup_sizes.0, subgroup_sizes.1
+        ));
+    }
+    if n.uniform_buffers > limits.max_uniform_buffers_per_shader_stage {
+        return Some(format!(
+            "needs {} uniform buffers per shader stage, the adapter offers {}",
+            n.uniform_buffers, limits.max_uniform_buffers_per_shader_stage
+        ));
+    }
+    if n.uniform_buffers > 1 && limits.max_uniform_buffer_binding_size < UNIFORM_TILE_BYTES as u64 {
+        return Some(format!(
+            "needs uniform bindings of {UNIFORM_TILE_BYTES} bytes, the adapter offers {}",
+            limits.max_uniform_buffer_binding_size
+        ));
+    }
     None
 }
 
@@ -153,8 +216,12 @@ pub fn unsupported(v: &Variant, limits: &wgpu::Limits, features: wgpu::Features)
 /// run (`ok`). Tests and CI select by this rule, never by timing.
 pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> &'static str {
     let prefs: &[&'static str] = match (family, class, cpu) {
-        ("matmul", "small", _) => &["general"],
-        ("matmul", _, true) => &["fast", "general"],
+        // CPU adapters: measured on lavapipe 2026-12-16 (BENCHMARKS.md, issue 14): shuffle
+        // 3–4× fast on the small and thin model shapes, packed ≥ shuffle on large squares.
+        ("matmul", "small", true) => &["shuffle", "general"],
+        ("matmul", "thin", true) => &["shuffle", "fast", "general"],
+        ("matmul", _, true) => &["packed", "shuffle", "fast", "general"],
+        ("matmul", "small", false) => &["general"],
         ("matmul", _, false) => &["tiled_vec4", "tiled", "general"],
         ("attention", _, true) => &["wg256"],
         ("attention", _, false) => &["wg64", "wg256"],
@@ -375,17 +442,64 @@ mod tests {
         // WebGPU's downlevel limits give 16 352 bytes of workgroup memory: not the tiles' 16 KiB.
         let low = wgpu::Limits::downlevel_defaults();
         let tiled = family("matmul").expect("matmul").variants[2];
-        let why = unsupported(&tiled, &low, wgpu::Features::empty()).expect("refused");
+        let why = unsupported(&tiled, &low, wgpu::Features::empty(), (8, 8)).expect("refused");
         assert!(why.contains("16384 bytes of workgroup memory"), "{why}");
         let ok = |v: &str| {
             let f = family("matmul").expect("matmul");
             let v = f.variants.iter().find(|x| x.name == v).expect("variant");
-            unsupported(v, &low, wgpu::Features::empty()).is_none()
+            unsupported(v, &low, wgpu::Features::empty(), (8, 8)).is_none()
         };
         assert_eq!(rule("matmul", "large", false, ok), "general");
         assert_eq!(rule("matmul", "large", false, |_| true), "tiled_vec4");
-        assert_eq!(rule("matmul", "large", true, |_| true), "fast");
+        assert_eq!(rule("matmul", "large", true, |_| true), "packed");
+        assert_eq!(rule("matmul", "small", true, |_| true), "shuffle");
+        // Without subgroups of 8 lanes (a GPU, or an adapter lacking the feature) the CPU
+        // rule falls back to the kernels that need none.
+        let gpu_like = |v: &str| {
+            let f = family("matmul").expect("matmul");
+            let v = f.variants.iter().find(|x| x.name == v).expect("variant");
+            unsupported(
+                v,
+                &wgpu::Limits::default(),
+                wgpu::Features::SUBGROUP,
+                (32, 64),
+            )
+            .is_none()
+        };
+        assert_eq!(rule("matmul", "large", true, gpu_like), "fast");
+        assert_eq!(rule("matmul", "thin", true, gpu_like), "fast");
+        assert_eq!(rule("matmul", "small", true, gpu_like), "general");
+        let shuffle = family("matmul").expect("matmul").variants[4];
+        let why = unsupported(
+            &shuffle,
+            &wgpu::Limits::default(),
+            wgpu::Features::SUBGROUP,
+            (32, 64),
+        )
+        .expect("refused");
+        assert!(why.contains("exactly 8 lanes"), "{why}");
+        let why = unsupported(
+            &shuffle,
+            &wgpu::Limits::default(),
+            wgpu::Features::empty(),
+            (8, 8),
+        )
+        .expect("refused");
+        assert!(why.contains("subgroup operations"), "{why}");
+        let packed = family("matmul").expect("matmul").variants[5];
+        let mut few = wgpu::Limits::default();
+        few.max_uniform_buffers_per_shader_stage = 8;
+        let why = unsupported(&packed, &few, wgpu::Features::SUBGROUP, (8, 8)).expect("refused");
+        assert!(why.contains("9 uniform buffers"), "{why}");
         assert_eq!(rule("attention", "all", false, |_| true), "wg64");
-        assert!(unsupported(&tiled, &wgpu::Limits::default(), wgpu::Features::empty()).is_none());
+        assert!(
+            unsupported(
+                &tiled,
+                &wgpu::Limits::default(),
+                wgpu::Features::empty(),
+                (32, 32)
+            )
+            .is_none()
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! Batched matmul with either operand transposed (`shaders/matmul.wgsl`).
 
 use super::same_gpu;
+use crate::engine::gpu::Binding;
 use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
@@ -146,6 +147,49 @@ pub(crate) fn mm_variant(
     };
     let a_sb = if d.batch_a.is_empty() { 0 } else { m * k };
     let b_sb = if d.batch_b.is_empty() { 0 } else { k * n };
+    let (a_sm, a_sk) = if ta { (1, m) } else { (k, 1) };
+    let (b_sk, b_sn) = if tb { (1, k) } else { (n, 1) };
+    let strided = Strided {
+        m,
+        n,
+        k,
+        batch,
+        off_a: a.off(),
+        off_b: b.off(),
+        off_c: c.off(),
+        a_sb,
+        a_sm,
+        a_sk,
+        b_sb,
+        b_sk,
+        b_sn,
+    };
+    if variant == "packed" && packed(&strided, a, b, &c)? {
+        return Ok(c);
+    }
+    if variant == "shuffle" || variant == "packed" {
+        let wgy = m.div_ceil(SHUFFLE_ROWS).next_power_of_two().min(4);
+        // B's rows as vec4s when its columns are contiguous quads.
+        let b4 = b_sn == 1 && n % 4 == 0 && [strided.off_b, b_sb, b_sk].iter().all(|x| x % 4 == 0);
+        let groups = [
+            n.div_ceil(32) as u32,
+            m.div_ceil(SHUFFLE_ROWS * wgy) as u32,
+            batch as u32,
+        ];
+        gpu.dispatch(
+            "matmul_shuffle",
+            if b4 {
+                "matmul_shuffle_b4"
+            } else {
+                "matmul_shuffle"
+            },
+            &[("WGY", wgy as f64)],
+            &[a.buf(), b.buf(), c.buf()],
+            &strided.params(),
+            groups,
+        )?;
+        return Ok(c);
+    }
     // vec4 loads: A rows along K and B along N (or K when transposed) in whole quads.
     let vec4_ok = k % 4 == 0 && (tb || n % 4 == 0) && b.off().is_multiple_of(4);
     let fast_ok = vec4_ok && m * n * k >= FAST_MIN_MACS && m >= 16 && n >= 16;
@@ -202,26 +246,10 @@ pub(crate) fn mm_variant(
         "general" | "fast" => ("matmul_general", 32),
         v => {
             return Err(Error::Invalid(format!(
-                "matmul: no variant `{v}` (general, fast, tiled, tiled_vec4)"
+                "matmul: no variant `{v}` (general, fast, tiled, tiled_vec4, shuffle, packed)"
             )));
         }
     };
-    let (a_sm, a_sk) = if ta { (1, m) } else { (k, 1) };
-    let (b_sk, b_sn) = if tb { (1, k) } else { (n, 1) };
-    let p = Params::new()
-        .u(m)
-        .u(n)
-        .u(k)
-        .u(batch)
-        .u(a.off())
-        .u(b.off())
-        .u(c.off())
-        .u(a_sb)
-        .u(a_sm)
-        .u(a_sk)
-        .u(b_sb)
-        .u(b_sk)
-        .u(b_sn);
     let groups = [
         n.div_ceil(tile) as u32,
         m.div_ceil(tile) as u32,
@@ -232,10 +260,182 @@ pub(crate) fn mm_variant(
         entry,
         &[],
         &[a.buf(), b.buf(), c.buf()],
-        &p,
+        &strided.params(),
         groups,
     )?;
     Ok(c)
+}
+
+/// Rows of C per lane in `matmul_shuffle.wgsl` (its `R`).
+const SHUFFLE_ROWS: usize = 32;
+/// f32 values in one uniform tile of `matmul_packed` (64 KiB).
+const TILE: usize = 16384;
+/// K tiles one `matmul_packed` dispatch binds.
+const PACKED_KB: usize = 4;
+
+/// One product's shape and element strides, as the `Mm` block of the matmul kernels:
+/// C[b][i][j] = Σ_k A[off_a + b·a_sb + i·a_sm + k·a_sk] · B[off_b + b·b_sb + k·b_sk + j·b_sn].
+struct Strided {
+    m: usize,
+    n: usize,
+    k: usize,
+    batch: usize,
+    off_a: usize,
+    off_b: usize,
+    off_c: usize,
+    a_sb: usize,
+    a_sm: usize,
+    a_sk: usize,
+    b_sb: usize,
+    b_sk: usize,
+    b_sn: usize,
+}
+
+impl Strided {
+    fn params(&self) -> Params {
+        Params::new()
+            .u(self.m)
+            .u(self.n)
+            .u(self.k)
+            .u(self.batch)
+            .u(self.off_a)
+            .u(self.off_b)
+            .u(self.off_c)
+            .u(self.a_sb)
+            .u(self.a_sm)
+            .u(self.a_sk)
+            .u(self.b_sb)
+            .u(self.b_sk)
+            .u(self.b_sn)
+    }
+}
+
+/// Tiles of `matmul_packed` for an (M, K)·(K, N) product: (MT, KC, NT). NT is 32, 64 or 128
+/// (as narrow as N allows), KC at most 128 and a multiple of 8, and MT a multiple of 16
+/// rows with MT · KC within one 64 KiB tile (336 rows at K = 48: fewer dispatches for the
+/// thin im2col products).
+fn packed_tiles(m: usize, k: usize, n: usize) -> (usize, usize, usize) {
+    let nt = if n <= 32 {
+        32
+    } else if n <= 64 {
+        64
+    } else {
+        128
+    };
+    let kc = k.next_multiple_of(8).min(128);
+    let groups = (TILE / (kc * SHUFFLE_ROWS))
+        .min(m.div_ceil(SHUFFLE_ROWS))
+        .max(1);
+    (groups * SHUFFLE_ROWS, kc, nt)
+}
+
+/// The `packed` matmul: op(A) and op(B) packed on the device into zero-padded uniform tiles
+/// (`matmul_pack`), then a dispatch of `matmul_packed` per (batch, MT × NT block of C, 4 K
+/// tiles). Returns false, recording nothing, when the packed operands would exceed the
+/// largest binding (the caller then runs `shuffle`).
+fn packed(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor) -> Result<bool> {
+    let gpu = a.gpu();
+    let (mt, kc, nt) = packed_tiles(s.m, s.k, s.n);
+    let (nbm, nbk, nbn) = (s.m.div_ceil(mt), s.k.div_ceil(kc), s.n.div_ceil(nt));
+    // An operand shared over the batch (batch stride 0) is packed once.
+    let batch_a = if s.a_sb == 0 { 1 } else { s.batch };
+    let batch_b = if s.b_sb == 0 { 1 } else { s.batch };
+    let (tiles_a, tiles_b) = (nbm * nbk, nbn * nbk);
+    let limit = gpu.max_tensor_bytes().0 as usize;
+    if (batch_a * tiles_a).max(batch_b * tiles_b) * TILE * 4 > limit {
+        return Ok(false);
+    }
+    let pa = gpu.alloc("matmul packed A", batch_a * tiles_a * TILE, false)?;
+    let pb = gpu.alloc("matmul packed B", batch_b * tiles_b * TILE, false)?;
+    // (src, dst, rows, cols, off, batch stride, row stride, col stride, tile rows, tile
+    //  cols, tiles along columns, tiles per batch element, block strides, batch)
+    let packs = [
+        (
+            a, &pa, s.m, s.k, s.off_a, s.a_sb, s.a_sm, s.a_sk, mt, kc, nbk, tiles_a, nbk, 1,
+            batch_a,
+        ),
+        (
+            b, &pb, s.k, s.n, s.off_b, s.b_sb, s.b_sk, s.b_sn, kc, nt, nbn, tiles_b, 1, nbk,
+            batch_b,
+        ),
+    ];
+    for (src, dst, rows, cols, off, sb, sr, sc, tr, tc, nbc, blocks, bs_r, bs_c, nb) in packs {
+        let p = Params::new()
+            .u(rows)
+            .u(cols)
+            .u(off)
+            .u(sb)
+            .u(sr)
+            .u(sc)
+            .u(tr)
+            .u(tc)
+            .u(nbc)
+            .u(blocks)
+            .u(bs_r)
+            .u(bs_c);
+        let groups = [(tr * tc / 4).div_ceil(64) as u32, blocks as u32, nb as u32];
+        gpu.dispatch(
+            "matmul_pack",
+            "matmul_pack",
+            &[],
+            &[src.buf(), dst],
+            &p,
+            groups,
+        )?;
+    }
+    let tile_at = |buf, t: usize| Binding {
+        buf,
+        offset: (t * TILE * 4) as u64,
+        size: Some((TILE * 4) as u64),
+    };
+    let consts = [("CG", (nt / 32) as f64)];
+    for bi in 0..s.batch {
+        let (ta0, tb0) = (
+            if batch_a == 1 { 0 } else { bi * tiles_a },
+            if batch_b == 1 { 0 } else { bi * tiles_b },
+        );
+        for mb in 0..nbm {
+            for nb in 0..nbn {
+                for kg in (0..nbk).step_by(PACKED_KB) {
+                    let nk = PACKED_KB.min(nbk - kg);
+                    let mut binds = Vec::with_capacity(2 * PACKED_KB + 1);
+                    // Unused bindings repeat the group's first tile (the kernel skips them).
+                    for j in 0..PACKED_KB {
+                        let kb = kg + if j < nk { j } else { 0 };
+                        binds.push(tile_at(&pa, ta0 + mb * nbk + kb));
+                    }
+                    for j in 0..PACKED_KB {
+                        let kb = kg + if j < nk { j } else { 0 };
+                        binds.push(tile_at(&pb, tb0 + nb * nbk + kb));
+                    }
+                    binds.push(Binding {
+                        buf: c.buf(),
+                        offset: 0,
+                        size: None,
+                    });
+                    let p = Params::new()
+                        .u(s.m)
+                        .u(s.n)
+                        .u(kc)
+                        .u(nk)
+                        .u(usize::from(kg > 0))
+                        .u(s.off_c + bi * s.m * s.n)
+                        .u(mb * mt)
+                        .u(nb * nt);
+                    let groups = [(mt / SHUFFLE_ROWS) as u32, 1, 1];
+                    gpu.dispatch_bindings(
+                        "matmul_shuffle",
+                        "matmul_packed",
+                        &consts,
+                        &binds,
+                        &p,
+                        groups,
+                    )?;
+                }
+            }
+        }
+    }
+    Ok(true)
 }
 
 /// `op(a) · op(b)` where op transposes the last two axes when `ta`/`tb` is set.

@@ -1,0 +1,52 @@
+// Packs a strided matrix (op(A) or op(B) of a matmul, any strides, batched) into the
+// zero-padded tiles that `matmul_packed` reads through 64 KiB uniform bindings:
+//   dst[((bi · blocks) + br · bs_r + bc · bs_c) · 16384 + i · tc + j]
+//     = src[off + bi · s_b + (br · tr + i) · s_r + (bc · tc + j) · s_c]   (0 outside rows × cols)
+// for the tile (br, bc) of tr × tc elements. A's tiles go row-block-major (bs_r = K tiles,
+// bs_c = 1), B's column-block-major (bs_r = 1, bs_c = K tiles), so that one dispatch of
+// `matmul_packed` binds consecutive K tiles. One invocation per 4 consecutive j (tc % 4 == 0).
+
+struct Pack {
+    rows: u32,
+    cols: u32,
+    off: u32,
+    s_b: u32,
+    s_r: u32,
+    s_c: u32,
+    tr: u32,
+    tc: u32,
+    // tiles along columns, tiles in one batch element, block strides
+    nbc: u32,
+    blocks: u32,
+    bs_r: u32,
+    bs_c: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Pack;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<vec4<f32>>;
+
+fn at(base: u32, r: u32, cc: u32) -> f32 {
+    if (r >= p.rows || cc >= p.cols) { return 0.0; }
+    return src[base + r * p.s_r + cc * p.s_c];
+}
+
+// Grid: x over a tile's tr · tc / 4 quads in groups of 64, y over the tiles of one batch
+// element, z over the batch.
+@compute @workgroup_size(64)
+fn matmul_pack(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let t = wg.x * 64u + li.x;
+    let tc4 = p.tc / 4u;
+    if (t >= p.tr * tc4) { return; }
+    let i = t / tc4;
+    let j = (t % tc4) * 4u;
+    let br = wg.y / p.nbc;
+    let bc = wg.y % p.nbc;
+    let bi = wg.z;
+    let base = p.off + bi * p.s_b;
+    let r = br * p.tr + i;
+    let cc = bc * p.tc + j;
+    let v = vec4<f32>(at(base, r, cc), at(base, r, cc + 1u), at(base, r, cc + 2u), at(base, r, cc + 3u));
+    let tile = bi * p.blocks + br * p.bs_r + bc * p.bs_c;
+    dst[tile * 4096u + (i * p.tc + j) / 4u] = v;
+}

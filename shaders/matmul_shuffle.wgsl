@@ -1,0 +1,233 @@
+// Matmul variants for CPU adapters (engine/variants.rs: `shuffle`, `packed`), shaped by how
+// llvmpipe compiles a compute shader (engine-notes, "How llvmpipe compiles …"):
+// - a storage-buffer load inside a loop is a per-lane runtime loop with branches, even when
+//   the 8 lanes of a SIMD group read one address; so each A value is loaded once per 8 k by
+//   the 8 lanes together (lane l loads k0 + l) and handed to the others with
+//   `subgroupShuffle(x, c)`, c a constant: one vector permute;
+// - a uniform-buffer load with a computed offset is a branch-free gather: `packed` reads both
+//   operands from 64 KiB uniform tiles that `matmul_pack.wgsl` wrote on the device;
+// - constant loops of ≤ 32 trips unroll and their private arrays stay in registers: R rows of
+//   accumulators per lane, the 8 k steps written out so every shuffle index is a literal.
+// Both need subgroups of exactly 8 lanes made of 8 consecutive local_invocation_id.x
+// (llvmpipe's SIMD group); variants.rs never selects them elsewhere. Lanes run along N with
+// 4 columns each (a vec4 of accumulators), so a SIMD group covers 32 columns.
+
+const R: u32 = 32u; // rows of C per lane (32 measured ~20 % faster than 16 on llvmpipe)
+
+// ---- `shuffle`: operands read in place (any strides, batch by workgroup z), one dispatch.
+struct Mm {
+    m: u32,
+    n: u32,
+    k: u32,
+    batch: u32,
+    off_a: u32,
+    off_b: u32,
+    off_c: u32,
+    a_sb: u32,
+    a_sm: u32,
+    a_sk: u32,
+    b_sb: u32,
+    b_sk: u32,
+    b_sn: u32,
+}
+
+// SIMD groups per workgroup along M (the host picks 1 for M ≤ 16 … 4).
+override WGY: u32 = 4u;
+
+@group(0) @binding(0) var<uniform> p: Mm;
+@group(0) @binding(1) var<storage, read> a: array<f32>;
+@group(0) @binding(2) var<storage, read> b: array<f32>;
+@group(0) @binding(3) var<storage, read_write> c: array<f32>;
+
+// B's rows read as vec4s by `matmul_shuffle_b4` (B contiguous along N, N % 4 == 0, offsets
+// and strides multiples of 4: the host checks). Same buffer as `b`, other entry point.
+@group(0) @binding(2) var<storage, read> b4: array<vec4<f32>>;
+
+var<private> av: array<f32, R>;
+var<private> acc: array<vec4<f32>, R>;
+
+// acc[i] += (lane `lane`'s A value of row i) · bv. `lane` is a literal at every call site:
+// after inlining each shuffle is a permute.
+fn mac(bv: vec4<f32>, lane: u32) {
+    for (var i = 0u; i < R; i = i + 1u) {
+        acc[i] = acc[i] + subgroupShuffle(av[i], lane) * bv;
+    }
+}
+
+// Row kk of B (clamped), this lane's 4 columns at element offsets `cb`.
+fn b_row(kk: u32, cb: vec4<u32>) -> vec4<f32> {
+    let ib = min(kk, p.k - 1u) * p.b_sk + cb;
+    return vec4<f32>(b[ib.x], b[ib.y], b[ib.z], b[ib.w]);
+}
+
+fn b4_row(kk: u32, cb: u32) -> vec4<f32> {
+    return b4[(min(kk, p.k - 1u) * p.b_sk + cb) / 4u];
+}
+
+// Rows of A this lane's SIMD group computes, from `row0`: clamped offsets; zeroes acc.
+fn a_rows(row0: u32, ab: u32) -> array<u32, R> {
+    var ra: array<u32, R>;
+    for (var i = 0u; i < R; i = i + 1u) {
+        ra[i] = ab + min(row0 + i, p.m - 1u) * p.a_sm;
+        acc[i] = vec4<f32>(0.0);
+    }
+    return ra;
+}
+
+// Lane l holds A[row][k0 + l]; past K it holds 0, so the clamped B rows add nothing.
+fn a_group(ra: array<u32, R>, k0: u32, l: u32) {
+    let ka = k0 + l;
+    let ia = min(ka, p.k - 1u) * p.a_sk;
+    for (var i = 0u; i < R; i = i + 1u) {
+        av[i] = select(0.0, a[ra[i] + ia], ka < p.k);
+    }
+}
+
+fn store(row0: u32, col0: u32, bi: u32) {
+    let cbase = p.off_c + bi * p.m * p.n;
+    for (var i = 0u; i < R; i = i + 1u) {
+        let r = row0 + i;
+        if (r < p.m) {
+            for (var j = 0u; j < 4u; j = j + 1u) {
+                if (col0 + j < p.n) {
+                    c[cbase + r * p.n + col0 + j] = acc[i][j];
+                }
+            }
+        }
+    }
+}
+
+@compute @workgroup_size(8, WGY)
+fn matmul_shuffle(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col0 = wg.x * 32u + l * 4u;
+    let ra = a_rows(row0, p.off_a + wg.z * p.a_sb);
+    // Out-of-range columns are clamped for loads (and skipped by `store`).
+    let bb = p.off_b + wg.z * p.b_sb;
+    let cb = vec4<u32>(bb) + min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) * p.b_sn;
+    for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
+        a_group(ra, k0, l);
+        mac(b_row(k0, cb), 0u);
+        mac(b_row(k0 + 1u, cb), 1u);
+        mac(b_row(k0 + 2u, cb), 2u);
+        mac(b_row(k0 + 3u, cb), 3u);
+        mac(b_row(k0 + 4u, cb), 4u);
+        mac(b_row(k0 + 5u, cb), 5u);
+        mac(b_row(k0 + 6u, cb), 6u);
+        mac(b_row(k0 + 7u, cb), 7u);
+    }
+    store(row0, col0, wg.z);
+}
+
+@compute @workgroup_size(8, WGY)
+fn matmul_shuffle_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col0 = wg.x * 32u + l * 4u;
+    let ra = a_rows(row0, p.off_a + wg.z * p.a_sb);
+    let cb = p.off_b + wg.z * p.b_sb + min(col0, p.n - 4u);
+    for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
+        a_group(ra, k0, l);
+        mac(b4_row(k0, cb), 0u);
+        mac(b4_row(k0 + 1u, cb), 1u);
+        mac(b4_row(k0 + 2u, cb), 2u);
+        mac(b4_row(k0 + 3u, cb), 3u);
+        mac(b4_row(k0 + 4u, cb), 4u);
+        mac(b4_row(k0 + 5u, cb), 5u);
+        mac(b4_row(k0 + 6u, cb), 6u);
+        mac(b4_row(k0 + 7u, cb), 7u);
+    }
+    store(row0, col0, wg.z);
+}
+
+// ---- `packed`: A and B tiles in uniform buffers, written by `matmul_pack.wgsl`.
+// A tile: MT rows × KC of op(A), row-major (index r·KC + k); B tile: KC × NT of op(B)
+// (index k·NT + n); both zero-padded, one 64 KiB binding each. One dispatch computes one
+// MT × NT block of C from NKB = 4 consecutive K tiles (bindings 1–4 A, 5–8 B; `nk` of them
+// used), adding into C after the first K group. Workgroup (8, NT/32): y picks a 32-column
+// group; workgroup x a group of R rows.
+struct Pk {
+    m: u32,
+    n: u32,
+    // K per tile (a multiple of 8), used tiles of the 4 bound, add into C (0: overwrite)
+    kc: u32,
+    nk: u32,
+    accum: u32,
+    off_c: u32,
+    // first row and column of this block of C
+    row0: u32,
+    col0: u32,
+}
+
+// 32-column groups per workgroup: NT / 32 (1, 2 or 4).
+override CG: u32 = 4u;
+
+@group(0) @binding(0) var<uniform> q: Pk;
+@group(0) @binding(1) var<uniform> ua0: array<vec4<f32>, 4096>;
+@group(0) @binding(2) var<uniform> ua1: array<vec4<f32>, 4096>;
+@group(0) @binding(3) var<uniform> ua2: array<vec4<f32>, 4096>;
+@group(0) @binding(4) var<uniform> ua3: array<vec4<f32>, 4096>;
+@group(0) @binding(5) var<uniform> ub0: array<vec4<f32>, 4096>;
+@group(0) @binding(6) var<uniform> ub1: array<vec4<f32>, 4096>;
+@group(0) @binding(7) var<uniform> ub2: array<vec4<f32>, 4096>;
+@group(0) @binding(8) var<uniform> ub3: array<vec4<f32>, 4096>;
+@group(0) @binding(9) var<storage, read_write> cp: array<f32>;
+
+var<private> ar: array<u32, R>;
+
+@compute @workgroup_size(8, CG)
+fn matmul_packed(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    // vec4 column of this lane in a B tile row, and the tile row's length in vec4s
+    let c4 = li.y * 8u + l;
+    let nt4 = CG * 8u;
+    let r0 = wg.x * R;
+    for (var i = 0u; i < R; i = i + 1u) {
+        ar[i] = (r0 + i) * q.kc + l;
+        acc[i] = vec4<f32>(0.0);
+    }
+    // The four K tiles are four bindings; WGSL cannot index bindings, so four loops.
+    let kc0 = q.kc;
+    let kc1 = select(0u, q.kc, q.nk > 1u);
+    let kc2 = select(0u, q.kc, q.nk > 2u);
+    let kc3 = select(0u, q.kc, q.nk > 3u);
+    for (var k0 = 0u; k0 < kc0; k0 = k0 + 8u) {
+        for (var i = 0u; i < R; i = i + 1u) { let x = ar[i] + k0; av[i] = ua0[x >> 2u][x & 3u]; }
+        let ib = k0 * nt4 + c4;
+        mac(ub0[ib], 0u); mac(ub0[ib + nt4], 1u); mac(ub0[ib + 2u * nt4], 2u); mac(ub0[ib + 3u * nt4], 3u);
+        mac(ub0[ib + 4u * nt4], 4u); mac(ub0[ib + 5u * nt4], 5u); mac(ub0[ib + 6u * nt4], 6u); mac(ub0[ib + 7u * nt4], 7u);
+    }
+    for (var k0 = 0u; k0 < kc1; k0 = k0 + 8u) {
+        for (var i = 0u; i < R; i = i + 1u) { let x = ar[i] + k0; av[i] = ua1[x >> 2u][x & 3u]; }
+        let ib = k0 * nt4 + c4;
+        mac(ub1[ib], 0u); mac(ub1[ib + nt4], 1u); mac(ub1[ib + 2u * nt4], 2u); mac(ub1[ib + 3u * nt4], 3u);
+        mac(ub1[ib + 4u * nt4], 4u); mac(ub1[ib + 5u * nt4], 5u); mac(ub1[ib + 6u * nt4], 6u); mac(ub1[ib + 7u * nt4], 7u);
+    }
+    for (var k0 = 0u; k0 < kc2; k0 = k0 + 8u) {
+        for (var i = 0u; i < R; i = i + 1u) { let x = ar[i] + k0; av[i] = ua2[x >> 2u][x & 3u]; }
+        let ib = k0 * nt4 + c4;
+        mac(ub2[ib], 0u); mac(ub2[ib + nt4], 1u); mac(ub2[ib + 2u * nt4], 2u); mac(ub2[ib + 3u * nt4], 3u);
+        mac(ub2[ib + 4u * nt4], 4u); mac(ub2[ib + 5u * nt4], 5u); mac(ub2[ib + 6u * nt4], 6u); mac(ub2[ib + 7u * nt4], 7u);
+    }
+    for (var k0 = 0u; k0 < kc3; k0 = k0 + 8u) {
+        for (var i = 0u; i < R; i = i + 1u) { let x = ar[i] + k0; av[i] = ua3[x >> 2u][x & 3u]; }
+        let ib = k0 * nt4 + c4;
+        mac(ub3[ib], 0u); mac(ub3[ib + nt4], 1u); mac(ub3[ib + 2u * nt4], 2u); mac(ub3[ib + 3u * nt4], 3u);
+        mac(ub3[ib + 4u * nt4], 4u); mac(ub3[ib + 5u * nt4], 5u); mac(ub3[ib + 6u * nt4], 6u); mac(ub3[ib + 7u * nt4], 7u);
+    }
+    let col = q.col0 + c4 * 4u;
+    for (var i = 0u; i < R; i = i + 1u) {
+        let r = q.row0 + r0 + i;
+        if (r < q.m) {
+            for (var j = 0u; j < 4u; j = j + 1u) {
+                if (col + j < q.n) {
+                    let ci = q.off_c + r * q.n + col + j;
+                    var v = acc[i][j];
+                    if (q.accum != 0u) { v = v + cp[ci]; }
+                    cp[ci] = v;
+                }
+            }
+        }
+    }
+}
