@@ -11,6 +11,8 @@ use crate::trainer::TrainConfig;
 use crate::{Gpu, engine::optim::AdamConfig};
 use std::time::Instant;
 
+pub mod blas;
+
 /// How a unit's iteration time becomes its figure.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Per {
@@ -77,6 +79,19 @@ pub struct Figure {
     pub median_seconds: f64,
     /// The untimed first iteration (pipeline compilation, buffer pool).
     pub warmup_seconds: f64,
+    /// The same case by other means in the same run (numpy's BLAS, the previous kernel),
+    /// with `value / baseline`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub baselines: Vec<Baseline>,
+}
+
+/// A same-run baseline of a figure.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Baseline {
+    pub name: String,
+    pub value: f64,
+    /// The figure divided by this baseline's (for a rate, > 1 is faster).
+    pub ratio: f64,
 }
 
 /// Runs `u` once untimed, then for about `budget_s` seconds (at least `min_iters`, at most
@@ -125,6 +140,7 @@ pub fn measure(
         iterations: times.len(),
         median_seconds: med,
         warmup_seconds: warm,
+        baselines: Vec::new(),
     })
 }
 
@@ -137,31 +153,115 @@ pub fn data(n: usize) -> Vec<f32> {
 
 /// C = A·op(B) of (M, K)·(K, N) (or (N, K)ᵀ when `tb`): GFLOP/s.
 pub fn matmul(g: &Gpu, m: usize, k: usize, n: usize, tb: bool) -> Result<Unit> {
-    let a = g.upload("a", &[m, k], &data(m * k))?;
-    let b = if tb {
-        g.upload("b", &[n, k], &data(n * k))?
-    } else {
-        g.upload("b", &[k, n], &data(k * n))?
-    };
-    let g = g.clone();
-    let case = format!(
-        "{m}x{k} * {}",
-        if tb {
-            format!("({n}x{k})^T")
-        } else {
-            format!("{k}x{n}")
+    matmul_variant(g, &MatmulShape::plain(m, k, n, tb), None)
+}
+
+/// One matmul of the benchmark: `batch` products (M, K)·(K, N) (B transposed when `tb`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatmulShape {
+    /// What the shape is in the model (empty for a plain square).
+    pub label: &'static str,
+    pub batch: usize,
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+    pub tb: bool,
+}
+
+impl MatmulShape {
+    pub const fn plain(m: usize, k: usize, n: usize, tb: bool) -> MatmulShape {
+        MatmulShape {
+            label: "",
+            batch: 1,
+            m,
+            k,
+            n,
+            tb,
         }
-    );
+    }
+    pub fn flops(&self) -> f64 {
+        2.0 * (self.batch * self.m * self.k * self.n) as f64
+    }
+    /// `1024x1024 * (1024x1024)^T`, with the batch and label when there are.
+    pub fn case(&self) -> String {
+        let b = if self.tb {
+            format!("({}x{})^T", self.n, self.k)
+        } else {
+            format!("{}x{}", self.k, self.n)
+        };
+        let batch = if self.batch > 1 {
+            format!("{} × ", self.batch)
+        } else {
+            String::new()
+        };
+        let label = if self.label.is_empty() {
+            String::new()
+        } else {
+            format!(" [{}]", self.label)
+        };
+        format!("{batch}{}x{} * {b}{label}", self.m, self.k)
+    }
+}
+
+/// The matmul benchmark's shapes: a square, and the model's (the issue-14 targets): the
+/// MaskGIT linears, the thin im2col GEMM of the first 3-channel convolution over 64 frames,
+/// the per-head attention products of 16 tokens, a backward-shaped product with B
+/// transposed, and K above one dispatch's loop limit (split and summed).
+pub const MATMUL_SHAPES: &[MatmulShape] = &[
+    MatmulShape::plain(1024, 1024, 1024, false),
+    MatmulShape {
+        label: "MaskGIT linear",
+        ..MatmulShape::plain(4096, 256, 768, false)
+    },
+    MatmulShape {
+        label: "im2col, first conv, 64 frames",
+        ..MatmulShape::plain(65536, 48, 32, false)
+    },
+    MatmulShape {
+        label: "per-head scores, 16 tokens, 16×8 heads",
+        batch: 128,
+        ..MatmulShape::plain(16, 64, 16, true)
+    },
+    MatmulShape {
+        label: "backward-shaped",
+        ..MatmulShape::plain(1024, 512, 512, true)
+    },
+    MatmulShape {
+        label: "K above the loop limit",
+        ..MatmulShape::plain(64, 9000, 64, false)
+    },
+    MatmulShape::plain(16384, 1024, 128, false),
+];
+
+/// One product of `shape` with the `matmul` variant `variant` (`None`: the device's choice).
+pub fn matmul_variant(g: &Gpu, shape: &MatmulShape, variant: Option<&'static str>) -> Result<Unit> {
+    let s = *shape;
+    let lead = |r: usize, c: usize| {
+        if s.batch > 1 {
+            vec![s.batch, r, c]
+        } else {
+            vec![r, c]
+        }
+    };
+    let sa = lead(s.m, s.k);
+    let sb = if s.tb { lead(s.n, s.k) } else { lead(s.k, s.n) };
+    let a = g.upload("a", &sa, &data(sa.iter().product()))?;
+    let b = g.upload("b", &sb, &data(sb.iter().product()))?;
+    let g = g.clone();
+    let case = match variant {
+        Some(v) => format!("{} ({v})", s.case()),
+        None => s.case(),
+    };
     Ok(Unit::new(
         "matmul",
         case,
-        (2 * m * k * n) as f64,
+        s.flops(),
         Per::Rate {
             scale: 1e-9,
             unit: "GFLOP/s",
         },
         move || {
-            ops::matmul(&a, &b, false, tb)?;
+            g.no_grad(|| ops::matmul::mm_variant(&a, &b, false, s.tb, variant))?;
             g.finish()
         },
     ))

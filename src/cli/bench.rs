@@ -1,6 +1,6 @@
 //! `emerald-wgpu bench`: the figures users ask first, on their own adapter.
 
-use emerald_wgpu::bench::{self, Figure, Unit};
+use emerald_wgpu::bench::{self, Baseline, Figure, MatmulShape, Unit};
 use emerald_wgpu::trainer::{TrainConfig, auto_preset};
 use emerald_wgpu::{Error, Gpu, Result};
 use std::path::Path;
@@ -88,7 +88,11 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     let mut skipped: Vec<(String, String)> = Vec::new();
     let t_all = std::time::Instant::now();
     for part in parts {
-        let units: Result<Vec<Unit>> = build(&gpu, part, &preset, starts, cpu, &a);
+        if part == "matmul" {
+            matmul_part(&gpu, a.quick, budget, &mut figures)?;
+            continue;
+        }
+        let units: Result<Vec<Unit>> = build(&gpu, part, &preset, starts, &a);
         let units = match units {
             Ok(u) => u,
             Err(e) if part == "crafter" => {
@@ -140,34 +144,78 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     Ok(())
 }
 
+/// The matmul shapes with the device's choice of variant, each beside the same run's `fast`
+/// (the CPU adapters' kernel before issue 14, when another variant is chosen) and numpy.
+fn matmul_part(gpu: &Gpu, quick: bool, budget: f64, figures: &mut Vec<Figure>) -> Result<()> {
+    let mut shapes: Vec<MatmulShape> = bench::MATMUL_SHAPES.to_vec();
+    if gpu.adapter_info().device_type != wgpu::DeviceType::Cpu {
+        shapes.push(MatmulShape::plain(4096, 4096, 4096, false));
+    }
+    if quick {
+        shapes = vec![
+            MatmulShape::plain(128, 128, 128, false),
+            MatmulShape::plain(256, 64, 48, true),
+        ];
+    }
+    let numpy = bench::blas::numpy_gflops(&shapes);
+    if let Err(why) = &numpy {
+        println!("matmul       no numpy baseline: {why}");
+    }
+    for (i, s) in shapes.iter().enumerate() {
+        let class = emerald_wgpu::engine::ops::matmul_shape_class(s.batch, s.m, s.k, s.n);
+        let chosen = gpu.variant("matmul", class)?;
+        let mut u = bench::matmul_variant(gpu, s, Some(chosen))?;
+        let mut f = bench::measure(&mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
+        drop(u);
+        let old = "fast";
+        if chosen != old && gpu.variant_unsupported("matmul", old).is_none() {
+            let mut u = bench::matmul_variant(gpu, s, Some(old))?;
+            let o = bench::measure(&mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
+            f.baselines.push(Baseline {
+                name: format!("{old} (same run)"),
+                value: o.value,
+                ratio: f.value / o.value,
+            });
+        }
+        if let Ok(np) = &numpy {
+            f.baselines.push(Baseline {
+                name: "numpy (same run)".into(),
+                value: np[i],
+                ratio: f.value / np[i],
+            });
+        }
+        let cmp: Vec<String> = f
+            .baselines
+            .iter()
+            .map(|b| format!("{} {:.2} → {:.2}×", b.name, b.value, b.ratio))
+            .collect();
+        println!(
+            "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs){}{}",
+            f.bench,
+            f.case,
+            f.value,
+            f.unit,
+            f.best,
+            f.worst,
+            f.iterations,
+            if cmp.is_empty() { "" } else { "; " },
+            cmp.join("; ")
+        );
+        figures.push(f);
+        gpu.trim_pool();
+    }
+    Ok(())
+}
+
 fn build(
     gpu: &Gpu,
     part: &str,
     preset: &TrainConfig,
     starts: usize,
-    cpu: bool,
     a: &Args<'_>,
 ) -> Result<Vec<Unit>> {
     let q = a.quick;
     Ok(match part {
-        "matmul" => {
-            let mut shapes = vec![
-                (1024, 1024, 1024, false),
-                (4096, 256, 768, false),
-                (16384, 1024, 128, false),
-                (1024, 512, 512, true),
-            ];
-            if !cpu {
-                shapes.push((4096, 4096, 4096, false));
-            }
-            if q {
-                shapes = vec![(128, 128, 128, false), (256, 64, 48, true)];
-            }
-            shapes
-                .into_iter()
-                .map(|(m, k, n, tb)| bench::matmul(gpu, m, k, n, tb))
-                .collect::<Result<_>>()?
-        }
         "dispatch" => vec![bench::dispatch_chain(gpu, if q { 100 } else { 1000 })?],
         "conv" => {
             // (frames, H, Cin, Cout, k, transposed): the encoder's first and last layers, a

@@ -487,8 +487,10 @@ mod tests {
         .expect("refused");
         assert!(why.contains("subgroup operations"), "{why}");
         let packed = family("matmul").expect("matmul").variants[5];
-        let mut few = wgpu::Limits::default();
-        few.max_uniform_buffers_per_shader_stage = 8;
+        let few = wgpu::Limits {
+            max_uniform_buffers_per_shader_stage: 8,
+            ..Default::default()
+        };
         let why = unsupported(&packed, &few, wgpu::Features::SUBGROUP, (8, 8)).expect("refused");
         assert!(why.contains("9 uniform buffers"), "{why}");
         assert_eq!(rule("attention", "all", false, |_| true), "wg64");

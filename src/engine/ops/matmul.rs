@@ -62,7 +62,7 @@ fn dims(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Dims> {
 }
 
 /// The `matmul` shape class (engine/variants.rs) of a product of `batch` (M, K)·(K, N).
-pub(crate) fn shape_class(batch: usize, m: usize, k: usize, n: usize) -> &'static str {
+pub fn shape_class(batch: usize, m: usize, k: usize, n: usize) -> &'static str {
     if batch * m * n * k < 1 << 18 || m < 16 || n < 16 {
         "small"
     } else if m < 64 || n < 64 {
