@@ -87,6 +87,24 @@ fn imagination(c: &mut Criterion) {
                 group.throughput(Throughput::Elements(u.work as u64));
                 let name = u.case.clone();
                 group.bench_function(&name, |b| b.iter(|| u.run().expect("imagine")));
+                // One rollout each on the current kernels and on those before issue 14.
+                let mut time = |u: &mut emerald_wgpu::bench::Unit| {
+                    let t0 = std::time::Instant::now();
+                    u.run().expect("imagine");
+                    t0.elapsed().as_secs_f64()
+                };
+                let now = time(&mut u);
+                let old =
+                    emerald_wgpu::bench::with_old_path(&g, || Ok(time(&mut u))).expect("old path");
+                if let Some(old) = old {
+                    println!(
+                        "{name}: one rollout {now:.2} s ({:.1} frames/s); with {} {old:.2} s ({:.1} frames/s): {:.2}× faster",
+                        u.work / now,
+                        emerald_wgpu::bench::OLD_PATH,
+                        u.work / old,
+                        old / now
+                    );
+                }
             }
         }
     }

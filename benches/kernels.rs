@@ -42,22 +42,49 @@ fn bench_unit(
     group.bench_function(name, |b| b.iter(|| u.run().expect("bench unit")));
 }
 
+/// The model's matmul shapes (`bench::MATMUL_SHAPES`) with the device's variant under
+/// criterion; then, per shape, one line with the same run's median of that variant, of `fast`
+/// (the CPU adapters' kernel before issue 14) and of numpy, and the ratios.
 fn matmul(c: &mut Criterion) {
     let g = gpu();
     let mut group = c.benchmark_group("matmul");
     group
         .sample_size(10)
         .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(6));
-    for (m, k, n, tb) in [
-        (512, 512, 512, false),
-        (1024, 1024, 1024, false),
-        (1024, 512, 512, true),
-        (16384, 1024, 128, false),
-    ] {
-        bench_unit(&mut group, bench::matmul(&g, m, k, n, tb).expect("matmul"));
+        .measurement_time(Duration::from_secs(4));
+    let shapes = bench::MATMUL_SHAPES;
+    for s in shapes {
+        bench_unit(
+            &mut group,
+            bench::matmul_variant(&g, s, None).expect("matmul"),
+        );
     }
     group.finish();
+    let numpy = bench::blas::numpy_gflops(shapes);
+    if let Err(why) = &numpy {
+        eprintln!("matmul: no numpy baseline: {why}");
+    }
+    for (i, s) in shapes.iter().enumerate() {
+        let class = ops::matmul_shape_class(s.batch, s.m, s.k, s.n);
+        let chosen = g.variant("matmul", class).expect("variant");
+        let fig = |v: &'static str| {
+            let mut u = bench::matmul_variant(&g, s, Some(v)).expect("matmul");
+            bench::measure(&mut u, 1.0, 3, 20, |_| {})
+                .expect("measure")
+                .value
+        };
+        let now = fig(chosen);
+        let old = fig("fast");
+        let np = match &numpy {
+            Ok(v) => format!(", numpy {:.2} (× {:.3})", v[i], now / v[i]),
+            Err(_) => String::new(),
+        };
+        println!(
+            "matmul {}: {chosen} {now:.2} GFLOP/s; fast {old:.2} (× {:.2}){np}",
+            s.case(),
+            now / old
+        );
+    }
 }
 
 fn op_chain(c: &mut Criterion) {

@@ -24,6 +24,21 @@ fn run(g: &Gpu, preset: &str, iterations: usize) {
         f.worst,
         (cfg.batch * cfg.seq) as f64 / f.value
     );
+    // The same step on the kernels before issue 14, in the same run, while selectable.
+    let old = emerald_wgpu::bench::with_old_path(g, || {
+        emerald_wgpu::bench::measure(&mut u, 0.0, iterations, iterations, |_| {})
+    })
+    .expect("old-path step");
+    if let Some(o) = old {
+        println!(
+            "train_step/{preset} with {}: median {:.3} s/step (min {:.3}, max {:.3}): the current kernels are {:.2}× faster",
+            emerald_wgpu::bench::OLD_PATH,
+            o.value,
+            o.best,
+            o.worst,
+            o.value / f.value
+        );
+    }
 }
 
 fn main() {

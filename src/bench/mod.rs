@@ -90,7 +90,8 @@ pub struct Figure {
 pub struct Baseline {
     pub name: String,
     pub value: f64,
-    /// The figure divided by this baseline's (for a rate, > 1 is faster).
+    /// How many times faster the figure is than this baseline (for a rate value / baseline,
+    /// for a time baseline / value).
     pub ratio: f64,
 }
 
@@ -142,6 +143,26 @@ pub fn measure(
         warmup_seconds: warm,
         baselines: Vec::new(),
     })
+}
+
+/// The kernels before issue 14 on CPU adapters: every matmul on `fast`. The benches measure
+/// it beside the device's choice, in the same run, while it stays selectable.
+pub const OLD_PATH: &str = "matmul=fast";
+
+/// Runs `f` with [`OLD_PATH`] forced and puts the device's choices back after; `None` (and
+/// `f` not run) when every matmul class is on `fast` already or `fast` cannot run here.
+pub fn with_old_path<T>(g: &Gpu, f: impl FnOnce() -> Result<T>) -> Result<Option<T>> {
+    let now = g.kernel_choices()?;
+    let differs = now
+        .split(',')
+        .any(|c| c.starts_with("matmul.") && !c.ends_with("=fast"));
+    if !differs || g.variant_unsupported("matmul", "fast").is_some() {
+        return Ok(None);
+    }
+    g.force_kernels(OLD_PATH)?;
+    let r = f();
+    g.force_kernels(&now)?;
+    r.map(Some)
 }
 
 /// Deterministic inputs in [−0.5, 0.5) (the values do not matter for speed).

@@ -108,9 +108,17 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
             } else {
                 (3, 50)
             };
-            let f = bench::measure(&mut u, budget, min, max, |s| eprintln!("{s}"))?;
+            let mut f = bench::measure(&mut u, budget, min, max, |s| eprintln!("{s}"))?;
+            if let Some(b) = old_path(&gpu, part, &mut u, (budget, min, max), f.value)? {
+                f.baselines.push(b);
+            }
+            let cmp: String = f
+                .baselines
+                .iter()
+                .map(|b| format!("; {} {:.3} → {:.2}×", b.name, b.value, b.ratio))
+                .collect();
             println!(
-                "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs)",
+                "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs){cmp}",
                 f.bench, f.case, f.value, f.unit, f.best, f.worst, f.iterations
             );
             figures.push(f);
@@ -142,6 +150,36 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
             .map_err(|e| Error::Invalid(format!("--json {}: {e}", f.display())))?;
     }
     Ok(())
+}
+
+/// The figure of `u` again on [`bench::OLD_PATH`] as a same-run baseline, for the parts
+/// made of many matmuls.
+fn old_path(
+    gpu: &Gpu,
+    part: &str,
+    u: &mut Unit,
+    (budget, min, max): (f64, usize, usize),
+    now: f64,
+) -> Result<Option<Baseline>> {
+    if !["conv", "imagination", "wm-step", "agent-step"].contains(&part) {
+        return Ok(None);
+    }
+    let Some(o) = bench::with_old_path(gpu, || {
+        bench::measure(u, budget, min, max, |s| eprintln!("{s}"))
+    })?
+    else {
+        return Ok(None);
+    };
+    let ratio = match u.per {
+        // For a time per unit of work, > 1 still means the current path is faster.
+        bench::Per::Time { .. } => o.value / now,
+        bench::Per::Rate { .. } => now / o.value,
+    };
+    Ok(Some(Baseline {
+        name: format!("{} (same run)", bench::OLD_PATH),
+        value: o.value,
+        ratio,
+    }))
 }
 
 /// The matmul shapes with the device's choice of variant, each beside the same run's `fast`
