@@ -88,7 +88,7 @@ fn imagination(c: &mut Criterion) {
                 let name = u.case.clone();
                 group.bench_function(&name, |b| b.iter(|| u.run().expect("imagine")));
                 // One rollout each on the current kernels and on those before issue 14.
-                let mut time = |u: &mut emerald_wgpu::bench::Unit| {
+                let time = |u: &mut emerald_wgpu::bench::Unit| {
                     let t0 = std::time::Instant::now();
                     u.run().expect("imagine");
                     t0.elapsed().as_secs_f64()
