@@ -1,7 +1,8 @@
 //! Relative-position attention (spec emerald.md §4.2–4.4): GPU vs CPU forward with the
 //! context window, is_first flags (both variants), cached keys and dropout; all six gradients
-//! vs the CPU and finite differences; the imagination shape (T = 1 over N caches); a
-//! full-size training segment.
+//! vs the CPU and finite differences; the imagination shape (T = 1 over N caches); the ring
+//! cache (keys rotated in place) against the CPU on the logical order; a full-size training
+//! segment.
 //!
 //! Tolerance: scores are 2·D-term f32 dot products, then a softmax and a (C + 1)-term
 //! weighted sum: 1e-5 absolute + 1e-4 relative on outputs; gradients sum over up to B·T
@@ -139,6 +140,111 @@ fn forward_matches_cpu(g: &emerald_wgpu::Gpu, variant: &str) {
         );
         assert_close(&what, &read(&y), &want, 1e-5, 1e-4);
     }
+}
+
+/// Rows of a (B, S, …) host array rotated so that logical row j lands at (j + ring) mod S.
+fn ring_rows(data: &[f32], b: usize, s: usize, row: usize, ring: usize) -> Vec<f32> {
+    let mut out = vec![0f32; data.len()];
+    for bi in 0..b {
+        for j in 0..s {
+            let to = (j + ring) % s;
+            out[(bi * s + to) * row..(bi * s + to + 1) * row]
+                .copy_from_slice(&data[(bi * s + j) * row..(bi * s + j + 1) * row]);
+        }
+    }
+    out
+}
+
+#[test]
+fn ring_cache_matches_cpu_on_the_logical_order_for_every_variant() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(133);
+    for v in attention_variants() {
+        g.force_kernels(&format!("attention={v}")).expect("force");
+        for c in cases() {
+            let (s, hd) = (c.th + c.t, c.heads * c.d);
+            let (ts, _, flc) = inputs(&g, &mut r, &c);
+            let host = |t: &CpuTensor| t.data.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+            let key = rng::stream_key(4, 2);
+            let (want, _) = cpu::rel_pos_attention(
+                &ts[0].1,
+                &ts[1].1,
+                &ts[2].1,
+                &ts[3].1,
+                &ts[4].1,
+                &ts[5].1,
+                &flc,
+                c.heads,
+                c.ctx,
+                c.shifted,
+                c.drop as f64,
+                key,
+            );
+            for ring in [0, 1, s / 2, s - 1].into_iter().filter(|&r| r < s) {
+                let rot = |t: &CpuTensor, row: usize, shape: &[usize]| {
+                    g.upload("ring", shape, &ring_rows(&host(t), c.b, s, row, ring))
+                        .expect("upload")
+                };
+                let k = rot(&ts[1].1, hd, &[c.b, s, hd]);
+                let vv = rot(&ts[2].1, hd, &[c.b, s, hd]);
+                let fl = rot(&flc, 1, &[c.b, s]);
+                let y = g
+                    .no_grad(|| {
+                        ops::rel_pos_attention_ring(
+                            &ts[0].0,
+                            &k,
+                            &vv,
+                            &ts[3].0,
+                            &ts[4].0,
+                            &ts[5].0,
+                            &fl,
+                            &cfg(&c),
+                            ring,
+                        )
+                    })
+                    .expect("ring attention");
+                let what = format!(
+                    "{v} ring {ring}: B{} T{} Th{} H{} D{} C{} shifted={} drop={}",
+                    c.b, c.t, c.th, c.heads, c.d, c.ctx, c.shifted, c.drop
+                );
+                assert_close(&what, &read(&y), &want, 1e-5, 1e-4);
+            }
+        }
+    }
+    // Refused: a ring offset past the keys, and a ring on the tape (it has no backward).
+    let c = &cases()[1];
+    let (ts, fl, _) = inputs(&g, &mut r, c);
+    let s = c.th + c.t;
+    let e = g
+        .no_grad(|| {
+            ops::rel_pos_attention_ring(
+                &ts[0].0,
+                &ts[1].0,
+                &ts[2].0,
+                &ts[3].0,
+                &ts[4].0,
+                &ts[5].0,
+                &fl,
+                &cfg(c),
+                s,
+            )
+        })
+        .expect_err("offset past the keys");
+    assert!(e.to_string().contains("ring offset"), "{e}");
+    let _tape = g.tape().expect("tape");
+    let e = ops::rel_pos_attention_ring(
+        &ts[0].0,
+        &ts[1].0,
+        &ts[2].0,
+        &ts[3].0,
+        &ts[4].0,
+        &ts[5].0,
+        &fl,
+        &cfg(c),
+        0,
+    )
+    .expect_err("on the tape");
+    assert!(e.to_string().contains("no backward"), "{e}");
 }
 
 #[test]

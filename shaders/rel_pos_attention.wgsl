@@ -9,6 +9,8 @@
 //   out_i = Σ_j A'_j v_j.
 // Window slots: key j of query i is slot j − (a − C) in [0, C], so per-(b, h, i) rows of
 // W = C + 1 values hold probabilities and score gradients for the backward kernels.
+// Imagination keeps its cache as a ring (`ring`: keys rotated by that many rows) that each
+// step overwrites one row of, instead of re-concatenating (B, C + 1, H·D) per block.
 
 override SHIFTED: bool = false;
 // Invocations per workgroup: the launch shape of variants wg256 / wg64 (engine/variants.rs).
@@ -34,6 +36,15 @@ struct P {
     key1: u32,
     scale: f32,
     drop: f32,
+    // Keys, values and flags in a ring (forward and bounds only): logical key j is stored at
+    // row (j + ring) mod S. 0: in order.
+    ring: u32,
+}
+
+// Row of logical key j (< S) in the ring.
+fn slot(pp: P, j: u32) -> u32 {
+    let r = j + pp.ring;
+    return select(r, r - pp.s, r >= pp.s);
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
@@ -65,7 +76,7 @@ fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     let a = pb.s - pb.t + i;
     var lo = select(0u, a - pb.ctx, a >= pb.ctx);
     for (var f = a + 1u; f > lo; f = f - 1u) {
-        if (flags[pb.off_g + bi * pb.s + f - 1u] != 0.0) {
+        if (flags[pb.off_g + bi * pb.s + slot(pb, f - 1u)] != 0.0) {
             lo = select(f - 1u, min(f, a), SHIFTED);
             break;
         }
@@ -98,7 +109,7 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     var sc: array<f32, 256>;
     var m = -3.0e38;
     for (var j = lo; j <= a; j = j + 1u) {
-        let kb = p.off_k + (bi * p.s + j) * hd + hh * p.d;
+        let kb = p.off_k + (bi * p.s + slot(p, j)) * hd + hh * p.d;
         let pbase = p.off_pos + (a - j) * hd + hh * p.d;
         var s = 0.0;
         for (var e = 0u; e < p.d; e = e + 1u) {
@@ -122,7 +133,7 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     for (var e = 0u; e < p.d; e = e + 1u) {
         var acc = 0.0;
         for (var j = lo; j <= a; j = j + 1u) {
-            acc = acc + sc[j - lo] * v[p.off_v + (bi * p.s + j) * hd + hh * p.d + e];
+            acc = acc + sc[j - lo] * v[p.off_v + (bi * p.s + slot(p, j)) * hd + hh * p.d + e];
         }
         out[ob + e] = acc;
     }

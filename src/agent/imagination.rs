@@ -10,7 +10,7 @@ use crate::engine::rng;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 use crate::model::{Memory, Posterior, WorldModel};
-use crate::nn::{BlockKv, Dropout};
+use crate::nn::BlockKv;
 
 /// Imagination starts: latent, deterministic state, true continue and cache of each.
 #[derive(Clone)]
@@ -242,24 +242,21 @@ pub fn imagine_with(
     let (w, a_n) = (wm.cfg.width, wm.cfg.actions);
     let p = &wm.params;
     let gpu = starts.z.gpu().clone();
-    let off = Dropout {
-        p: 0.0,
-        seed,
-        stream: 0,
-    };
     let no_flags = gpu.zeros(&[n, 1])?;
-    let mut memory = starts.memory.clone();
+    // The cache as a ring: each step overwrites one row per block instead of
+    // re-concatenating (n, C + 1, W) keys and values (BENCHMARKS.md, issue 14).
+    let mut ring = gpu.no_grad(|| wm.transformer.ring_from(&starts.memory))?;
     let (mut z, mut h) = (starts.z.clone(), starts.h.clone());
     for k in 0..cfg.horizon {
         let logits = ac.policy_logits(&z, &h)?;
         let stream = |purpose: u32| imagine_stream(step, chunk, k, purpose);
-        let (nz, nh, mem, action) = gpu.no_grad(|| -> Result<_> {
+        let (nz, nh, action) = gpu.no_grad(|| -> Result<_> {
             let action = ops::categorical_sample(&logits.detach(), cfg.unimix, seed, stream(0))?;
             let e = wm.proj.forward(p, &z)?.reshape(&[n, 1, w])?;
             let x = wm.mixer.forward(p, &e, &action.reshape(&[n, 1, a_n])?)?;
-            let (hn, mem) = wm
+            let hn = wm
                 .transformer
-                .forward(p, &x, &no_flags, Some(&memory), true, off)?;
+                .step_ring(p, &x, &no_flags, &mut ring, true)?;
             let hn = hn.reshape(&[n, w])?;
             let c = wm.maskgit.latent(p, &hn)?;
             let (_, zn) =
@@ -267,7 +264,7 @@ pub fn imagine_with(
                     .decode(p, &c, cfg.mask_steps, cfg.unimix, seed, |s, kind| {
                         stream(1 + 2 * s as u32 + kind)
                     })?;
-            Ok((zn, hn, mem, action))
+            Ok((zn, hn, action))
         })?;
         on_step(ImaginedStep {
             k,
@@ -276,7 +273,7 @@ pub fn imagine_with(
             z: nz.clone(),
             h: nh.clone(),
         })?;
-        (z, h, memory) = (nz, nh, mem);
+        (z, h) = (nz, nh);
     }
     Ok(())
 }

@@ -556,7 +556,7 @@ fn tune_attention(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
             let secs = time_it(gpu, || {
                 gpu.no_grad(|| {
                     ops::rel_pos_attention::rel_pos_attention_variant(
-                        &q, &kv, &kv, &pos, &u, &u, &flags, &cfg, v,
+                        &q, &kv, &kv, &pos, &u, &u, &flags, &cfg, v, 0,
                     )
                 })
                 .map(drop)

@@ -120,6 +120,16 @@ pub struct Memory {
     pub last_z: Option<Tensor>,
 }
 
+/// Imagination's attention cache as a ring of C + 1 rows: per block keys and values
+/// (N, C + 1, W) and the flags (N, C + 1), logical row j (time order, oldest first) stored at
+/// row (j + start) mod (C + 1). Each step writes its own keys, values and flag over the
+/// free row (the oldest, which leaves the window), so no step re-concatenates the cache.
+pub struct RingMemory {
+    pub blocks: Vec<BlockKv>,
+    pub flags: Tensor,
+    pub start: usize,
+}
+
 impl Memory {
     pub fn len(&self) -> usize {
         self.flags.shape()[1]
@@ -170,6 +180,75 @@ impl TemporalTransformer {
         )?;
         self.tables.borrow_mut().insert(s, t.clone());
         Ok(t)
+    }
+
+    /// The ring of a memory of exactly C entries (one copy per block; its extra row is where
+    /// the first step writes).
+    pub fn ring_from(&self, m: &Memory) -> Result<RingMemory> {
+        let (n, c) = (m.flags.shape()[0], m.len());
+        if c != self.context || m.blocks.len() != self.blocks.len() {
+            return Err(Error::Shape(format!(
+                "ring cache: a memory of {c} entries over {} blocks, the model has context {} \
+                 and {} blocks",
+                m.blocks.len(),
+                self.context,
+                self.blocks.len()
+            )));
+        }
+        let gpu = m.flags.gpu();
+        let row = gpu.zeros(&[n, 1, self.width])?;
+        let blocks = m
+            .blocks
+            .iter()
+            .map(|b| {
+                Ok(BlockKv {
+                    k: ops::concat(&[&b.k.detach(), &row], 1)?,
+                    v: ops::concat(&[&b.v.detach(), &row], 1)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let flags = ops::concat(&[&m.flags.detach(), &gpu.zeros(&[n, 1])?], 1)?;
+        Ok(RingMemory {
+            blocks,
+            flags,
+            start: 0,
+        })
+    }
+
+    /// One step x (N, 1, W) with its flags (N, 1) over a ring cache, without gradient: the
+    /// step's keys, values and flag overwrite the ring's free row, each block attends over
+    /// the C + 1 rows in time order, and the ring advances by one. The same result as
+    /// `forward` over the memory the ring holds, with the new memory slid to C entries.
+    pub fn step_ring(
+        &self,
+        p: &Params,
+        x: &Tensor,
+        flags: &Tensor,
+        ring: &mut RingMemory,
+        shifted: bool,
+    ) -> Result<Tensor> {
+        let s = self.context + 1;
+        let n = ring.flags.shape()[0];
+        if x.shape() != [n, 1, self.width] || flags.shape() != [n, 1] {
+            return Err(Error::Shape(format!(
+                "ring step: x {:?} must be ({n}, 1, {}) with flags ({n}, 1), got flags {:?}",
+                x.shape(),
+                self.width,
+                flags.shape()
+            )));
+        }
+        let free = (ring.start + self.context) % s;
+        ops::write_slice(&ring.flags, 1, free, flags)?;
+        let table = self.table(x.gpu(), s)?;
+        let mut x = x.clone();
+        for (blk, kv) in self.blocks.iter().zip(&ring.blocks) {
+            let own = blk.kv(p, &x)?;
+            ops::write_slice(&kv.k, 1, free, &own.k)?;
+            ops::write_slice(&kv.v, 1, free, &own.v)?;
+            x = blk.forward_ring(p, &x, kv, &table, &ring.flags, shifted, ring.start)?;
+        }
+        ring.start = (ring.start + 1) % s;
+        Ok(x)
     }
 
     /// e (B, T, W) and the flags of the segment (B, T) (1 at `is_first`) over an optional

@@ -313,6 +313,38 @@ impl RelTransformerBlock {
         shifted: bool,
         drop: Dropout,
     ) -> Result<Tensor> {
+        self.forward_with(p, x, kv, table, flags, shifted, drop, None)
+    }
+
+    /// `forward` over keys, values and flags kept as a ring rotated by `ring` rows (logical
+    /// key j at row (j + ring) mod S; see `ops::rel_pos_attention_ring`), without gradient:
+    /// imagination's cache.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_ring(
+        &self,
+        p: &Params,
+        x: &Tensor,
+        kv: &BlockKv,
+        table: &Tensor,
+        flags: &Tensor,
+        shifted: bool,
+        ring: usize,
+    ) -> Result<Tensor> {
+        self.forward_with(p, x, kv, table, flags, shifted, Dropout::OFF, Some(ring))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn forward_with(
+        &self,
+        p: &Params,
+        x: &Tensor,
+        kv: &BlockKv,
+        table: &Tensor,
+        flags: &Tensor,
+        shifted: bool,
+        drop: Dropout,
+        ring: Option<usize>,
+    ) -> Result<Tensor> {
         let q = self.q.forward(p, x)?;
         let pos = self.pos.forward(p, table)?;
         let cfg = RelAttention {
@@ -323,16 +355,11 @@ impl RelTransformerBlock {
             seed: drop.seed,
             stream: drop.stream.wrapping_mul(64),
         };
-        let a = ops::rel_pos_attention(
-            &q,
-            &kv.k,
-            &kv.v,
-            &pos,
-            p.get(&self.u)?,
-            p.get(&self.vb)?,
-            flags,
-            &cfg,
-        )?;
+        let (u, vb) = (p.get(&self.u)?, p.get(&self.vb)?);
+        let a = match ring {
+            None => ops::rel_pos_attention(&q, &kv.k, &kv.v, &pos, u, vb, flags, &cfg)?,
+            Some(r) => ops::rel_pos_attention_ring(&q, &kv.k, &kv.v, &pos, u, vb, flags, &cfg, r)?,
+        };
         let a = drop.apply(&self.o.forward(p, &a)?, 1)?;
         let x = self.n1.forward(p, &x.add(&a)?)?;
         let f = self.ff2.forward(p, &self.ff1.forward(p, &x)?.relu()?)?;

@@ -42,9 +42,11 @@ pub use maskgit::{
 pub use matmul::{matmul, shape_class as matmul_shape_class};
 pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
-pub use rel_pos_attention::{RelAttention, rel_pos_attention, sinusoid_table};
+pub use rel_pos_attention::{
+    RelAttention, rel_pos_attention, rel_pos_attention_ring, sinusoid_table,
+};
 pub use returns::{RETURN_NORM_MAX, ReturnConfig, lambda_returns, return_norm};
-pub use shape::{as_strided, broadcast_to, concat, permute, reshape, slice, split};
+pub use shape::{as_strided, broadcast_to, concat, permute, reshape, slice, split, write_slice};
 pub use softmax::{log_softmax, softmax};
 pub use symlog_twohot::{TWOHOT_BINS, symlog_twohot_loss};
 

@@ -50,6 +50,7 @@ fn attn_params(
     offs: [usize; 3],
     key: [u32; 2],
     drop: f32,
+    ring: usize,
 ) -> Params {
     let mut p = Params::new();
     for x in dims.into_iter().chain(ins).chain(offs) {
@@ -59,6 +60,7 @@ fn attn_params(
         .u(key[1] as usize)
         .f(1.0 / (dims[4] as f32).sqrt())
         .f(drop)
+        .u(ring)
 }
 
 /// Softmax attention of q (B, T, H·D) over k, v (B, S, H·D) with relative positions `pos`
@@ -76,7 +78,40 @@ pub fn rel_pos_attention(
     cfg: &RelAttention,
 ) -> Result<Tensor> {
     let variant = q.gpu().variant("attention", "all")?;
-    rel_pos_attention_variant(q, k, v, pos, u, vb, flags, cfg, variant)
+    rel_pos_attention_variant(q, k, v, pos, u, vb, flags, cfg, variant, 0)
+}
+
+/// `rel_pos_attention` over keys, values and flags kept as a ring: logical key j (in time
+/// order, the last the newest) is row (j + ring) mod S of k, v and flags. For imagination's
+/// cache, which overwrites one row per step instead of re-concatenating; no gradient.
+#[allow(clippy::too_many_arguments)]
+pub fn rel_pos_attention_ring(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    pos: &Tensor,
+    u: &Tensor,
+    vb: &Tensor,
+    flags: &Tensor,
+    cfg: &RelAttention,
+    ring: usize,
+) -> Result<Tensor> {
+    let gpu = q.gpu();
+    if gpu.wants_grad(&[q, k, v, pos, u, vb]) {
+        return Err(Error::Invalid(
+            "rel_pos_attention_ring has no backward: record it under no_grad (imagination), \
+             or pass the keys in order to rel_pos_attention"
+                .into(),
+        ));
+    }
+    if ring >= k.shape().get(1).copied().unwrap_or(0).max(1) {
+        return Err(Error::Shape(format!(
+            "rel_pos_attention_ring: ring offset {ring} must be below the {} keys",
+            k.shape().get(1).copied().unwrap_or(0)
+        )));
+    }
+    let variant = gpu.variant("attention", "all")?;
+    rel_pos_attention_variant(q, k, v, pos, u, vb, flags, cfg, variant, ring)
 }
 
 /// Invocations per workgroup of an `attention` variant (engine/variants.rs).
@@ -102,6 +137,7 @@ pub(crate) fn rel_pos_attention_variant(
     flags: &Tensor,
     cfg: &RelAttention,
     variant: &str,
+    ring: usize,
 ) -> Result<Tensor> {
     let wg = variant_wg(variant)?;
     let groups = move |n: usize| groups_split(n.div_ceil(wg));
@@ -163,7 +199,7 @@ pub(crate) fn rel_pos_attention_variant(
     let ins = [q.off(), k.off(), v.off(), pos.off(), u.off(), vb.off()];
     let dims = [b, t, s, cfg.heads, d, cfg.context];
     let params = |off_lo: usize, off_out: usize, off_g: usize| {
-        attn_params(dims, ins, [off_lo, off_out, off_g], key, cfg.dropout)
+        attn_params(dims, ins, [off_lo, off_out, off_g], key, cfg.dropout, ring)
     };
     gpu.dispatch(
         "rel_pos_attention",
@@ -227,7 +263,7 @@ pub(crate) fn rel_pos_attention_variant(
                 let pa = gpu.empty("attention probabilities", &[b, cfg.heads, t, w], false)?;
                 let dqc = gpu.empty("attention dq content", &[b, t, hd], false)?;
                 let dqp = gpu.empty("attention dq position", &[b, t, hd], false)?;
-                let p = attn_params(dims, ins, [lo.off(), 0, g.off()], key, cfg.dropout);
+                let p = attn_params(dims, ins, [lo.off(), 0, g.off()], key, cfg.dropout, 0);
                 gpu.dispatch(
                     "rel_pos_attention",
                     "attn_backward_q",

@@ -261,6 +261,44 @@ pub fn concat(xs: &[&Tensor], axis: usize) -> Result<Tensor> {
     Ok(y)
 }
 
+/// Overwrites `dst[…, start..start + len, …]` along `axis` with `src` in place (len =
+/// src's size on that axis; every other axis equal); no gradient. Imagination writes each
+/// step's keys into its ring cache this way.
+pub fn write_slice(dst: &Tensor, axis: usize, start: usize, src: &Tensor) -> Result<()> {
+    check_axis("write_slice", dst, axis)?;
+    super::same_gpu("write_slice", dst, src)?;
+    let ok = src.rank() == dst.rank()
+        && (0..dst.rank()).all(|d| d == axis || src.shape()[d] == dst.shape()[d])
+        && start + src.shape()[axis] <= dst.shape()[axis];
+    if !ok {
+        return Err(Error::Shape(format!(
+            "write_slice: `{}` {:?} does not fit `{}` {:?} at {start} along axis {axis}",
+            src.name(),
+            src.shape(),
+            dst.name(),
+            dst.shape()
+        )));
+    }
+    if dst.requires_grad() {
+        return Err(Error::Invalid(format!(
+            "write_slice: `{}` is on the tape; an in-place write would break its gradient",
+            dst.name()
+        )));
+    }
+    let ds = strides(dst.shape());
+    strided(
+        src,
+        0,
+        &strides(src.shape()),
+        dst,
+        start * ds[axis],
+        &ds,
+        src.shape(),
+        1.0,
+        false,
+    )
+}
+
 /// `scale · x` broadcast to `shape` (x's dimensions are 1 or equal); no gradient recorded.
 pub(crate) fn broadcast_scaled(x: &Tensor, shape: &[usize], scale: f32) -> Result<Tensor> {
     let ss = super::broadcast_strides(x.shape(), shape);
