@@ -9,6 +9,21 @@
 // conv2d is im2col then GEMM; its input gradient is GEMM then col2im. The transposed
 // convolution is the same pair the other way round.
 
+// The geometry as override constants (one pipeline per geometry; a model has a handful):
+// every index division below is by a constant, which LLVM turns into a multiply and shift.
+// With the divisors in the uniform block each was 8 scalar divisions per SIMD group on
+// llvmpipe, and im2col + col2im took half of a small world-model update (issue 14).
+override HB: u32 = 1u;
+override WB: u32 = 1u;
+override C: u32 = 1u;
+override HS: u32 = 1u;
+override WS: u32 = 1u;
+override K: u32 = 1u;
+override STRIDE: u32 = 1u;
+override PAD_H: u32 = 0u;
+override PAD_W: u32 = 0u;
+
+// Only b (frames) and the offsets are read from here; the rest mirrors the overrides.
 struct P {
     b: u32,
     h_b: u32,
@@ -32,48 +47,49 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;
 
-// One invocation per patch-matrix element: out (b·h_s·w_s, K, K, C).
+// One invocation per patch-matrix element: out (b·HS·WS, K, K, C).
 @compute @workgroup_size(256)
 fn im2col(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let t = lin(gid, nwg);
-    if (t >= p.b * p.h_s * p.w_s * p.k * p.k * p.c) { return; }
-    let c = t % p.c;
-    let kw = (t / p.c) % p.k;
-    let kh = (t / (p.c * p.k)) % p.k;
-    let q = t / (p.c * p.k * p.k);
-    let qj = q % p.w_s;
-    let qi = (q / p.w_s) % p.h_s;
-    let bi = q / (p.w_s * p.h_s);
-    let y = i32(qi * p.stride + kh) - i32(p.pad_h);
-    let x = i32(qj * p.stride + kw) - i32(p.pad_w);
-    var v = 0.0;
-    if (y >= 0 && y < i32(p.h_b) && x >= 0 && x < i32(p.w_b)) {
-        v = src[p.off_src + ((bi * p.h_b + u32(y)) * p.w_b + u32(x)) * p.c + c];
-    }
-    out[p.off_out + t] = v;
+    if (t >= p.b * HS * WS * K * K * C) { return; }
+    let c = t % C;
+    let kw = (t / C) % K;
+    let kh = (t / (C * K)) % K;
+    let q = t / (C * K * K);
+    let qj = q % WS;
+    let qi = (q / WS) % HS;
+    let bi = q / (WS * HS);
+    let y = i32(qi * STRIDE + kh) - i32(PAD_H);
+    let x = i32(qj * STRIDE + kw) - i32(PAD_W);
+    let inside = y >= 0 && y < i32(HB) && x >= 0 && x < i32(WB);
+    // Clamped address, loaded unconditionally: no branch around the load.
+    let yc = u32(clamp(y, 0, i32(HB) - 1));
+    let xc = u32(clamp(x, 0, i32(WB) - 1));
+    let v = src[p.off_src + ((bi * HB + yc) * WB + xc) * C + c];
+    out[p.off_out + t] = select(0.0, v, inside);
 }
 
-// One invocation per image element: out (b, h_b, w_b, C), at most K² patch entries each.
+// One invocation per image element: out (b, HB, WB, C), at most K² patch entries each.
 @compute @workgroup_size(256)
 fn col2im(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let t = lin(gid, nwg);
-    if (t >= p.b * p.h_b * p.w_b * p.c) { return; }
-    let c = t % p.c;
-    let x = (t / p.c) % p.w_b;
-    let y = (t / (p.c * p.w_b)) % p.h_b;
-    let bi = t / (p.c * p.w_b * p.h_b);
-    let s = i32(p.stride);
+    if (t >= p.b * HB * WB * C) { return; }
+    let c = t % C;
+    let x = (t / C) % WB;
+    let y = (t / (C * WB)) % HB;
+    let bi = t / (C * WB * HB);
     var acc = 0.0;
-    for (var kh = 0u; kh < p.k; kh = kh + 1u) {
-        let ny = i32(y + p.pad_h) - i32(kh);
-        if (ny < 0 || ny % s != 0 || ny / s >= i32(p.h_s)) { continue; }
-        let qi = u32(ny / s);
-        for (var kw = 0u; kw < p.k; kw = kw + 1u) {
-            let nx = i32(x + p.pad_w) - i32(kw);
-            if (nx < 0 || nx % s != 0 || nx / s >= i32(p.w_s)) { continue; }
-            let qj = u32(nx / s);
-            let q = (bi * p.h_s + qi) * p.w_s + qj;
-            acc = acc + src[p.off_src + ((q * p.k + kh) * p.k + kw) * p.c + c];
+    for (var kh = 0u; kh < K; kh = kh + 1u) {
+        // y + PAD_H − kh = qi·STRIDE for the patch rows qi that cover y.
+        let ny = y + PAD_H;
+        if (ny < kh || (ny - kh) % STRIDE != 0u || (ny - kh) / STRIDE >= HS) { continue; }
+        let qi = (ny - kh) / STRIDE;
+        for (var kw = 0u; kw < K; kw = kw + 1u) {
+            let nx = x + PAD_W;
+            if (nx < kw || (nx - kw) % STRIDE != 0u || (nx - kw) / STRIDE >= WS) { continue; }
+            let qj = (nx - kw) / STRIDE;
+            let q = (bi * HS + qi) * WS + qj;
+            acc = acc + src[p.off_src + ((q * K + kh) * K + kw) * C + c];
         }
     }
     out[p.off_out + t] = acc;

@@ -141,6 +141,45 @@ fn matmul_shuffle_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoca
     store(row0, col0, wg.z);
 }
 
+// B transposed ((N, K) rows contiguous along K, K % 4 == 0, offsets and strides multiples
+// of 4): each lane reads its own 4 columns' next 8 k as 2 vec4s per column, the same 8 vec4
+// loads per 8 k as `matmul_shuffle_b4`, and assembles each step's vec4 from registers.
+fn bt_cols(kk: u32, cb: vec4<u32>) -> array<vec4<f32>, 8> {
+    // Columns j = 0..3, halves 0 (k0..k0+3) and 1 (k0+4..k0+7); past K the rows are clamped
+    // (A holds 0 there).
+    let k0 = min(kk, p.k - 4u);
+    let k1 = min(kk + 4u, p.k - 4u);
+    return array<vec4<f32>, 8>(
+        b4[(cb.x + k0) / 4u], b4[(cb.x + k1) / 4u],
+        b4[(cb.y + k0) / 4u], b4[(cb.y + k1) / 4u],
+        b4[(cb.z + k0) / 4u], b4[(cb.z + k1) / 4u],
+        b4[(cb.w + k0) / 4u], b4[(cb.w + k1) / 4u],
+    );
+}
+
+@compute @workgroup_size(8, WGY)
+fn matmul_shuffle_bt4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col0 = wg.x * 32u + l * 4u;
+    let ra = a_rows(row0, p.off_a + wg.z * p.a_sb);
+    let bb = p.off_b + wg.z * p.b_sb;
+    let cb = vec4<u32>(bb) + min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) * p.b_sn;
+    for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
+        a_group(ra, k0, l);
+        let t = bt_cols(k0, cb);
+        mac(vec4<f32>(t[0].x, t[2].x, t[4].x, t[6].x), 0u);
+        mac(vec4<f32>(t[0].y, t[2].y, t[4].y, t[6].y), 1u);
+        mac(vec4<f32>(t[0].z, t[2].z, t[4].z, t[6].z), 2u);
+        mac(vec4<f32>(t[0].w, t[2].w, t[4].w, t[6].w), 3u);
+        mac(vec4<f32>(t[1].x, t[3].x, t[5].x, t[7].x), 4u);
+        mac(vec4<f32>(t[1].y, t[3].y, t[5].y, t[7].y), 5u);
+        mac(vec4<f32>(t[1].z, t[3].z, t[5].z, t[7].z), 6u);
+        mac(vec4<f32>(t[1].w, t[3].w, t[5].w, t[7].w), 7u);
+    }
+    store(row0, col0, wg.z);
+}
+
 // ---- `packed`: A and B tiles in uniform buffers, written by `matmul_pack.wgsl`.
 // A tile: MT rows × KC of op(A), row-major (index r·KC + k); B tile: KC × NT of op(B)
 // (index k·NT + n); both zero-padded, one 64 KiB binding each. One dispatch computes one

@@ -217,10 +217,11 @@ pub fn unsupported(
 pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> &'static str {
     let prefs: &[&'static str] = match (family, class, cpu) {
         // CPU adapters: measured on lavapipe 2026-12-16 (BENCHMARKS.md, issue 14): shuffle
-        // 3–4× fast on the small and thin model shapes, packed ≥ shuffle on large squares.
+        // 1.6–5× fast on the model's shapes; packed gains ~5 % on big squares only and loses
+        // on the model's (a dispatch per block: a small world-model update 2.22 s with
+        // packed, 1.99 s with shuffle), so it is left to tuning and forcing.
         ("matmul", "small", true) => &["shuffle", "general"],
-        ("matmul", "thin", true) => &["shuffle", "fast", "general"],
-        ("matmul", _, true) => &["packed", "shuffle", "fast", "general"],
+        ("matmul", _, true) => &["shuffle", "fast", "general"],
         ("matmul", "small", false) => &["general"],
         ("matmul", _, false) => &["tiled_vec4", "tiled", "general"],
         ("attention", _, true) => &["wg256"],
@@ -451,7 +452,7 @@ mod tests {
         };
         assert_eq!(rule("matmul", "large", false, ok), "general");
         assert_eq!(rule("matmul", "large", false, |_| true), "tiled_vec4");
-        assert_eq!(rule("matmul", "large", true, |_| true), "packed");
+        assert_eq!(rule("matmul", "large", true, |_| true), "shuffle");
         assert_eq!(rule("matmul", "small", true, |_| true), "shuffle");
         // Without subgroups of 8 lanes (a GPU, or an adapter lacking the feature) the CPU
         // rule falls back to the kernels that need none.

@@ -96,6 +96,20 @@ impl Geom {
     fn patch(&self) -> usize {
         self.k * self.k * self.c
     }
+    /// The shader's override constants: the geometry is compiled into the pipeline.
+    fn consts(&self) -> [(&'static str, f64); 9] {
+        [
+            ("HB", self.h_b as f64),
+            ("WB", self.w_b as f64),
+            ("C", self.c as f64),
+            ("HS", self.h_s as f64),
+            ("WS", self.w_s as f64),
+            ("K", self.k as f64),
+            ("STRIDE", self.stride as f64),
+            ("PAD_H", self.pad_h as f64),
+            ("PAD_W", self.pad_w as f64),
+        ]
+    }
     fn params(&self, frames: usize, src: &Tensor, out: &Tensor) -> Params {
         Params::new()
             .u(frames)
@@ -121,7 +135,7 @@ fn im2col(big: &Tensor, g: &Geom) -> Result<Tensor> {
     gpu.dispatch(
         "conv2d",
         "im2col",
-        &[],
+        &g.consts(),
         &[big.buf(), col.buf()],
         &g.params(frames, big, &col),
         groups_1d(col.numel()),
@@ -136,7 +150,7 @@ fn col2im(col: &Tensor, frames: usize, g: &Geom) -> Result<Tensor> {
     gpu.dispatch(
         "conv2d",
         "col2im",
-        &[],
+        &g.consts(),
         &[col.buf(), big.buf()],
         &g.params(frames, col, &big),
         groups_1d(big.numel()),

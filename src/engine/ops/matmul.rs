@@ -171,6 +171,8 @@ pub(crate) fn mm_variant(
         let wgy = m.div_ceil(SHUFFLE_ROWS).next_power_of_two().min(4);
         // B's rows as vec4s when its columns are contiguous quads.
         let b4 = b_sn == 1 && n % 4 == 0 && [strided.off_b, b_sb, b_sk].iter().all(|x| x % 4 == 0);
+        // B transposed: its rows along K as vec4s.
+        let bt4 = b_sk == 1 && k % 4 == 0 && [strided.off_b, b_sb, b_sn].iter().all(|x| x % 4 == 0);
         let groups = [
             n.div_ceil(32) as u32,
             m.div_ceil(SHUFFLE_ROWS * wgy) as u32,
@@ -180,6 +182,8 @@ pub(crate) fn mm_variant(
             "matmul_shuffle",
             if b4 {
                 "matmul_shuffle_b4"
+            } else if bt4 {
+                "matmul_shuffle_bt4"
             } else {
                 "matmul_shuffle"
             },
