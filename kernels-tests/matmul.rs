@@ -9,7 +9,7 @@
 
 mod common;
 use common::*;
-use emerald_wgpu::cpu;
+use emerald_wgpu::cpu::{self, CpuTensor};
 use emerald_wgpu::engine::ops;
 
 fn tol(k: usize) -> f64 {
@@ -176,6 +176,80 @@ fn matmul_backward(g: &emerald_wgpu::Gpu, variant: &str) {
                     dot(&cpu::matmul(&ac, x, ta, tb), &w)
                 });
             }
+        }
+    }
+}
+
+/// `ops::linear` (bias fused into the store where the variant can) against the CPU's
+/// matmul + bias, forward and every gradient, for every variant, on batched inputs with a
+/// shared weight and awkward widths.
+#[test]
+fn linear_with_bias_matches_cpu_for_every_variant() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(14);
+    for v in variants() {
+        g.force_kernels(&format!("matmul={v}")).expect("force");
+        for (lead, inp, out) in [
+            (vec![1], 1, 1),
+            (vec![3], 17, 5),
+            (vec![2, 9], 33, 68),
+            (vec![257], 64, 130),
+            (vec![4, 16], 48, 32),
+        ] {
+            let mut sx = lead.clone();
+            sx.push(inp);
+            let (x, xc) = param_pair(&g, &mut r, &sx, -1.0, 1.0);
+            let (w, wc) = param_pair(&g, &mut r, &[inp, out], -1.0, 1.0);
+            let (b, bc) = param_pair(&g, &mut r, &[out], -1.0, 1.0);
+            let rows: usize = lead.iter().product();
+            let x2 = CpuTensor::new(&[rows, inp], xc.data.clone());
+            let mut want = cpu::matmul(&x2, &wc, false, false);
+            for i in 0..rows {
+                for j in 0..out {
+                    want.data[i * out + j] += bc.data[j];
+                }
+            }
+            let what = format!("{v}: linear {sx:?} · [{inp}, {out}] + b");
+            let tape = g.tape().expect("tape");
+            let y = ops::linear(&x, &w, Some(&b)).expect("linear");
+            let mut sy = lead.clone();
+            sy.push(out);
+            assert_eq!(y.shape(), sy.as_slice());
+            assert_close(&what, &read(&y), &want, tol(inp), 1e-5);
+            let gw = cpu_rand(&mut r, &[rows, out], -1.0, 1.0);
+            let (dx, dw) = cpu::matmul_backward(&x2, &wc, false, false, &gw);
+            let mut dbias = vec![0f64; out];
+            for i in 0..rows {
+                for j in 0..out {
+                    dbias[j] += gw.data[i * out + j];
+                }
+            }
+            let wt = g.upload("w", &sy, &gw.to_f32()).expect("w");
+            tape.backward(&ops::sum_all(&y.mul(&wt).expect("mul")).expect("sum"))
+                .expect("backward");
+            let t = tol(inp.max(rows).max(out));
+            assert_close(
+                &format!("dx {what}"),
+                &read(&x.grad().expect("dx")),
+                &dx,
+                t,
+                1e-5,
+            );
+            assert_close(
+                &format!("dw {what}"),
+                &read(&w.grad().expect("dw")),
+                &dw,
+                t,
+                1e-5,
+            );
+            let db = CpuTensor::new(&[out], dbias);
+            assert_close(
+                &format!("db {what}"),
+                &read(&b.grad().expect("db")),
+                &db,
+                t,
+                1e-5,
+            );
         }
     }
 }

@@ -29,6 +29,8 @@ struct Mm {
     b_sb: u32,
     b_sk: u32,
     b_sn: u32,
+    // element offset of the bias (BIAS)
+    off_bias: u32,
 }
 
 // SIMD groups per workgroup along M (the host picks 1 for M ≤ 16 … 4).
@@ -38,6 +40,10 @@ override WGY: u32 = 4u;
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> c: array<f32>;
+// C += bias (N) over every row, in the store: a Linear layer's bias add without a dispatch
+// and a pass over C of its own (`ops::linear`). Without BIAS the host binds A here.
+override BIAS: bool = false;
+@group(0) @binding(4) var<storage, read> bias: array<f32>;
 
 // B's rows read as vec4s by `matmul_shuffle_b4` (B contiguous along N, N % 4 == 0, offsets
 // and strides multiples of 4: the host checks). Same buffer as `b`, other entry point.
@@ -85,12 +91,18 @@ fn a_group(ra: array<u32, R>, k0: u32, l: u32) {
 
 fn store(row0: u32, col0: u32, bi: u32) {
     let cbase = p.off_c + bi * p.m * p.n;
+    var bv = vec4<f32>(0.0);
+    if (BIAS) {
+        let cc = min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) + p.off_bias;
+        bv = vec4<f32>(bias[cc.x], bias[cc.y], bias[cc.z], bias[cc.w]);
+    }
     for (var i = 0u; i < R; i = i + 1u) {
         let r = row0 + i;
         if (r < p.m) {
+            let v = acc[i] + bv;
             for (var j = 0u; j < 4u; j = j + 1u) {
                 if (col0 + j < p.n) {
-                    c[cbase + r * p.n + col0 + j] = acc[i][j];
+                    c[cbase + r * p.n + col0 + j] = v[j];
                 }
             }
         }

@@ -39,11 +39,11 @@ impl Linear {
         })
     }
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
-        let y = x.matmul(p.get(&self.w)?)?;
-        match &self.b {
-            Some(b) => y.add(p.get(b)?),
-            None => Ok(y),
-        }
+        let b = match &self.b {
+            Some(b) => Some(p.get(b)?),
+            None => None,
+        };
+        ops::linear(x, p.get(&self.w)?, b)
     }
 }
 

@@ -86,16 +86,29 @@ pub(crate) fn mm_variant(
     tb: bool,
     variant: Option<&'static str>,
 ) -> Result<Tensor> {
+    Ok(mm_inner(a, b, ta, tb, variant, None)?.0)
+}
+
+/// `mm_variant` that adds `bias` (N) to every row in the kernel's store where the variant
+/// can (`shuffle`); the flag says whether it did (else the caller adds it).
+fn mm_inner(
+    a: &Tensor,
+    b: &Tensor,
+    ta: bool,
+    tb: bool,
+    variant: Option<&'static str>,
+    bias: Option<&Tensor>,
+) -> Result<(Tensor, bool)> {
     let d = dims(a, b, ta, tb)?;
     let (m, k, n) = (d.m, d.k, d.n);
     // A weight shared over the batch with A untransposed: fold the batch into M (one GEMM).
     if d.batch_b.is_empty() && !d.batch_a.is_empty() && !ta {
         let rows: usize = d.batch_a.iter().product::<usize>() * m;
         let a2 = super::reshape(&a.detach(), &[rows, k])?;
-        let c = mm_variant(&a2, b, false, tb, variant)?;
+        let (c, fused) = mm_inner(&a2, b, false, tb, variant, bias)?;
         let mut out = d.batch_a.clone();
         out.extend([m, n]);
-        return super::reshape(&c, &out);
+        return Ok((super::reshape(&c, &out)?, fused));
     }
     let batch_dims = if d.batch_a.is_empty() {
         &d.batch_b
@@ -114,11 +127,11 @@ pub(crate) fn mm_variant(
     let gpu = a.gpu();
     let c = gpu.empty("matmul", &out, false)?;
     if m == 0 || n == 0 {
-        return Ok(c);
+        return Ok((c, false));
     }
     if k == 0 {
         super::fill_into(&c, 0.0)?;
-        return Ok(c);
+        return Ok((c, false));
     }
     if k > MAX_K {
         // Split K: C = Σ_j op(A)[:, K_j] · op(B)[K_j, :] (see the loop limit in the shader).
@@ -139,7 +152,10 @@ pub(crate) fn mm_variant(
             });
             start += len;
         }
-        return acc.ok_or_else(|| Error::Shape("matmul: empty K".into()));
+        return Ok((
+            acc.ok_or_else(|| Error::Shape("matmul: empty K".into()))?,
+            false,
+        ));
     }
     let variant = match variant {
         Some(v) => v,
@@ -165,10 +181,14 @@ pub(crate) fn mm_variant(
         b_sn,
     };
     if variant == "packed" && packed(&strided, a, b, &c)? {
-        return Ok(c);
+        return Ok((c, false));
     }
     if variant == "shuffle" || variant == "packed" {
         let wgy = m.div_ceil(SHUFFLE_ROWS).next_power_of_two().min(4);
+        let bias = bias.filter(|t| t.shape() == [n] && batch == 1);
+        let fused = bias.is_some();
+        // Without a bias the binding still needs a buffer: A's (read-only, like the bias).
+        let (bias_buf, bias_off) = bias.map_or((a.buf(), 0), |t| (t.buf(), t.off()));
         // B's rows as vec4s when its columns are contiguous quads.
         let b4 = b_sn == 1 && n % 4 == 0 && [strided.off_b, b_sb, b_sk].iter().all(|x| x % 4 == 0);
         // B transposed: its rows along K as vec4s.
@@ -187,12 +207,12 @@ pub(crate) fn mm_variant(
             } else {
                 "matmul_shuffle"
             },
-            &[("WGY", wgy as f64)],
-            &[a.buf(), b.buf(), c.buf()],
-            &strided.params(),
+            &[("WGY", wgy as f64), ("BIAS", f64::from(u8::from(fused)))],
+            &[a.buf(), b.buf(), c.buf(), bias_buf],
+            &strided.params().u(bias_off),
             groups,
         )?;
-        return Ok(c);
+        return Ok((c, fused));
     }
     // vec4 loads: A rows along K and B along N (or K when transposed) in whole quads.
     let vec4_ok = k % 4 == 0 && (tb || n % 4 == 0) && b.off().is_multiple_of(4);
@@ -242,7 +262,7 @@ pub(crate) fn mm_variant(
                 &p,
                 groups,
             )?;
-            return Ok(c);
+            return Ok((c, false));
         }
     }
     let (entry, tile) = match variant {
@@ -267,7 +287,7 @@ pub(crate) fn mm_variant(
         &strided.params(),
         groups,
     )?;
-    Ok(c)
+    Ok((c, false))
 }
 
 /// Rows of C per lane in `matmul_shuffle.wgsl` (its `R`).
@@ -492,6 +512,66 @@ pub fn matmul(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
                     (true, true) => mm_raw(g, &ad, true, true)?,
                 };
                 r[1] = Some(fold_batch(&db, bd.shape())?);
+            }
+            Ok(r)
+        }),
+    );
+    Ok(y)
+}
+
+/// A Linear layer: x (…, in) · w (in, out) + b (out). Where the device's matmul variant
+/// can (`shuffle`), the bias is added in the product's store, with no dispatch and no pass
+/// over the output of its own; elsewhere it is a broadcast add after the product. The
+/// gradient: dx = g·wᵀ, dw = xᵀ·g over all rows, db = Σ_rows g.
+pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
+    let Some(b) = b else {
+        return matmul(x, w, false, false);
+    };
+    same_gpu("linear", x, w)?;
+    same_gpu("linear", x, b)?;
+    let fits = w.rank() == 2
+        && x.rank() >= 2
+        && x.shape()[x.rank() - 1] == w.shape()[0]
+        && b.shape() == [w.shape()[1]];
+    if !fits {
+        // The unfused ops name what is wrong with the shapes.
+        return matmul(x, w, false, false)?.add(b);
+    }
+    let gpu = x.gpu();
+    let (c0, fused) = mm_inner(x, w, false, false, None, Some(b))?;
+    let c0 = if fused {
+        c0
+    } else {
+        gpu.no_grad(|| super::add(&c0, &b.detach()))?
+    };
+    if !gpu.wants_grad(&[x, w, b]) {
+        return Ok(c0);
+    }
+    let y = gpu.wrap(
+        "linear",
+        c0.0.buf.clone(),
+        c0.off(),
+        c0.shape().to_vec(),
+        true,
+    );
+    let (xd, wd) = (x.detach(), w.detach());
+    let (inp, out) = (w.shape()[0], w.shape()[1]);
+    gpu.record(
+        &y,
+        vec![x.clone(), w.clone(), b.clone()],
+        Box::new(move |g, needs| {
+            let rows = xd.numel() / inp;
+            let g2 = super::reshape(g, &[rows, out])?;
+            let mut r = vec![None, None, None];
+            if needs[0] {
+                r[0] = Some(super::reshape(&mm_raw(&g2, &wd, false, true)?, xd.shape())?);
+            }
+            if needs[1] {
+                let x2 = super::reshape(&xd, &[rows, inp])?;
+                r[1] = Some(mm_raw(&x2, &g2, true, false)?);
+            }
+            if needs[2] {
+                r[2] = Some(g2.sum(0, false)?);
             }
             Ok(r)
         }),
