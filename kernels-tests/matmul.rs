@@ -219,9 +219,9 @@ fn linear_with_bias_matches_cpu_for_every_variant() {
             let gw = cpu_rand(&mut r, &[rows, out], -1.0, 1.0);
             let (dx, dw) = cpu::matmul_backward(&x2, &wc, false, false, &gw);
             let mut dbias = vec![0f64; out];
-            for i in 0..rows {
-                for j in 0..out {
-                    dbias[j] += gw.data[i * out + j];
+            for row in gw.data.chunks(out) {
+                for (d, x) in dbias.iter_mut().zip(row) {
+                    *d += x;
                 }
             }
             let wt = g.upload("w", &sy, &gw.to_f32()).expect("w");
