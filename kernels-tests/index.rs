@@ -89,3 +89,52 @@ fn one_hot_and_argmax_match_cpu() {
         assert_eq!(read(&ops::argmax(&h).expect("a")), iv);
     }
 }
+
+/// `embedding_sum` (no gradient: imagination's MaskGIT input layer) against the CPU: sums of
+/// G rows in f32 against f64, 1e-5·(1 + G/8) absolute; G = 1, 3, 17, 32 (the model's, the
+/// last that unrolls) and 33; out-of-range indices give NaN; refused on the tape.
+#[test]
+fn embedding_sum_matches_cpu_and_refuses_the_tape() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(61);
+    for (groups, v, d, lead) in [
+        (1, 1, 1, vec![1]),
+        (3, 5, 17, vec![2, 3]),
+        (17, 3, 4, vec![257]),
+        (32, 33, 256, vec![4, 16]),
+        (33, 4, 3, vec![5]),
+    ] {
+        let (t, tc) = pair(&g, &mut r, &[groups, v, d], -1.0, 1.0);
+        let rows: usize = lead.iter().product();
+        let mut is = lead.clone();
+        is.push(groups);
+        let mut bs = lead.clone();
+        bs.push(d);
+        let iv = indices(&mut r, rows * groups, v);
+        let i = g.upload("idx", &is, &iv).expect("idx");
+        let (b, bc) = pair(&g, &mut r, &bs, -1.0, 1.0);
+        let want = cpu::embedding_sum(&tc, &CpuTensor::from_f32(&is, &iv), &bc);
+        let got = ops::embedding_sum(&t, &i, &b).expect("embedding_sum");
+        assert_eq!(got.shape(), bs.as_slice());
+        let what = format!("embedding_sum G{groups} V{v} D{d} {lead:?}");
+        assert_close(
+            &what,
+            &read(&got),
+            &want,
+            1e-5 * (1.0 + groups as f64 / 8.0),
+            1e-6,
+        );
+    }
+    let t = g.zeros(&[2, 3, 4]).expect("t");
+    let b = g.zeros(&[1, 4]).expect("b");
+    let i = g.upload("idx", &[1, 2], &[1.0, 3.0]).expect("idx");
+    let y = read(&ops::embedding_sum(&t, &i, &b).expect("sum"));
+    assert!(y.iter().all(|x| x.is_nan()), "index 3 of 3 rows: {y:?}");
+    let bad = g.upload("idx", &[1, 3], &[0.0, 0.0, 0.0]).expect("idx");
+    let e = ops::embedding_sum(&t, &bad, &b).expect_err("3 indices for 2 groups");
+    assert!(e.to_string().contains("(G, V, D)"), "{e}");
+    let (tp, _) = param_pair(&g, &mut r, &[2, 3, 4], -1.0, 1.0);
+    let _tape = g.tape().expect("tape");
+    let e = ops::embedding_sum(&tp, &i, &b).expect_err("on the tape");
+    assert!(e.to_string().contains("no backward"), "{e}");
+}

@@ -99,3 +99,63 @@ fn argmax(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     }
     ao[pa.off_o + r] = f32(arg);
 }
+
+// out (R, D) = base (R, D) + Σ_g tables (G, V, D)[g, idx (R, G)[r, g], :]: the sum of one
+// row per group. MaskGIT's input layer in imagination: its G token embeddings times the
+// layer's weight are a sum of G rows of precomputed (V, D) tables, 32 loads per output
+// instead of a 1 280-long dot product. G is a constant (≤ 32 unrolls the loop: no loop left
+// on llvmpipe). An index outside [0, V) makes the output NaN.
+override G: u32 = 1u;
+
+struct Esum {
+    r: u32,
+    d: u32,
+    v: u32,
+    off_t: u32,
+    off_i: u32,
+    off_b: u32,
+    off_o: u32,
+}
+
+@group(0) @binding(0) var<uniform> ps: Esum;
+@group(0) @binding(1) var<storage, read> st: array<f32>;
+@group(0) @binding(2) var<storage, read> si: array<f32>;
+@group(0) @binding(3) var<storage, read> sb: array<f32>;
+@group(0) @binding(4) var<storage, read_write> so: array<f32>;
+
+@compute @workgroup_size(256)
+fn embedding_sum(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let o = lin(gid, nwg);
+    if (o >= ps.r * ps.d) { return; }
+    let r = o / ps.d;
+    let c = o % ps.d;
+    var acc = sb[ps.off_b + o];
+    for (var g = 0u; g < G; g = g + 1u) {
+        let row = index_of(si[ps.off_i + r * G + g], ps.v);
+        let val = st[ps.off_t + (g * ps.v + u32(max(row, 0))) * ps.d + c];
+        acc = acc + select(bitcast<f32>(0x7fc00000u), val, row >= 0);
+    }
+    so[ps.off_o + o] = acc;
+}
+
+// `embedding_sum` with 4 consecutive outputs per invocation (D % 4 == 0, offsets multiples
+// of 4): one index load per group for 4 outputs, and vec4 table rows.
+@group(0) @binding(1) var<storage, read> st4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> sb4: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> so4: array<vec4<f32>>;
+
+@compute @workgroup_size(256)
+fn embedding_sum4(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let o = lin(gid, nwg);
+    let d4 = ps.d / 4u;
+    if (o >= ps.r * d4) { return; }
+    let r = o / d4;
+    let c = o % d4;
+    var acc = sb4[ps.off_b / 4u + o];
+    for (var g = 0u; g < G; g = g + 1u) {
+        let row = index_of(si[ps.off_i + r * G + g], ps.v);
+        let val = st4[ps.off_t / 4u + (g * ps.v + u32(max(row, 0))) * d4 + c];
+        acc = acc + select(vec4<f32>(bitcast<f32>(0x7fc00000u)), val, row >= 0);
+    }
+    so4[ps.off_o / 4u + o] = acc;
+}

@@ -463,6 +463,25 @@ pub fn embedding(table: &CpuTensor, idx: &CpuTensor) -> CpuTensor {
     CpuTensor::new(&out, data)
 }
 
+/// base (…, D) + Σ_g tables[g, idx[…, g], :], tables (G, V, D), idx (…, G); NaN where an
+/// index is out of range.
+pub fn embedding_sum(tables: &CpuTensor, idx: &CpuTensor, base: &CpuTensor) -> CpuTensor {
+    let (g, v, d) = (tables.shape[0], tables.shape[1], tables.shape[2]);
+    let mut out = base.clone();
+    for r in 0..idx.numel() / g {
+        for gi in 0..g {
+            let row = index_of(idx.data[r * g + gi], v);
+            for c in 0..d {
+                out.data[r * d + c] += match row {
+                    Some(row) => tables.data[(gi * v + row) * d + c],
+                    None => f64::NAN,
+                };
+            }
+        }
+    }
+    out
+}
+
 pub fn embedding_backward(table_shape: &[usize], idx: &CpuTensor, g: &CpuTensor) -> CpuTensor {
     let (v, d) = (table_shape[0], table_shape[1]);
     let mut dt = CpuTensor::zeros(table_shape);

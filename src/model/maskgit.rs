@@ -149,10 +149,35 @@ impl MaskGit {
         let n = tokens.shape()[0];
         let e = self.embed.forward(p, tokens)?; // (N, grid², G, E)
         let e = e.reshape(&[n, self.grid2, e.shape()[2] * e.shape()[3]])?;
-        let mut x = self
+        let x = self
             .inp
             .forward(p, &ops::concat(&[&e, c], 2)?)?
             .add(p.get(&self.pos_embed)?)?;
+        self.predict_from(p, x, drop)
+    }
+
+    /// The input layer's parts that stay fixed over the passes of one decoding (no
+    /// gradient): `tables` (G, K + 1, Wm), row k of table g the token embedding of class k
+    /// times the layer's rows of group g; `base` (N, grid², Wm) = c's share + bias +
+    /// position embedding. Then a pass's input is `embedding_sum(tables, tokens, base)`:
+    /// G row loads per output instead of a (G·E + Wm)-long dot product, and no embedding or
+    /// concat (the same sum, reassociated: equal to `predict`'s within f32 rounding).
+    fn input_tables(&self, p: &Params, c: &Tensor) -> Result<(Tensor, Tensor)> {
+        let emb = self.embed.table(p)?; // (K + 1, E)
+        let e = emb.shape()[1];
+        let w = self.inp.weight(p)?; // (G·E + Wm, Wm): [embeddings; c] rows
+        let ge = self.groups * e;
+        let we = ops::slice(w, 0, 0, ge)?.reshape(&[self.groups, e, self.width])?;
+        let tables = ops::matmul(emb, &we, false, false)?;
+        let wc = ops::slice(w, 0, ge, self.width)?;
+        let base = ops::linear(c, &wc, self.inp.bias(p)?)?.add(p.get(&self.pos_embed)?)?;
+        Ok((tables, base))
+    }
+
+    /// `predict` from the input layer's output x (N, grid², Wm): the blocks and the output
+    /// layer.
+    fn predict_from(&self, p: &Params, mut x: Tensor, drop: Dropout) -> Result<Tensor> {
+        let n = x.shape()[0];
         for (i, b) in self.blocks.iter().enumerate() {
             x = b.forward(
                 p,
@@ -197,9 +222,21 @@ impl MaskGit {
             stream: 0,
         };
         let gpu = c.gpu();
+        // Off the tape (imagination, acting), each pass's input layer is a sum of table rows.
+        let tables = if gpu.wants_grad(&[c, self.inp.weight(p)?]) {
+            None
+        } else {
+            Some(self.input_tables(p, c)?)
+        };
+        let predict = |tokens: &Tensor| -> Result<Tensor> {
+            match &tables {
+                Some((t, base)) => self.predict_from(p, ops::embedding_sum(t, tokens, base)?, off),
+                None => self.predict(p, tokens, c, off),
+            }
+        };
         let mask_tok = gpu.full(&[1, 1], self.mask_token() as f32)?;
         let all_masked = gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?;
-        let mut logits = self.predict(p, &all_masked, c, off)?.reshape(&[n, l, k])?;
+        let mut logits = predict(&all_masked)?.reshape(&[n, l, k])?;
         let mut stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
         let mut prev_mask: Option<Tensor> = None;
         for (s, &count) in ops::maskgit_schedule(steps, l).iter().enumerate().skip(1) {
@@ -212,7 +249,7 @@ impl MaskGit {
                 self.grid2,
                 self.groups,
             ])?;
-            let pred = self.predict(p, &tokens, c, off)?.reshape(&[n, l, k])?;
+            let pred = predict(&tokens)?.reshape(&[n, l, k])?;
             let fresh = ops::categorical_sample(&pred, mix, seed, stream(s, 0))?;
             let m3 = mask.reshape(&[n, l, 1])?;
             logits = ops::where_select(&m3, &pred, &logits)?;

@@ -39,11 +39,15 @@ impl Linear {
         })
     }
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
-        let b = match &self.b {
-            Some(b) => Some(p.get(b)?),
-            None => None,
-        };
-        ops::linear(x, p.get(&self.w)?, b)
+        ops::linear(x, self.weight(p)?, self.bias(p)?)
+    }
+    /// The weight (in, out).
+    pub fn weight<'a>(&self, p: &'a Params) -> Result<&'a Tensor> {
+        p.get(&self.w)
+    }
+    /// The bias (out), if the layer has one.
+    pub fn bias<'a>(&self, p: &'a Params) -> Result<Option<&'a Tensor>> {
+        self.b.as_ref().map(|b| p.get(b)).transpose()
     }
 }
 
@@ -433,6 +437,10 @@ pub struct Embedding {
 }
 
 impl Embedding {
+    /// The table (rows, dim).
+    pub fn table<'a>(&self, p: &'a Params) -> Result<&'a Tensor> {
+        p.get(&self.table)
+    }
     pub fn new(pb: &mut ParamBuilder, name: &str, rows: usize, dim: usize) -> Embedding {
         pb.scope(name, |pb| Embedding {
             table: pb.declare(

@@ -7,6 +7,71 @@ use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 
+/// base (…, D) + Σ_g tables[g, idx[…, g], :] with tables (G, V, D) and idx (…, G) → (…, D):
+/// G embedding lookups summed (an out-of-range index gives NaN). No gradient: imagination's
+/// MaskGIT input layer (`MaskGit::decode`), where the tables are the token embeddings times
+/// the layer's weight; refused on the tape.
+pub fn embedding_sum(tables: &Tensor, idx: &Tensor, base: &Tensor) -> Result<Tensor> {
+    same_gpu("embedding_sum", tables, idx)?;
+    same_gpu("embedding_sum", tables, base)?;
+    let bad = || {
+        Error::Shape(format!(
+            "embedding_sum: tables {:?} must be (G, V, D), idx (…, G) and base (…, D) over the \
+             same leading shape; got idx {:?}, base {:?}",
+            tables.shape(),
+            idx.shape(),
+            base.shape()
+        ))
+    };
+    if tables.rank() != 3 || idx.rank() < 1 || base.rank() != idx.rank() {
+        return Err(bad());
+    }
+    let (g, v, d) = (tables.shape()[0], tables.shape()[1], tables.shape()[2]);
+    let lead = &idx.shape()[..idx.rank() - 1];
+    if idx.shape()[idx.rank() - 1] != g
+        || &base.shape()[..base.rank() - 1] != lead
+        || base.shape()[base.rank() - 1] != d
+    {
+        return Err(bad());
+    }
+    let gpu = tables.gpu();
+    if gpu.wants_grad(&[tables, idx, base]) {
+        return Err(Error::Invalid(
+            "embedding_sum has no backward: record it under no_grad (imagination), or use \
+             embedding + matmul on the tape"
+                .into(),
+        ));
+    }
+    let r: usize = lead.iter().product();
+    let y = gpu.empty("embedding_sum", base.shape(), false)?;
+    let p = Params::new()
+        .u(r)
+        .u(d)
+        .u(v)
+        .u(tables.off())
+        .u(idx.off())
+        .u(base.off())
+        .u(y.off());
+    // Four outputs per invocation where the rows are whole vec4s.
+    let quads = [d, tables.off(), base.off(), y.off()]
+        .iter()
+        .all(|x| x % 4 == 0);
+    let (entry, per) = if quads {
+        ("embedding_sum4", 4)
+    } else {
+        ("embedding_sum", 1)
+    };
+    gpu.dispatch(
+        "index",
+        entry,
+        &[("G", g as f64)],
+        &[tables.buf(), idx.buf(), base.buf(), y.buf()],
+        &p,
+        groups_1d(r * d / per),
+    )?;
+    Ok(y)
+}
+
 /// table (V, D), idx (…) → (…, D). Gradient flows to the table only.
 pub fn embedding(table: &Tensor, idx: &Tensor) -> Result<Tensor> {
     same_gpu("embedding", table, idx)?;

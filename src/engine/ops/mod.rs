@@ -32,7 +32,7 @@ pub use elementwise::{
     where_select,
 };
 pub use heads::{bernoulli_nll, multi_head_attention, twohot_mean};
-pub use index::{argmax, embedding, one_hot};
+pub use index::{argmax, embedding, embedding_sum, one_hot};
 pub use kv_cache::kv_cache_append;
 pub use layer_norm::layer_norm;
 pub use maskgit::{
