@@ -107,14 +107,23 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     let lo = u32(lob[p.off_lo + bi * p.t + i]);
     let qb = p.off_q + (bi * p.t + i) * hd + hh * p.d;
     var sc: array<f32, 256>;
+    // q + u and q + vb once per query, in private arrays: indexed by the (lane-uniform) loop
+    // counter they are vector loads on llvmpipe, where storage loads in a loop are per-lane
+    // loops (three of the five loads per score term before).
+    var qu: array<f32, 256>;
+    var qv: array<f32, 256>;
+    for (var e = 0u; e < p.d; e = e + 1u) {
+        let qe = q[qb + e];
+        qu[e] = qe + bu[p.off_u + hh * p.d + e];
+        qv[e] = qe + bv[p.off_vb + hh * p.d + e];
+    }
     var m = -3.0e38;
     for (var j = lo; j <= a; j = j + 1u) {
         let kb = p.off_k + (bi * p.s + slot(p, j)) * hd + hh * p.d;
         let pbase = p.off_pos + (a - j) * hd + hh * p.d;
         var s = 0.0;
         for (var e = 0u; e < p.d; e = e + 1u) {
-            let qe = q[qb + e];
-            s = s + (qe + bu[p.off_u + hh * p.d + e]) * k[kb + e] + (qe + bv[p.off_vb + hh * p.d + e]) * pos[pbase + e];
+            s = s + qu[e] * k[kb + e] + qv[e] * pos[pbase + e];
         }
         s = s * p.scale;
         sc[j - lo] = s;

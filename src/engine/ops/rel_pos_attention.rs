@@ -176,6 +176,12 @@ pub(crate) fn rel_pos_attention_variant(
     {
         return Err(bad("pos must be (S, H·D), u and vb (H·D), flags (B, S)"));
     }
+    if hd / cfg.heads > 256 {
+        return Err(Error::Invalid(format!(
+            "rel_pos_attention: head width {} is above the kernel's 256 (use more heads)",
+            hd / cfg.heads
+        )));
+    }
     if cfg.context > 255 {
         return Err(Error::Invalid(format!(
             "rel_pos_attention: context {} is above the kernel's 255",
