@@ -55,6 +55,46 @@ fn multi_head_attention_matches_cpu_and_finite_differences() {
     }
 }
 
+/// Off the tape, with every matmul variant forced: on `shuffle` the per-head products read
+/// and write (B, T, H·D) in place (no permutes), elsewhere the permuted path; both equal the
+/// CPU. Awkward sizes: T ≠ S, odd head widths, 257 keys, the MaskGIT shape.
+#[test]
+fn multi_head_attention_off_the_tape_matches_cpu_for_every_variant() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(151);
+    let variants: Vec<&str> = emerald_wgpu::engine::variants::family("matmul")
+        .expect("matmul")
+        .variants
+        .iter()
+        .map(|v| v.name)
+        .collect();
+    for v in variants {
+        g.force_kernels(&format!("matmul={v}")).expect("force");
+        for (b, t, s, heads, d) in [
+            (1, 1, 1, 1, 1),
+            (2, 3, 5, 2, 3),
+            (3, 17, 16, 8, 4),
+            (1, 5, 257, 3, 7),
+            (65, 16, 16, 8, 32),
+        ] {
+            let (q, qc) = pair(&g, &mut r, &[b, t, heads * d], -1.0, 1.0);
+            let (k, kc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
+            let (vv, vc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
+            let want = cpu::multi_head_attention(&qc, &kc, &vc, heads);
+            let y = g
+                .no_grad(|| ops::multi_head_attention(&q, &k, &vv, heads, 0.0, 0, 0))
+                .expect("mha");
+            assert_close(
+                &format!("{v}: mha B{b} T{t} S{s} H{heads} D{d}"),
+                &read(&y),
+                &want,
+                1e-5,
+                1e-4,
+            );
+        }
+    }
+}
+
 #[test]
 fn bernoulli_nll_matches_cpu_and_its_gradient_is_sigmoid_minus_target() {
     let Some(g) = gpu() else { return };

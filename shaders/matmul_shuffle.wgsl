@@ -31,6 +31,24 @@ struct Mm {
     b_sn: u32,
     // element offset of the bias (BIAS)
     off_bias: u32,
+    // The batch index z splits into (z / nb1, z % nb1) with strides (·_sb, ·_sb1), and C is
+    // written at C[z0·c_sb0 + z1·c_sb1 + row·c_sm + col]: per-head products read and
+    // write (B, T, H·D) in place (`multi_head_attention`). Plain products: nb1 = 1,
+    // c_sb0 = M·N, c_sm = N.
+    nb1: u32,
+    a_sb1: u32,
+    b_sb1: u32,
+    c_sb0: u32,
+    c_sb1: u32,
+    c_sm: u32,
+}
+
+fn a_base(z: u32) -> u32 {
+    return p.off_a + (z / p.nb1) * p.a_sb + (z % p.nb1) * p.a_sb1;
+}
+
+fn b_base(z: u32) -> u32 {
+    return p.off_b + (z / p.nb1) * p.b_sb + (z % p.nb1) * p.b_sb1;
 }
 
 // SIMD groups per workgroup along M (the host picks 1 for M ≤ 16 … 4).
@@ -89,8 +107,8 @@ fn a_group(ra: array<u32, R>, k0: u32, l: u32) {
     }
 }
 
-fn store(row0: u32, col0: u32, bi: u32) {
-    let cbase = p.off_c + bi * p.m * p.n;
+fn store(row0: u32, col0: u32, z: u32) {
+    let cbase = p.off_c + (z / p.nb1) * p.c_sb0 + (z % p.nb1) * p.c_sb1;
     var bv = vec4<f32>(0.0);
     if (BIAS) {
         let cc = min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) + p.off_bias;
@@ -102,7 +120,7 @@ fn store(row0: u32, col0: u32, bi: u32) {
             let v = acc[i] + bv;
             for (var j = 0u; j < 4u; j = j + 1u) {
                 if (col0 + j < p.n) {
-                    c[cbase + r * p.n + col0 + j] = v[j];
+                    c[cbase + r * p.c_sm + col0 + j] = v[j];
                 }
             }
         }
@@ -114,9 +132,9 @@ fn matmul_shuffle(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     let l = li.x;
     let row0 = (wg.y * WGY + li.y) * R;
     let col0 = wg.x * 32u + l * 4u;
-    let ra = a_rows(row0, p.off_a + wg.z * p.a_sb);
+    let ra = a_rows(row0, a_base(wg.z));
     // Out-of-range columns are clamped for loads (and skipped by `store`).
-    let bb = p.off_b + wg.z * p.b_sb;
+    let bb = b_base(wg.z);
     let cb = vec4<u32>(bb) + min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) * p.b_sn;
     for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
         a_group(ra, k0, l);
@@ -137,8 +155,8 @@ fn matmul_shuffle_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoca
     let l = li.x;
     let row0 = (wg.y * WGY + li.y) * R;
     let col0 = wg.x * 32u + l * 4u;
-    let ra = a_rows(row0, p.off_a + wg.z * p.a_sb);
-    let cb = p.off_b + wg.z * p.b_sb + min(col0, p.n - 4u);
+    let ra = a_rows(row0, a_base(wg.z));
+    let cb = b_base(wg.z) + min(col0, p.n - 4u);
     for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
         a_group(ra, k0, l);
         mac(b4_row(k0, cb), 0u);
@@ -174,8 +192,8 @@ fn matmul_shuffle_bt4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoc
     let l = li.x;
     let row0 = (wg.y * WGY + li.y) * R;
     let col0 = wg.x * 32u + l * 4u;
-    let ra = a_rows(row0, p.off_a + wg.z * p.a_sb);
-    let bb = p.off_b + wg.z * p.b_sb;
+    let ra = a_rows(row0, a_base(wg.z));
+    let bb = b_base(wg.z);
     let cb = vec4<u32>(bb) + min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) * p.b_sn;
     for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
         a_group(ra, k0, l);

@@ -39,13 +39,21 @@ pub fn multi_head_attention(
         )));
     }
     let d = hd / heads;
+    let probs = |scores: &Tensor| -> Result<Tensor> {
+        let a = super::softmax(&scores.mul_scalar(1.0 / (d as f32).sqrt())?)?;
+        if drop > 0.0 {
+            super::dropout(&a, drop, seed, stream)
+        } else {
+            Ok(a)
+        }
+    };
+    // Off the tape on the CPU adapters' matmul: the heads read and written in place.
+    if let Some(out) = super::matmul::heads_in_place(q, k, v, heads, probs)? {
+        return Ok(out);
+    }
     let split = |x: &Tensor, n: usize| x.reshape(&[b, n, heads, d])?.permute(&[0, 2, 1, 3]);
     let (qh, kh, vh) = (split(q, t)?, split(k, s)?, split(v, s)?);
-    let scores = super::matmul(&qh, &kh, false, true)?.mul_scalar(1.0 / (d as f32).sqrt())?;
-    let mut a = super::softmax(&scores)?;
-    if drop > 0.0 {
-        a = super::dropout(&a, drop, seed, stream)?;
-    }
+    let a = probs(&super::matmul(&qh, &kh, false, true)?)?;
     super::matmul(&a, &vh, false, false)?
         .permute(&[0, 2, 1, 3])?
         .reshape(&[b, t, hd])

@@ -179,40 +179,15 @@ fn mm_inner(
         b_sb,
         b_sk,
         b_sn,
+        ..Strided::plain(m, n)
     };
     if variant == "packed" && packed(&strided, a, b, &c)? {
         return Ok((c, false));
     }
     if variant == "shuffle" || variant == "packed" {
-        let wgy = m.div_ceil(SHUFFLE_ROWS).next_power_of_two().min(4);
         let bias = bias.filter(|t| t.shape() == [n] && batch == 1);
-        let fused = bias.is_some();
-        // Without a bias the binding still needs a buffer: A's (read-only, like the bias).
-        let (bias_buf, bias_off) = bias.map_or((a.buf(), 0), |t| (t.buf(), t.off()));
-        // B's rows as vec4s when its columns are contiguous quads.
-        let b4 = b_sn == 1 && n % 4 == 0 && [strided.off_b, b_sb, b_sk].iter().all(|x| x % 4 == 0);
-        // B transposed: its rows along K as vec4s.
-        let bt4 = b_sk == 1 && k % 4 == 0 && [strided.off_b, b_sb, b_sn].iter().all(|x| x % 4 == 0);
-        let groups = [
-            n.div_ceil(32) as u32,
-            m.div_ceil(SHUFFLE_ROWS * wgy) as u32,
-            batch as u32,
-        ];
-        gpu.dispatch(
-            "matmul_shuffle",
-            if b4 {
-                "matmul_shuffle_b4"
-            } else if bt4 {
-                "matmul_shuffle_bt4"
-            } else {
-                "matmul_shuffle"
-            },
-            &[("WGY", wgy as f64), ("BIAS", f64::from(u8::from(fused)))],
-            &[a.buf(), b.buf(), c.buf(), bias_buf],
-            &strided.params().u(bias_off),
-            groups,
-        )?;
-        return Ok((c, fused));
+        shuffle(&strided, a, b, &c, bias)?;
+        return Ok((c, bias.is_some()));
     }
     // vec4 loads: A rows along K and B along N (or K when transposed) in whole quads.
     let vec4_ok = k % 4 == 0 && (tb || n % 4 == 0) && b.off().is_multiple_of(4);
@@ -290,6 +265,119 @@ fn mm_inner(
     Ok((c, false))
 }
 
+/// Records `matmul_shuffle` for `s` (+ `bias` (N) in the store when given).
+fn shuffle(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor, bias: Option<&Tensor>) -> Result<()> {
+    let wgy = s.m.div_ceil(SHUFFLE_ROWS).next_power_of_two().min(4);
+    // Without a bias the binding still needs a buffer: A's (read-only, like the bias).
+    let (bias_buf, bias_off) = bias.map_or((a.buf(), 0), |t| (t.buf(), t.off()));
+    let quads = |xs: &[usize]| xs.iter().all(|x| x % 4 == 0);
+    // B's rows as vec4s when its columns are contiguous quads; a transposed B's along K.
+    let b4 = s.b_sn == 1 && quads(&[s.n, s.off_b, s.b_sb, s.b_sb1, s.b_sk]);
+    let bt4 = s.b_sk == 1 && quads(&[s.k, s.off_b, s.b_sb, s.b_sb1, s.b_sn]);
+    let entry = if b4 {
+        "matmul_shuffle_b4"
+    } else if bt4 {
+        "matmul_shuffle_bt4"
+    } else {
+        "matmul_shuffle"
+    };
+    let groups = [
+        s.n.div_ceil(32) as u32,
+        s.m.div_ceil(SHUFFLE_ROWS * wgy) as u32,
+        s.batch as u32,
+    ];
+    let p = s
+        .params()
+        .u(bias_off)
+        .u(s.nb1)
+        .u(s.a_sb1)
+        .u(s.b_sb1)
+        .u(s.c_sb0)
+        .u(s.c_sb1)
+        .u(s.c_sm);
+    a.gpu().dispatch(
+        "matmul_shuffle",
+        entry,
+        &[
+            ("WGY", wgy as f64),
+            ("BIAS", f64::from(u8::from(bias.is_some()))),
+        ],
+        &[a.buf(), b.buf(), c.buf(), bias_buf],
+        &p,
+        groups,
+    )
+}
+
+/// Multi-head attention's two products without permuting heads, when the device's matmul
+/// for them is `shuffle` and no tape records: q, k, v (B, T|S, H·D) are read in place and
+/// the output written as (B, T, H·D). `None` (nothing recorded) otherwise.
+pub(crate) fn heads_in_place(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    heads: usize,
+    probs: impl FnOnce(&Tensor) -> Result<Tensor>,
+) -> Result<Option<Tensor>> {
+    let gpu = q.gpu();
+    let (b, t, hd) = (q.shape()[0], q.shape()[1], q.shape()[2]);
+    let s = k.shape()[1];
+    let d = hd / heads;
+    let nb = b * heads;
+    let shuffle_for = |m, kk, n| -> Result<bool> {
+        Ok(gpu.variant("matmul", shape_class(nb, m, kk, n))? == "shuffle")
+    };
+    if gpu.wants_grad(&[q, k, v]) || !shuffle_for(t, d, s)? || !shuffle_for(t, s, d)? {
+        return Ok(None);
+    }
+    // scores (B, H, T, S) = q_h · k_hᵀ
+    let scores = gpu.empty("attention scores", &[b, heads, t, s], false)?;
+    let sq = Strided {
+        k: d,
+        batch: nb,
+        off_a: q.off(),
+        off_b: k.off(),
+        off_c: scores.off(),
+        a_sb: t * hd,
+        a_sm: hd,
+        a_sk: 1,
+        b_sb: s * hd,
+        b_sk: 1,
+        b_sn: hd,
+        nb1: heads,
+        a_sb1: d,
+        b_sb1: d,
+        c_sb0: heads * t * s,
+        c_sb1: t * s,
+        ..Strided::plain(t, s)
+    };
+    shuffle(&sq, q, k, &scores, None)?;
+    let a = probs(&scores)?; // (B, H, T, S), contiguous
+    // out (B, T, H·D): head h's columns h·D.. of each row
+    let out = gpu.empty("attention", &[b, t, hd], false)?;
+    let so = Strided {
+        k: s,
+        batch: nb,
+        off_a: a.off(),
+        off_b: v.off(),
+        off_c: out.off(),
+        a_sb: heads * t * s,
+        a_sm: s,
+        a_sk: 1,
+        b_sb: s * hd,
+        b_sk: hd,
+        b_sn: 1,
+        nb1: heads,
+        a_sb1: t * s,
+        b_sb1: d,
+        c_sb0: t * hd,
+        c_sb1: d,
+        c_sm: hd,
+        ..Strided::plain(t, d)
+    };
+    shuffle(&so, &a, v, &out, None)?;
+    Ok(Some(out))
+}
+
 /// Rows of C per lane in `matmul_shuffle.wgsl` (its `R`).
 const SHUFFLE_ROWS: usize = 32;
 /// f32 values in one uniform tile of `matmul_packed` (64 KiB).
@@ -313,9 +401,42 @@ struct Strided {
     b_sb: usize,
     b_sk: usize,
     b_sn: usize,
+    /// `shuffle` only: the batch as (batch / nb1, batch % nb1) with second strides, and C's
+    /// strides (see `matmul_shuffle.wgsl`).
+    nb1: usize,
+    a_sb1: usize,
+    b_sb1: usize,
+    c_sb0: usize,
+    c_sb1: usize,
+    c_sm: usize,
 }
 
 impl Strided {
+    /// A contiguous (M, N) C per batch element and one batch level; the rest to be set.
+    fn plain(m: usize, n: usize) -> Strided {
+        Strided {
+            m,
+            n,
+            k: 0,
+            batch: 1,
+            off_a: 0,
+            off_b: 0,
+            off_c: 0,
+            a_sb: 0,
+            a_sm: 0,
+            a_sk: 0,
+            b_sb: 0,
+            b_sk: 0,
+            b_sn: 0,
+            nb1: 1,
+            a_sb1: 0,
+            b_sb1: 0,
+            c_sb0: m * n,
+            c_sb1: 0,
+            c_sm: n,
+        }
+    }
+
     fn params(&self) -> Params {
         Params::new()
             .u(self.m)
