@@ -135,6 +135,10 @@ enum Command {
         json: Option<std::path::PathBuf>,
         #[arg(long, value_name = "DIR")]
         crafter_assets: Option<std::path::PathBuf>,
+        /// Skip the same-run baselines (numpy, and every matmul on `fast`, the CPU
+        /// adapters' kernel before issue 14), which double the time of the model parts.
+        #[arg(long)]
+        no_baselines: bool,
     },
     /// The kernel variants, what each needs, which one runs on this adapter and why
     /// (forced by EMERALD_KERNELS, recorded with a run, tuned, or by rule).
@@ -260,6 +264,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             quick,
             json,
             crafter_assets,
+            no_baselines,
         } => cli::bench::run(
             cli.adapter.as_deref(),
             cli::bench::Args {
@@ -269,6 +274,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
                 json: json.as_deref(),
                 quick,
                 crafter_assets: crafter_assets.as_deref(),
+                baselines: !no_baselines,
             },
         ),
         Command::Kernels { tune, clear_cache } => {

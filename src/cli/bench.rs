@@ -25,6 +25,8 @@ pub struct Args<'a> {
     pub json: Option<&'a Path>,
     pub quick: bool,
     pub crafter_assets: Option<&'a Path>,
+    /// Measure numpy and the old matmul path beside the figures.
+    pub baselines: bool,
 }
 
 pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
@@ -89,7 +91,7 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     let t_all = std::time::Instant::now();
     for part in parts {
         if part == "matmul" {
-            matmul_part(&gpu, a.quick, budget, &mut figures)?;
+            matmul_part(&gpu, a.quick, budget, a.baselines, &mut figures)?;
             continue;
         }
         let units: Result<Vec<Unit>> = build(&gpu, part, &preset, starts, &a);
@@ -109,7 +111,9 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
                 (3, 50)
             };
             let mut f = bench::measure(&mut u, budget, min, max, |s| eprintln!("{s}"))?;
-            if let Some(b) = old_path(&gpu, part, &mut u, (budget, min, max), f.value)? {
+            if a.baselines
+                && let Some(b) = old_path(&gpu, part, &mut u, (budget, min, max), f.value)?
+            {
                 f.baselines.push(b);
             }
             let cmp: String = f
@@ -184,7 +188,13 @@ fn old_path(
 
 /// The matmul shapes with the device's choice of variant, each beside the same run's `fast`
 /// (the CPU adapters' kernel before issue 14, when another variant is chosen) and numpy.
-fn matmul_part(gpu: &Gpu, quick: bool, budget: f64, figures: &mut Vec<Figure>) -> Result<()> {
+fn matmul_part(
+    gpu: &Gpu,
+    quick: bool,
+    budget: f64,
+    baselines: bool,
+    figures: &mut Vec<Figure>,
+) -> Result<()> {
     let mut shapes: Vec<MatmulShape> = bench::MATMUL_SHAPES.to_vec();
     if gpu.adapter_info().device_type != wgpu::DeviceType::Cpu {
         shapes.push(MatmulShape::plain(4096, 4096, 4096, false));
@@ -195,8 +205,12 @@ fn matmul_part(gpu: &Gpu, quick: bool, budget: f64, figures: &mut Vec<Figure>) -
             MatmulShape::plain(256, 64, 48, true),
         ];
     }
-    let numpy = bench::blas::numpy_gflops(&shapes);
-    if let Err(why) = &numpy {
+    let numpy = if baselines {
+        bench::blas::numpy_gflops(&shapes)
+    } else {
+        Err("--no-baselines".into())
+    };
+    if let (true, Err(why)) = (baselines, &numpy) {
         println!("matmul       no numpy baseline: {why}");
     }
     for (i, s) in shapes.iter().enumerate() {
@@ -206,7 +220,7 @@ fn matmul_part(gpu: &Gpu, quick: bool, budget: f64, figures: &mut Vec<Figure>) -
         let mut f = bench::measure(&mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
         drop(u);
         let old = "fast";
-        if chosen != old && gpu.variant_unsupported("matmul", old).is_none() {
+        if baselines && chosen != old && gpu.variant_unsupported("matmul", old).is_none() {
             let mut u = bench::matmul_variant(gpu, s, Some(old))?;
             let o = bench::measure(&mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
             f.baselines.push(Baseline {
