@@ -26,9 +26,11 @@ struct Pack {
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<vec4<f32>>;
 
+// Loaded at a clamped address and zeroed after: no branch around the load (on llvmpipe a
+// load inside a branch is a per-lane loop).
 fn at(base: u32, r: u32, cc: u32) -> f32 {
-    if (r >= p.rows || cc >= p.cols) { return 0.0; }
-    return src[base + r * p.s_r + cc * p.s_c];
+    let v = src[base + min(r, p.rows - 1u) * p.s_r + min(cc, p.cols - 1u) * p.s_c];
+    return select(0.0, v, r < p.rows && cc < p.cols);
 }
 
 // Grid: x over a tile's tr · tc / 4 quads in groups of 64, y over the tiles of one batch

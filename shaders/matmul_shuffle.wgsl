@@ -15,33 +15,7 @@
 const R: u32 = 32u; // rows of C per lane (32 measured ~20 % faster than 16 on llvmpipe)
 
 // ---- `shuffle`: operands read in place (any strides, batch by workgroup z), one dispatch.
-struct Mm {
-    m: u32,
-    n: u32,
-    k: u32,
-    batch: u32,
-    off_a: u32,
-    off_b: u32,
-    off_c: u32,
-    a_sb: u32,
-    a_sm: u32,
-    a_sk: u32,
-    b_sb: u32,
-    b_sk: u32,
-    b_sn: u32,
-    // element offset of the bias (BIAS)
-    off_bias: u32,
-    // The batch index z splits into (z / nb1, z % nb1) with strides (·_sb, ·_sb1), and C is
-    // written at C[z0·c_sb0 + z1·c_sb1 + row·c_sm + col]: per-head products read and
-    // write (B, T, H·D) in place (`multi_head_attention`). Plain products: nb1 = 1,
-    // c_sb0 = M·N, c_sm = N.
-    nb1: u32,
-    a_sb1: u32,
-    b_sb1: u32,
-    c_sb0: u32,
-    c_sb1: u32,
-    c_sm: u32,
-}
+//! include matmul_params
 
 fn a_base(z: u32) -> u32 {
     return p.off_a + (z / p.nb1) * p.a_sb + (z % p.nb1) * p.a_sb1;

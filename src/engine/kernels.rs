@@ -60,6 +60,10 @@ pub const INCLUDES: &[(&str, &str)] = &[
         "bcast_index",
         include_str!("../../shaders/include/bcast_index.wgsl"),
     ),
+    (
+        "matmul_params",
+        include_str!("../../shaders/include/matmul_params.wgsl"),
+    ),
 ];
 
 /// Environment variable: a directory whose `NAME.wgsl` files replace the built-in kernel

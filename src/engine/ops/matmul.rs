@@ -1,4 +1,7 @@
-//! Batched matmul with either operand transposed (`shaders/matmul.wgsl`).
+//! Batched matmul with either operand transposed, and the Linear layer (`linear`): the
+//! variants of engine/variants.rs in `shaders/matmul.wgsl` (general, fast, tiled,
+//! tiled_vec4), `shaders/matmul_shuffle.wgsl` (shuffle, packed, for llvmpipe's 8-lane SIMD
+//! groups) and `shaders/matmul_pack.wgsl` (packed's operand tiles).
 
 use super::same_gpu;
 use crate::engine::gpu::Binding;
