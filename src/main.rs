@@ -55,6 +55,10 @@ enum Command {
         /// A uniform random policy instead of an agent (the baseline).
         #[arg(long, conflicts_with_all = ["run_dir", "checkpoint"])]
         random: bool,
+        /// Act with the policy's most likely action instead of a sample of it (TWISTER's
+        /// evaluation; the default samples, as the agent acts in training).
+        #[arg(long, conflicts_with = "random")]
+        greedy: bool,
         /// With --random: the environment (crafter, crafter-py, atari:GAME); an agent is
         /// evaluated on the environment it was trained on.
         #[arg(long, requires = "random")]
@@ -206,6 +210,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             run_dir,
             checkpoint,
             random,
+            greedy,
             env,
             episodes,
             seed,
@@ -216,6 +221,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             run_dir,
             checkpoint,
             random,
+            greedy,
             env,
             episodes,
             seed,
@@ -458,6 +464,7 @@ fn eval(
     run_dir: Option<std::path::PathBuf>,
     checkpoint: Option<std::path::PathBuf>,
     random: bool,
+    greedy: bool,
     env: Option<String>,
     episodes: usize,
     seed: u64,
@@ -465,10 +472,13 @@ fn eval(
     assets: Option<std::path::PathBuf>,
 ) -> emerald_wgpu::Result<()> {
     use emerald_wgpu::Error;
-    use emerald_wgpu::trainer::{TrainConfig, checkpoint as ck, evaluate, evaluate_random};
+    use emerald_wgpu::trainer::{
+        EvalPolicy, TrainConfig, checkpoint as ck, evaluate, evaluate_random,
+    };
     if episodes == 0 {
         return Err(Error::Invalid("--episodes must be at least 1".into()));
     }
+    let mut policy = "uniform random".to_string();
     let report = if random {
         let spec = EnvSpec::parse(env.as_deref().unwrap_or("crafter"))?;
         let maker = EnvMaker::new(spec, assets.as_deref())?;
@@ -484,16 +494,25 @@ fn eval(
         let gpu = Gpu::from_arg(adapter)?;
         let (cfg, agent) = ck::load_agent(&gpu, &file)?;
         let maker = EnvMaker::new(EnvSpec::parse(&cfg.env)?, assets.as_deref())?;
+        let (act, how) = if greedy {
+            (EvalPolicy::Mode, "the policy's mode")
+        } else {
+            (EvalPolicy::Sample, "sampled actions")
+        };
+        policy = format!("{} ({how})", file.display());
         eprintln!(
-            "evaluating {} on {} over {episodes} episodes …",
+            "evaluating {} on {} over {episodes} episodes with {how} …",
             file.display(),
             cfg.env
         );
-        evaluate(&agent, &cfg, &maker, episodes, seed)?
+        evaluate(&agent, &cfg, &maker, episodes, seed, act)?
     };
     print!("{}", report.table());
     if let Some(f) = json {
-        std::fs::write(&f, report.to_json().to_string())
+        let mut j = report.to_json();
+        j["policy"] = serde_json::json!(policy);
+        j["seed"] = serde_json::json!(seed);
+        std::fs::write(&f, j.to_string())
             .map_err(|e| Error::Invalid(format!("--json {}: {e}", f.display())))?;
     }
     Ok(())

@@ -305,6 +305,7 @@ fn bad_arguments_get_clear_errors() {
             "at least 1",
         ),
         (&["eval"], "--run-dir DIR, --checkpoint FILE or --random"),
+        (&["eval", "--random", "--greedy"], "cannot be used with"),
         (
             &["eval", "--checkpoint", "/nonexistent/ck.safetensors"],
             "cannot read checkpoint",
@@ -383,6 +384,20 @@ fn eval_of_the_random_policy_matches_the_reference() {
         (len - 167.0).abs() < 3.0 * 44.8 / n.sqrt() + 1.0,
         "mean length {len}"
     );
+    // Every episode's return is in the file, and the summary is computed from them.
+    let rets: Vec<f64> = r["returns"]
+        .as_array()
+        .expect("returns")
+        .iter()
+        .map(|v| v.as_f64().expect("return"))
+        .collect();
+    assert_eq!(rets.len(), 500);
+    let mean = rets.iter().sum::<f64>() / n;
+    let sd = r["return_sd"].as_f64().expect("sd");
+    assert!((mean - r["return_mean"].as_f64().expect("mean")).abs() < 1e-9);
+    assert!((r["return_se"].as_f64().expect("se") - sd / n.sqrt()).abs() < 1e-9);
+    assert_eq!(r["policy"], "uniform random");
+    assert_eq!(r["seed"], 1);
     let _ = std::fs::remove_file(json);
 }
 
@@ -427,6 +442,38 @@ fn periodic_evaluation_writes_evals_and_dreams() {
         let png = d.join("dreams").join(format!("dream-{u:07}.png"));
         assert!(png.exists(), "{} missing", png.display());
     }
+    // `eval --greedy` of the run: the policy's mode, named in the JSON, and the same
+    // episodes on a second run (argmax of the same logits on the same seeds).
+    let ds = d.display().to_string();
+    let greedy = |name: &str| -> serde_json::Value {
+        let json = d.join(name);
+        let js = json.display().to_string();
+        let out = run(&[
+            "eval",
+            "--run-dir",
+            &ds,
+            "--greedy",
+            "--episodes",
+            "2",
+            "--json",
+            &js,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse")
+    };
+    let (a, b) = (greedy("g1.json"), greedy("g2.json"));
+    assert!(
+        a["policy"]
+            .as_str()
+            .is_some_and(|p| p.ends_with("(the policy's mode)")),
+        "{a}"
+    );
+    assert_eq!(a["returns"], b["returns"]);
+    assert_eq!(a["length_mean"], b["length_mean"]);
     let _ = std::fs::remove_dir_all(&d);
 }
 

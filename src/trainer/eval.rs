@@ -5,7 +5,7 @@
 //! the raw score and the human-normalised score against the paper's Random and Human.
 
 use super::config::TrainConfig;
-use super::run::{make_envs, observe, policy_actions};
+use super::run::{make_envs, mode_actions, observe, policy_actions};
 use crate::agent::Agent;
 use crate::engine::rng;
 use crate::envs::atari::AtariGame;
@@ -22,6 +22,8 @@ pub struct EvalReport {
     pub success: [f64; data::NUM_ACHIEVEMENTS],
     pub return_mean: f64,
     pub return_sd: f64,
+    /// Every episode's return, in the order the episodes ended.
+    pub returns: Vec<f64>,
     pub length_mean: f64,
     pub length_sd: f64,
     /// Atari only: raw episode scores and their human-normalised mean.
@@ -66,6 +68,7 @@ impl EvalReport {
             success,
             return_mean,
             return_sd,
+            returns: returns.to_vec(),
             length_mean,
             length_sd,
             atari: None,
@@ -84,6 +87,11 @@ impl EvalReport {
         self
     }
 
+    /// The standard error of the mean return (sd / √episodes).
+    pub fn return_se(&self) -> f64 {
+        self.return_sd / (self.episodes.max(1) as f64).sqrt()
+    }
+
     pub fn to_json(&self) -> serde_json::Value {
         if let Some(a) = &self.atari {
             return serde_json::json!({
@@ -96,6 +104,8 @@ impl EvalReport {
                 "human_reference": a.game.human,
                 "return_mean": self.return_mean,
                 "return_sd": self.return_sd,
+                "return_se": self.return_se(),
+                "returns": self.returns,
                 "length_mean": self.length_mean,
                 "length_sd": self.length_sd,
             });
@@ -110,6 +120,8 @@ impl EvalReport {
             "score": self.score,
             "return_mean": self.return_mean,
             "return_sd": self.return_sd,
+            "return_se": self.return_se(),
+            "returns": self.returns,
             "length_mean": self.length_mean,
             "length_sd": self.length_sd,
             "success": per,
@@ -133,11 +145,12 @@ impl EvalReport {
             );
         }
         let mut s = format!(
-            "episodes {}\nscore    {:.2} %\nreturn   {:.2} ± {:.2} (sd)\nlength   {:.1} ± {:.1} (sd)\n\nachievement              success\n",
+            "episodes {}\nscore    {:.2} %\nreturn   {:.2} ± {:.2} (sd; standard error {:.2})\nlength   {:.1} ± {:.1} (sd)\n\nachievement              success\n",
             self.episodes,
             self.score,
             self.return_mean,
             self.return_sd,
+            self.return_se(),
             self.length_mean,
             self.length_sd
         );
@@ -148,6 +161,16 @@ impl EvalReport {
     }
 }
 
+/// How an evaluated agent picks its action from the policy (spec §8: EMERALD's choice is
+/// `[?]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvalPolicy {
+    /// A sample with the training unimix, as the agent acts when it collects data.
+    Sample,
+    /// The most likely action (TWISTER's evaluation).
+    Mode,
+}
+
 /// Plays `episodes` episodes with the agent's policy on seeds `seed`, `seed + 1`, … of the
 /// run's environment (up to 16 envs, each playing its share of the episodes in turn).
 pub fn evaluate(
@@ -156,8 +179,9 @@ pub fn evaluate(
     maker: &EnvMaker,
     episodes: usize,
     seed: u64,
+    policy: EvalPolicy,
 ) -> Result<EvalReport> {
-    run_episodes(Some(agent), cfg, maker, episodes, seed)
+    run_episodes(Some((agent, policy)), cfg, maker, episodes, seed)
 }
 
 /// A uniform random policy's evaluation (the baseline of crafter.md §3.2).
@@ -171,7 +195,7 @@ pub fn evaluate_random(
 }
 
 fn run_episodes(
-    agent: Option<&Agent>,
+    agent: Option<(&Agent, EvalPolicy)>,
     cfg: &TrainConfig,
     maker: &EnvMaker,
     episodes: usize,
@@ -204,7 +228,7 @@ fn run_episodes(
                     .map(|i| (rng::bits(key, step * n as u64 + i as u64) % a_n as u32) as usize)
                     .collect()
             }
-            Some(ag) => {
+            Some((ag, policy)) => {
                 let st = observe(
                     ag,
                     &envs.obs,
@@ -214,13 +238,16 @@ fn run_episodes(
                     seed,
                     rng::stream_id(step, 0x3E01),
                 )?;
-                let a = policy_actions(
-                    ag,
-                    &st,
-                    cfg.agent.unimix,
-                    seed,
-                    rng::stream_id(step, 0x3E02),
-                )?;
+                let a = match policy {
+                    EvalPolicy::Sample => policy_actions(
+                        ag,
+                        &st,
+                        cfg.agent.unimix,
+                        seed,
+                        rng::stream_id(step, 0x3E02),
+                    )?,
+                    EvalPolicy::Mode => mode_actions(ag, &st)?,
+                };
                 state = Some(st);
                 a
             }

@@ -10,6 +10,6 @@ pub mod run;
 
 pub use config::{KEYS, PRESETS, TrainConfig, auto_preset};
 pub use dream::dream;
-pub use eval::{EvalReport, evaluate, evaluate_random};
+pub use eval::{EvalPolicy, EvalReport, evaluate, evaluate_random};
 pub use plot::plot;
 pub use run::{TrainSummary, Trainer};

@@ -153,6 +153,14 @@ pub(crate) fn policy_actions(
     Ok(a.to_vec()?.iter().map(|&x| x as usize).collect())
 }
 
+/// The policy's most likely action per env.
+pub(crate) fn mode_actions(agent: &Agent, state: &ActState) -> Result<Vec<usize>> {
+    let a = state.z.gpu().no_grad(|| -> Result<Tensor> {
+        ops::argmax(&agent.ac.policy_logits(&state.z, &state.h)?)
+    })?;
+    Ok(a.to_vec()?.iter().map(|&x| x as usize).collect())
+}
+
 /// A host batch as the world model's tensors (B, T, …).
 fn batch_tensors(g: &Gpu, hb: &HostBatch, b: usize, t: usize, actions: usize) -> Result<Batch> {
     Ok(Batch {
@@ -583,6 +591,7 @@ impl Trainer {
                     &self.maker,
                     self.cfg.eval_episodes,
                     self.cfg.seed + 1_000_000,
+                    super::eval::EvalPolicy::Sample,
                 )?;
                 let mut j = rep.to_json();
                 j["updates"] = serde_json::json!(self.counters.updates);
