@@ -97,11 +97,13 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         crafter_assets: Option<std::path::PathBuf>,
     },
-    /// PNG curves of a run: episode returns, evaluation score, world-model loss, FPS.
+    /// PNG curves of one run or several overlaid: episode and eval returns against frames;
+    /// world-model and reward losses, actor entropy, imagined return against updates.
     Plot {
-        #[arg(long, value_name = "DIR")]
-        run_dir: std::path::PathBuf,
-        /// Output file (default: DIR/curves.png).
+        /// A run directory; repeat it to overlay several runs, one colour each.
+        #[arg(long, value_name = "DIR", required = true)]
+        run_dir: Vec<std::path::PathBuf>,
+        /// Output file (default, for one run: DIR/curves.png; several runs need it).
         #[arg(long, value_name = "FILE.png")]
         out: Option<std::path::PathBuf>,
     },
@@ -229,7 +231,15 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             crafter_assets,
         ),
         Command::Plot { run_dir, out } => {
-            let out = out.unwrap_or_else(|| run_dir.join("curves.png"));
+            let out = match (out, &run_dir[..]) {
+                (Some(o), _) => o,
+                (None, [one]) => one.join("curves.png"),
+                (None, _) => {
+                    return Err(emerald_wgpu::Error::Invalid(
+                        "plot: give --out FILE.png to overlay several runs".into(),
+                    ));
+                }
+            };
             emerald_wgpu::trainer::plot(&run_dir, &out)?;
             println!("{}", out.display());
             Ok(())

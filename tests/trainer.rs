@@ -125,7 +125,7 @@ fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
             std::fs::File::open(p).expect("png"),
         ));
         let r = dec.read_info().expect("a PNG");
-        (r.info().width, r.info().height)
+        (r.info().width as usize, r.info().height as usize)
     };
     let dream = a.join("dream.png");
     let ds = dream.display().to_string();
@@ -146,14 +146,20 @@ fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(png_size(&dream), (16 * 66 + 2, 2 * 66 + 2));
+    assert_eq!(
+        png_size(&dream),
+        emerald_wgpu::trainer::dream::grid_size(16)
+    );
     let out = run(&["plot", "--run-dir", &ad]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(png_size(&a.join("curves.png")), (800, 500));
+    assert_eq!(
+        png_size(&a.join("curves.png")),
+        emerald_wgpu::trainer::plot::SIZE
+    );
     // Killed at a pseudo-random point after its first checkpoint, then resumed.
     let b = dir("b");
     let args: Vec<String> = train_args(&b);
@@ -213,6 +219,27 @@ fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
             "`{na}` differs between the uninterrupted and the resumed run"
         );
     }
+    // Both runs overlaid in one picture; several runs need --out.
+    let (ad, bd) = (a.display().to_string(), b.display().to_string());
+    let cmp = a.join("cmp.png");
+    let out = run(&[
+        "plot",
+        "--run-dir",
+        &ad,
+        "--run-dir",
+        &bd,
+        "--out",
+        &cmp.display().to_string(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(png_size(&cmp), emerald_wgpu::trainer::plot::SIZE);
+    let out = run(&["plot", "--run-dir", &ad, "--run-dir", &bd]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("give --out FILE.png"));
     // A corrupted checkpoint is refused, the previous one kept.
     let ck = b.join("checkpoint.safetensors");
     let bytes = std::fs::read(&ck).expect("read");
@@ -277,7 +304,7 @@ fn bad_arguments_get_clear_errors() {
                 "--run-dir",
                 &ds,
             ],
-            "not a valid number",
+            "--set steps=many: invalid type: string \"many\", expected u64 (`steps` takes: integer)",
         ),
         (
             &[
@@ -502,6 +529,85 @@ fn non_finite_updates_are_skipped_then_stop_the_run() {
 
 /// The kernel variants a run computes with are recorded in config.toml and the checkpoint;
 /// `--resume` applies them, and says so when `EMERALD_KERNELS` overrides one.
+/// A checkpoint whose bytes changed on disk is refused, never loaded: every truncation of the
+/// header and a dense sample of those in the data, and 1 000 random single-bit flips (half
+/// in the header, half in the data) all fail `verify` with a clear error and no panic; a
+/// flipped bit in a run's checkpoint stops `--resume`, naming the previous checkpoint.
+#[test]
+fn corrupted_checkpoints_are_refused_never_loaded() {
+    use emerald_wgpu::trainer::checkpoint::verify;
+    use rand::{Rng, SeedableRng};
+    if !ready() {
+        return;
+    }
+    let d = dir("corrupt");
+    let out = tiny_train(&d, 40, &["checkpoint_every=1"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ck = d.join("checkpoint.safetensors");
+    let bytes = std::fs::read(&ck).expect("read");
+    verify(&bytes).expect("the checkpoint as written verifies");
+    let header_end = 8 + u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let refused = |b: &[u8], what: &str| {
+        let r = std::panic::catch_unwind(|| verify(b));
+        match r {
+            Err(_) => panic!("verify panicked on {what}"),
+            Ok(Ok(())) => panic!("{what} was accepted"),
+            Ok(Err(e)) => assert!(
+                e.to_string().contains("corrupt or truncated"),
+                "{what}: unclear error {e}"
+            ),
+        }
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(15);
+    let mut cuts: Vec<usize> = (0..header_end + 64).collect();
+    cuts.extend((0..2_000).map(|_| rng.random_range(header_end..bytes.len())));
+    cuts.extend(bytes.len() - 64..bytes.len());
+    for &n in &cuts {
+        refused(&bytes[..n], &format!("a truncation to {n} bytes"));
+    }
+    let mut flipped = bytes.clone();
+    for i in 0..1_000 {
+        let at = if i % 2 == 0 {
+            rng.random_range(0..header_end)
+        } else {
+            rng.random_range(header_end..bytes.len())
+        };
+        let bit = 1u8 << rng.random_range(0..8);
+        flipped[at] ^= bit;
+        refused(&flipped, &format!("bit {bit:#04x} of byte {at} flipped"));
+        flipped[at] ^= bit;
+    }
+    eprintln!(
+        "{} truncations and 1 000 bit flips of a {}-byte checkpoint (header {header_end} bytes) refused",
+        cuts.len(),
+        bytes.len()
+    );
+    // End to end: one flipped bit in the data, and the run will not resume from it.
+    assert!(d.join("checkpoint.prev.safetensors").exists());
+    let mut b = bytes.clone();
+    let at = (header_end + bytes.len()) / 2;
+    b[at] ^= 0x10;
+    std::fs::write(&ck, &b).expect("write");
+    let out = run(&[
+        "train",
+        "--resume",
+        "--quiet",
+        "--run-dir",
+        &d.display().to_string(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "resumed from a flipped checkpoint");
+    assert!(
+        err.contains("does not match its checksum") && err.contains("checkpoint.prev.safetensors"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 #[test]
 fn runs_record_their_kernel_variants_and_resume_with_them() {
     if !ready() {

@@ -4,8 +4,11 @@
 //! episode records and configuration as JSON/TOML in its metadata. The replay's frames stay
 //! in `replay.bin` (flushed first). Written atomically: a temporary file, fsync, the current
 //! checkpoint renamed to `checkpoint.prev.safetensors`, the temporary renamed into place.
+//! Its contents are checked on load: a CRC-32 of every tensor (name, dtype, shape and bytes)
+//! and of the state and configuration records sits in the metadata (`checksums`), so bytes
+//! that flip on disk are refused, as a truncation is, not loaded.
 
-use super::run::{Counters, EnvTrack, Trainer};
+use super::state::{Counters, EnvTrack, Trainer};
 use crate::engine::Tensor;
 use crate::error::{Error, Result};
 use crate::model::{ActState, Memory};
@@ -13,11 +16,36 @@ use crate::nn::{BlockKv, Params};
 use crate::replay::ReplayState;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-const FORMAT: &str = "emerald-wgpu run checkpoint 1";
+const FORMAT: &str = "emerald-wgpu run checkpoint 2";
+/// Checkpoints written before the checksums: still read, with a note that nothing checks them.
+const FORMAT_UNCHECKED: &str = "emerald-wgpu run checkpoint 1";
+
+/// The `checksums` metadata record: CRC-32 of each tensor and of the two text records.
+#[derive(Serialize, Deserialize)]
+struct Checksums {
+    tensors: BTreeMap<String, u32>,
+    state: u32,
+    config: u32,
+}
+
+/// CRC-32 of one tensor as the file stores it: its name, dtype and shape as well as its bytes,
+/// so a flip in any of them shows.
+fn tensor_crc(name: &str, dtype: Dtype, shape: &[usize], data: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(name.as_bytes());
+    h.update(&[0]);
+    h.update(format!("{dtype:?}").as_bytes());
+    h.update(&[0]);
+    for &d in shape {
+        h.update(&(d as u64).to_le_bytes());
+    }
+    h.update(data);
+    h.finalize()
+}
 
 pub fn path(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoint.safetensors")
@@ -127,6 +155,11 @@ pub fn save(t: &Trainer) -> Result<()> {
             .map_err(|e| Error::Invalid(format!("checkpoint state: {e}")))?,
     );
     meta.insert("config".to_string(), t.cfg.to_toml());
+    let mut sums = Checksums {
+        tensors: BTreeMap::new(),
+        state: crc32fast::hash(meta["state"].as_bytes()),
+        config: crc32fast::hash(meta["config"].as_bytes()),
+    };
     let views: Vec<(String, TensorView<'_>)> = w
         .items
         .iter()
@@ -135,11 +168,18 @@ pub fn save(t: &Trainer) -> Result<()> {
                 Data::F32(v) => (Dtype::F32, bytemuck::cast_slice(v)),
                 Data::U8(v) => (Dtype::U8, v),
             };
+            sums.tensors
+                .insert(name.clone(), tensor_crc(name, dt, shape, bytes));
             TensorView::new(dt, shape.clone(), bytes)
                 .map(|v| (name.clone(), v))
                 .map_err(|e| Error::Invalid(format!("checkpoint tensor `{name}`: {e}")))
         })
         .collect::<Result<_>>()?;
+    meta.insert(
+        "checksums".to_string(),
+        serde_json::to_string(&sums)
+            .map_err(|e| Error::Invalid(format!("checkpoint checksums: {e}")))?,
+    );
     let bytes = safetensors::tensor::serialize(views, &Some(meta))
         .map_err(|e| Error::Invalid(format!("serialising the checkpoint: {e}")))?;
     let dir = &t.run_dir;
@@ -165,15 +205,60 @@ pub fn save(t: &Trainer) -> Result<()> {
     Ok(())
 }
 
-/// The tensors and metadata of a run checkpoint, or why it is not one.
+/// The tensors and metadata of a run checkpoint, or why it is not one: it must parse as
+/// safetensors, name our format and match every checksum.
 fn parse(bytes: &[u8]) -> std::result::Result<(SafeTensors<'_>, HashMap<String, String>), String> {
     let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
     let st = SafeTensors::deserialize(bytes).map_err(|e| e.to_string())?;
     let meta = header.metadata().clone().unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some(FORMAT) {
-        return Err("it is not an emerald-wgpu run checkpoint".into());
+    match meta.get("format").map(String::as_str) {
+        Some(FORMAT) => {}
+        Some(FORMAT_UNCHECKED) => {
+            eprintln!(
+                "note: this checkpoint predates checksums (format 1); its contents are not verified"
+            );
+            return Ok((st, meta));
+        }
+        _ => return Err("it is not an emerald-wgpu run checkpoint".into()),
+    }
+    let sums: Checksums = meta
+        .get("checksums")
+        .and_then(|s| serde_json::from_str(s).ok())
+        .ok_or("its checksum record is missing or does not parse")?;
+    for (key, want) in [("state", sums.state), ("config", sums.config)] {
+        let text = meta.get(key).map(String::as_str).unwrap_or("");
+        if crc32fast::hash(text.as_bytes()) != want {
+            return Err(format!(
+                "its {key} record does not match its checksum (the file changed after it was written)"
+            ));
+        }
+    }
+    let mut names = st.names();
+    names.sort();
+    if names.len() != sums.tensors.len() {
+        return Err(format!(
+            "it holds {} tensors, its checksum record {}",
+            names.len(),
+            sums.tensors.len()
+        ));
+    }
+    for name in names {
+        let v = st.tensor(name).map_err(|e| e.to_string())?;
+        let got = tensor_crc(name, v.dtype(), v.shape(), v.data());
+        if sums.tensors.get(name.as_str()) != Some(&got) {
+            return Err(format!(
+                "tensor `{name}` does not match its checksum (the file changed after it was written)"
+            ));
+        }
     }
     Ok((st, meta))
+}
+
+/// Checks a checkpoint's bytes (structure, format and every checksum) without loading them.
+pub fn verify(bytes: &[u8]) -> Result<()> {
+    parse(bytes)
+        .map(|_| ())
+        .map_err(|why| Error::Invalid(format!("checkpoint is corrupt or truncated: {why}")))
 }
 
 struct Reader<'a> {
@@ -335,9 +420,20 @@ pub fn load_agent(
 ) -> Result<(super::TrainConfig, crate::agent::Agent)> {
     let bytes = std::fs::read(file)
         .map_err(|e| Error::Invalid(format!("cannot read checkpoint {}: {e}", file.display())))?;
+    let prev = file.with_file_name("checkpoint.prev.safetensors");
+    let hint = if file.file_name() == Some(std::ffi::OsStr::new("checkpoint.safetensors"))
+        && prev.exists()
+    {
+        format!(
+            " The previous checkpoint {} may still be whole.",
+            prev.display()
+        )
+    } else {
+        String::new()
+    };
     let refuse = |why: String| {
         Error::Invalid(format!(
-            "checkpoint {} is corrupt or truncated: {why}",
+            "checkpoint {} is corrupt or truncated: {why}.{hint}",
             file.display()
         ))
     };

@@ -1,10 +1,11 @@
 //! The training configuration: presets, `--set key=value` overrides and the `config.toml`
-//! written into each run directory (a flat subset of TOML: `[section]` headers and
-//! `key = value` lines, read back by `--config`).
+//! written into each run directory (TOML through `toml` + serde: top-level keys, then the
+//! `[agent]` and `[wm]` tables; read back by `--config` and `--resume`).
 
 use crate::agent::AgentConfig;
 use crate::error::{Error, Result};
 use crate::model::WmConfig;
+use serde::{Deserialize, Serialize};
 
 /// Everything a run needs besides the adapter.
 #[derive(Debug, Clone, PartialEq)]
@@ -157,67 +158,44 @@ impl TrainConfig {
         Ok(cfg)
     }
 
-    /// Sets one value by its key (`steps`, `agent.horizon`, `wm.width`, …); the error lists
-    /// the keys.
+    /// Sets one value by its key (`steps`, `agent.horizon`, `wm.width`, …) from its text as
+    /// a TOML value would read (a bare word is a string); the error lists the keys.
     pub fn set(&mut self, key: &str, value: &str) -> Result<()> {
-        let bad = |e: String| Error::Invalid(format!("--set {key}={value}: {e}"));
-        macro_rules! num {
-            ($field:expr) => {{
-                $field = value
-                    .trim()
-                    .parse()
-                    .map_err(|e| bad(format!("not a valid number ({e})")))?;
-            }};
+        if !KEYS.contains(&key) {
+            return Err(Error::Invalid(format!(
+                "unknown configuration key `{key}`; keys: {}",
+                key_list()
+            )));
         }
-        match key {
-            "envs" => num!(self.envs),
-            "batch" => num!(self.batch),
-            "seq" => num!(self.seq),
-            "frames_per_update" => num!(self.frames_per_update),
-            "prefill" => num!(self.prefill),
-            "replay" => num!(self.replay),
-            "steps" => num!(self.steps),
-            "seed" => num!(self.seed),
-            "checkpoint_every" => num!(self.checkpoint_every),
-            "eval_every" => num!(self.eval_every),
-            "eval_episodes" => num!(self.eval_episodes),
-            "log_every" => num!(self.log_every),
-            "episode_length" => num!(self.episode_length),
-            "preset" => self.preset = value.trim().trim_matches('"').to_string(),
-            "kernels" => {
-                let v = value.trim().trim_matches('"');
-                crate::engine::variants::parse_choices(v, "kernels")?;
-                self.kernels = v.to_string();
+        let bad = |e: String| {
+            Error::Invalid(format!(
+                "--set {key}={value}: {e} (`{key}` takes: {})",
+                type_of(key)
+            ))
+        };
+        let v = format!("v = {value}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.trim().trim_matches('"').to_string()));
+        let mut doc = toml::Table::new();
+        match key.split_once('.') {
+            Some((section, name)) => {
+                let mut t = toml::Table::new();
+                t.insert(name.to_string(), v);
+                doc.insert(section.to_string(), toml::Value::Table(t));
             }
-            "env" => self.env = crate::envs::EnvSpec::parse(value.trim().trim_matches('"'))?.name(),
-            "agent.horizon" => num!(self.agent.horizon),
-            "agent.img_stride" => num!(self.agent.img_stride),
-            "agent.mask_steps" => num!(self.agent.mask_steps),
-            "agent.gamma" => num!(self.agent.gamma),
-            "agent.lambda" => num!(self.agent.lambda),
-            "agent.entropy" => num!(self.agent.entropy),
-            "agent.slow_reg" => num!(self.agent.slow_reg),
-            "agent.slow_rate" => num!(self.agent.slow_rate),
-            "agent.unimix" => num!(self.agent.unimix),
-            "agent.wm_lr" => num!(self.agent.wm_adam.lr),
-            "agent.actor_lr" => num!(self.agent.actor_adam.lr),
-            "agent.critic_lr" => num!(self.agent.critic_adam.lr),
-            "wm.actions" => num!(self.wm.actions),
-            "wm.width" => num!(self.wm.width),
-            "wm.blocks" => num!(self.wm.blocks),
-            "wm.heads" => num!(self.wm.heads),
-            "wm.ffn" => num!(self.wm.ffn),
-            "wm.context" => num!(self.wm.context),
-            "wm.dropout" => num!(self.wm.dropout),
-            "wm.mask_blocks" => num!(self.wm.mask_blocks),
-            _ => {
-                return Err(Error::Invalid(format!(
-                    "unknown configuration key `{key}`; keys: {}",
-                    KEYS.join(", ")
-                )));
+            None => {
+                doc.insert(key.to_string(), v);
             }
         }
-        Ok(())
+        let file: ConfigFile = toml::Value::Table(doc)
+            .try_into()
+            .map_err(|e: toml::de::Error| bad(e.message().to_string()))?;
+        file.apply(self).map_err(|e| match e {
+            Error::Invalid(m) => bad(m),
+            other => other,
+        })
     }
 
     /// Crafter's episode limit as envs take it (`episode_length` 0: none).
@@ -255,137 +233,205 @@ impl TrainConfig {
         Ok(())
     }
 
-    /// The configuration as the flat TOML that `--config` reads back.
+    /// The configuration as the TOML that `--config` reads back.
     pub fn to_toml(&self) -> String {
-        let a = &self.agent;
-        let w = &self.wm;
-        format!(
-            "# emerald-wgpu training configuration (resolved)\n\
-             preset = \"{}\"\nenv = \"{}\"\nenvs = {}\nbatch = {}\nseq = {}\nframes_per_update = {}\n\
-             prefill = {}\nreplay = {}\nsteps = {}\nseed = {}\ncheckpoint_every = {}\n\
-             eval_every = {}\neval_episodes = {}\nlog_every = {}\nepisode_length = {}\n\
-             kernels = \"{}\"\n\n\
-             [agent]\nhorizon = {}\nimg_stride = {}\nmask_steps = {}\ngamma = {}\nlambda = {}\n\
-             entropy = {}\nslow_reg = {}\nslow_rate = {}\nunimix = {}\nwm_lr = {}\n\
-             actor_lr = {}\ncritic_lr = {}\n\n\
-             [wm]\nactions = {}\nwidth = {}\nblocks = {}\nheads = {}\nffn = {}\ncontext = {}\ndropout = {}\n\
-             mask_blocks = {}\n",
-            self.preset,
-            self.env,
-            self.envs,
-            self.batch,
-            self.seq,
-            self.frames_per_update,
-            self.prefill,
-            self.replay,
-            self.steps,
-            self.seed,
-            self.checkpoint_every,
-            self.eval_every,
-            self.eval_episodes,
-            self.log_every,
-            self.episode_length,
-            self.kernels,
-            a.horizon,
-            a.img_stride,
-            a.mask_steps,
-            a.gamma,
-            a.lambda,
-            a.entropy,
-            a.slow_reg,
-            a.slow_rate,
-            a.unimix,
-            a.wm_adam.lr,
-            a.actor_adam.lr,
-            a.critic_adam.lr,
-            w.actions,
-            w.width,
-            w.blocks,
-            w.heads,
-            w.ffn,
-            w.context,
-            w.dropout,
-            w.mask_blocks,
-        )
+        let body = toml::to_string(&ConfigFile::of(self))
+            .unwrap_or_else(|e| format!("# could not write the configuration: {e}\n"));
+        format!("# emerald-wgpu training configuration (resolved)\n{body}")
     }
 
     /// Reads a configuration file: the preset it names (else `base`), then every key in it.
+    /// A key it does not know, or a value of the wrong type, is an error naming the line and
+    /// listing the keys.
     pub fn from_toml(text: &str, base: &str) -> Result<TrainConfig> {
-        let mut pairs = Vec::new();
-        let mut section = String::new();
-        for (no, raw) in text.lines().enumerate() {
-            let line = raw.split('#').next().unwrap_or("").trim();
-            if line.is_empty() {
-                continue;
-            }
-            if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-                section = s.trim().to_string();
-                continue;
-            }
-            let (k, v) = line.split_once('=').ok_or_else(|| {
-                Error::Invalid(format!(
-                    "config line {}: `{raw}` is not `key = value`",
-                    no + 1
-                ))
-            })?;
-            let key = if section.is_empty() {
-                k.trim().to_string()
-            } else {
-                format!("{section}.{}", k.trim())
-            };
-            pairs.push((key, v.trim().to_string()));
-        }
-        let preset = pairs
-            .iter()
-            .find(|(k, _)| k == "preset")
-            .map(|(_, v)| v.trim_matches('"').to_string())
-            .unwrap_or_else(|| base.to_string());
-        let mut cfg = TrainConfig::preset(&preset)?;
-        for (k, v) in &pairs {
-            cfg.set(k, v)?;
-        }
+        let file: ConfigFile = toml::from_str(text).map_err(|e| {
+            Error::Invalid(format!(
+                "configuration file: {}\nkeys: {}",
+                e.to_string().trim_end(),
+                key_list()
+            ))
+        })?;
+        let within = |e: Error| match e {
+            Error::Invalid(m) => Error::Invalid(format!("configuration file: {m}")),
+            other => other,
+        };
+        let mut cfg =
+            TrainConfig::preset(file.preset.as_deref().unwrap_or(base)).map_err(within)?;
+        file.apply(&mut cfg).map_err(within)?;
         Ok(cfg)
     }
 }
 
-/// Every key `set` takes.
-pub const KEYS: &[&str] = &[
-    "env",
-    "envs",
-    "batch",
-    "seq",
-    "frames_per_update",
-    "prefill",
-    "replay",
-    "steps",
-    "seed",
-    "checkpoint_every",
-    "eval_every",
-    "eval_episodes",
-    "log_every",
-    "episode_length",
-    "kernels",
-    "agent.horizon",
-    "agent.img_stride",
-    "agent.mask_steps",
-    "agent.gamma",
-    "agent.lambda",
-    "agent.entropy",
-    "agent.slow_reg",
-    "agent.slow_rate",
-    "agent.unimix",
-    "agent.wm_lr",
-    "agent.actor_lr",
-    "agent.critic_lr",
-    "wm.actions",
-    "wm.width",
-    "wm.blocks",
-    "wm.heads",
-    "wm.ffn",
-    "wm.context",
-    "wm.dropout",
-    "wm.mask_blocks",
-];
+/// An `f32` as a TOML number written with its shortest decimal (`0.0003`, not
+/// `0.0003000000142`); reads integers too.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(transparent)]
+struct Number(f32);
+
+impl Serialize for Number {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_f64(self.0.to_string().parse().unwrap_or(self.0 as f64))
+    }
+}
+
+/// The file form of a configuration, written once here: each key, its type and the field
+/// it sets. Every key is optional (a missing one keeps the preset's value); an unknown key
+/// is refused. `KEYS` and the key list in errors come from the same table.
+macro_rules! config_file {
+    (
+        top { $($k:ident: $t:ty => $($p:ident).+;)* }
+        agent { $($ak:ident: $at:ty => $($ap:ident).+;)* }
+        wm { $($wk:ident: $wt:ty => $($wp:ident).+;)* }
+    ) => {
+        #[derive(Debug, Default, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct ConfigFile {
+            preset: Option<String>,
+            $($k: Option<$t>,)*
+            agent: Option<AgentFile>,
+            wm: Option<WmFile>,
+        }
+
+        #[derive(Debug, Default, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct AgentFile {
+            $($ak: Option<$at>,)*
+        }
+
+        #[derive(Debug, Default, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct WmFile {
+            $($wk: Option<$wt>,)*
+        }
+
+        impl ConfigFile {
+            /// Every key of `cfg`.
+            fn of(cfg: &TrainConfig) -> ConfigFile {
+                let c = cfg.clone();
+                ConfigFile {
+                    preset: Some(c.preset),
+                    $($k: Some(<$t>::from(c $(.$p)+)),)*
+                    agent: Some(AgentFile { $($ak: Some(<$at>::from(c $(.$ap)+)),)* }),
+                    wm: Some(WmFile { $($wk: Some(<$wt>::from(c $(.$wp)+)),)* }),
+                }
+            }
+
+            /// Sets the keys present in the file on `cfg`.
+            fn apply(self, cfg: &mut TrainConfig) -> Result<()> {
+                if let Some(v) = self.preset {
+                    cfg.preset = v;
+                }
+                $(if let Some(v) = self.$k {
+                    cfg $(.$p)+ = v.into();
+                })*
+                if let Some(a) = self.agent {
+                    $(if let Some(v) = a.$ak {
+                        cfg $(.$ap)+ = v.into();
+                    })*
+                }
+                if let Some(w) = self.wm {
+                    $(if let Some(v) = w.$wk {
+                        cfg $(.$wp)+ = v.into();
+                    })*
+                }
+                // The two strings with a grammar of their own: checked as `--env` and
+                // `--kernels` are.
+                cfg.env = crate::envs::EnvSpec::parse(&cfg.env)?.name();
+                crate::engine::variants::parse_choices(&cfg.kernels, "kernels")?;
+                Ok(())
+            }
+        }
+
+        /// Every key `set` and the configuration file take.
+        pub const KEYS: &[&str] = &[
+            "preset",
+            $(stringify!($k),)*
+            $(concat!("agent.", stringify!($ak)),)*
+            $(concat!("wm.", stringify!($wk)),)*
+        ];
+
+        /// The type of each of `KEYS`, in the same order.
+        const KEY_TYPES: &[&str] = &[
+            "String",
+            $(stringify!($t),)*
+            $(stringify!($at),)*
+            $(stringify!($wt),)*
+        ];
+    };
+}
+
+impl From<f32> for Number {
+    fn from(v: f32) -> Number {
+        Number(v)
+    }
+}
+
+impl From<Number> for f32 {
+    fn from(v: Number) -> f32 {
+        v.0
+    }
+}
+
+config_file! {
+    top {
+        env: String => env;
+        envs: usize => envs;
+        batch: usize => batch;
+        seq: usize => seq;
+        frames_per_update: usize => frames_per_update;
+        prefill: usize => prefill;
+        replay: usize => replay;
+        steps: u64 => steps;
+        seed: u64 => seed;
+        checkpoint_every: u64 => checkpoint_every;
+        eval_every: u64 => eval_every;
+        eval_episodes: usize => eval_episodes;
+        log_every: u64 => log_every;
+        episode_length: u64 => episode_length;
+        kernels: String => kernels;
+    }
+    agent {
+        horizon: usize => agent.horizon;
+        img_stride: usize => agent.img_stride;
+        mask_steps: usize => agent.mask_steps;
+        gamma: Number => agent.gamma;
+        lambda: Number => agent.lambda;
+        entropy: Number => agent.entropy;
+        slow_reg: Number => agent.slow_reg;
+        slow_rate: Number => agent.slow_rate;
+        unimix: Number => agent.unimix;
+        wm_lr: Number => agent.wm_adam.lr;
+        actor_lr: Number => agent.actor_adam.lr;
+        critic_lr: Number => agent.critic_adam.lr;
+    }
+    wm {
+        actions: usize => wm.actions;
+        width: usize => wm.width;
+        blocks: usize => wm.blocks;
+        heads: usize => wm.heads;
+        ffn: usize => wm.ffn;
+        context: usize => wm.context;
+        dropout: Number => wm.dropout;
+        mask_blocks: usize => wm.mask_blocks;
+    }
+}
+
+/// The kind of value a key takes, in words: `integer`, `number` or `string`.
+fn type_of(key: &str) -> &'static str {
+    match KEYS.iter().position(|k| *k == key).map(|i| KEY_TYPES[i]) {
+        Some("usize" | "u64") => "integer",
+        Some("Number") => "number",
+        _ => "string",
+    }
+}
+
+/// `KEYS` with their types, for error messages: `envs (integer), agent.gamma (number), …`.
+fn key_list() -> String {
+    KEYS.iter()
+        .map(|k| format!("{k} ({})", type_of(k)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
 
 /// The preset `auto` picks: `paper` on a discrete GPU, `small` elsewhere.
 pub fn auto_preset(device: wgpu::DeviceType) -> &'static str {

@@ -1,11 +1,11 @@
 //! `emerald-wgpu dream`: what the world model sees and imagines. One episode played by the
-//! agent: `context` real frames observed (top row) and reconstructed (bottom row),
-//! then the world model's open-loop continuation for the next `horizon` frames under the
-//! actions the agent actually took, decoded (bottom row, after the red line), beside the
-//! real frames that followed (top row).
+//! agent: `context` real frames observed and reconstructed, then the world model's
+//! open-loop continuation for the next `horizon` frames under the actions the agent
+//! actually took, decoded, beside the real frames that followed; drawn as a grid of 16
+//! frames a row (real above, model below; the hand-over marked in red).
 
+use super::acting::{FRAME, frames_tensor, make_envs, observe, policy_actions};
 use super::config::TrainConfig;
-use super::run::{FRAME, frames_tensor, make_envs, observe, policy_actions};
 use crate::agent::Agent;
 use crate::engine::{Tensor, ops, rng};
 use crate::envs::EnvMaker;
@@ -135,43 +135,98 @@ pub fn dream(
     for t in &imagined {
         bottom.extend(to_bytes(t)?);
     }
-    write_strip(out, &frames, &bottom, total, context)?;
+    write_grid(out, &frames, &bottom, total, context)?;
     Ok((total, dreamed))
 }
 
-/// Two rows of `n` 64×64 frames, 2-pixel gaps, a red line before frame `split`.
-fn write_strip(path: &Path, top: &[u8], bottom: &[u8], n: usize, split: usize) -> Result<()> {
-    let gap = 2;
-    let w = n * (64 + gap) + gap;
-    let h = 2 * (64 + gap) + gap;
-    let mut img = vec![40u8; w * h * 3];
-    for (row, src) in [top, bottom].iter().enumerate() {
-        for f in 0..n {
-            for y in 0..64 {
-                for x in 0..64 {
-                    let (px, py) = (gap + f * (64 + gap) + x, gap + row * (64 + gap) + y);
-                    let s = (f * 64 * 64 + y * 64 + x) * 3;
-                    let d = (py * w + px) * 3;
-                    img[d..d + 3].copy_from_slice(&src[s..s + 3]);
-                }
+/// Frames per row of the grid, the gap between them and the label column's width.
+const PER_ROW: usize = 16;
+const GAP: usize = 2;
+const LABELS: usize = 84;
+const TITLE: usize = 22;
+/// One block of the grid: frame numbers, the real row, the model's row, a gap.
+const HEADER: usize = 13;
+const BLOCK: usize = HEADER + 2 * (64 + GAP) + 8;
+
+/// The grid's size in pixels for `n` frames: (1142, 22 + 155 per 16 frames).
+pub fn grid_size(n: usize) -> (usize, usize) {
+    (
+        LABELS + PER_ROW * (64 + GAP) + GAP,
+        TITLE + n.div_ceil(PER_ROW) * BLOCK,
+    )
+}
+
+/// The picture: `n` frames, 16 a row; in each block the real frames (top) and the model's
+/// (bottom: reconstructed before frame `split`, imagined from it), labelled, the hand-over
+/// marked by a red line and the imagined frames by a red bar.
+fn write_grid(path: &Path, real: &[u8], model: &[u8], n: usize, split: usize) -> Result<()> {
+    use super::picture::{Anchor, Picture, TextSize};
+    const RED: [u8; 3] = [210, 40, 40];
+    const INK: [u8; 3] = [40, 40, 40];
+    const GREY: [u8; 3] = [130, 130, 130];
+    let (w, h) = grid_size(n);
+    let mut pic = Picture::new(w, h, [255, 255, 255]);
+    pic.text(
+        8,
+        5,
+        &format!(
+            "dream: {split} real frames observed, then {} imagined open-loop under the actions taken (red)",
+            n - split
+        ),
+        INK,
+        Anchor::Left,
+        TextSize::Large,
+    );
+    let cell_x = |k: usize| (LABELS + GAP + k * (64 + GAP)) as i64;
+    for b in 0..n.div_ceil(PER_ROW) {
+        let top = (TITLE + b * BLOCK) as i64;
+        let rows = [top + HEADER as i64, top + (HEADER + 64 + GAP) as i64];
+        let first = b * PER_ROW;
+        let last = (first + PER_ROW).min(n);
+        let model_label = if last <= split {
+            "reconstructed"
+        } else if first >= split {
+            "imagined"
+        } else {
+            "model"
+        };
+        pic.text(6, rows[0] + 27, "real", INK, Anchor::Left, TextSize::Small);
+        pic.text(
+            6,
+            rows[1] + 27,
+            model_label,
+            INK,
+            Anchor::Left,
+            TextSize::Small,
+        );
+        for f in first..last {
+            let k = f - first;
+            // Frame numbers every 4 frames, the hand-over's in red (and room left for it).
+            if f == split {
+                let t = format!("t={f}: imagination ->");
+                pic.text(cell_x(k), top + 1, &t, RED, Anchor::Left, TextSize::Small);
+            } else if f % 4 == 0 && !(f > split && f - split < 2) {
+                let t = format!("t={f}");
+                pic.text(cell_x(k), top + 1, &t, GREY, Anchor::Left, TextSize::Small);
+            }
+            for (row, src) in [real, model].iter().enumerate() {
+                let s = f * 64 * 64 * 3;
+                pic.blit(
+                    cell_x(k) as usize,
+                    rows[row] as usize,
+                    64,
+                    64,
+                    &src[s..s + 64 * 64 * 3],
+                );
+            }
+            if f >= split {
+                pic.rect(cell_x(k), rows[1] + 64, 64, GAP as u32, RED);
+            }
+            if f == split {
+                let x = cell_x(k) - GAP as i64;
+                pic.rect(x, rows[0] - 2, GAP as u32, (2 * (64 + GAP) + 2) as u32, RED);
             }
         }
     }
-    let lx = split * (64 + gap);
-    for y in 0..h {
-        for x in lx..lx + gap {
-            let d = (y * w + x) * 3;
-            img[d..d + 3].copy_from_slice(&[220, 40, 40]);
-        }
-    }
-    let file = std::fs::File::create(path)
-        .map_err(|e| Error::Invalid(format!("--out {}: {e}", path.display())))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w as u32, h as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut wr = enc
-        .write_header()
-        .map_err(|e| Error::Invalid(format!("writing {}: {e}", path.display())))?;
-    wr.write_image_data(&img)
-        .map_err(|e| Error::Invalid(format!("writing {}: {e}", path.display())))
+    pic.save_png(path)
 }

@@ -4,8 +4,8 @@
 //! rates s_a in percent, per-achievement rates, return and length statistics. On Atari:
 //! the raw score and the human-normalised score against the paper's Random and Human.
 
+use super::acting::{make_envs, mode_actions, observe, policy_actions};
 use super::config::TrainConfig;
-use super::run::{make_envs, mode_actions, observe, policy_actions};
 use crate::agent::Agent;
 use crate::engine::rng;
 use crate::envs::atari::AtariGame;

@@ -1,167 +1,220 @@
-//! `emerald-wgpu plot`: the curves of a run as one PNG of four panels: episode return
-//! (each episode, and the mean of the last 20) and evaluation score against environment
-//! frames, the world-model loss (log10) and the collected frames per second against updates
-//! and frames. Axis ends are printed in a built-in 3×5 pixel font.
+//! `emerald-wgpu plot`: a run's curves, or several runs' overlaid, as one PNG of six panels:
+//! training-episode return and eval return against environment frames; world-model loss,
+//! reward loss, actor entropy and imagined λ-return against updates. Each panel has tick
+//! values on both axes, the raw points (pale) and a smoothed line (a trailing mean of 20
+//! points), one colour per run and a legend.
 
+use super::picture::{Anchor, Picture, Rgb, TextSize};
 use crate::error::{Error, Result};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-const W: usize = 400;
-const H: usize = 250;
-const MARGIN: usize = 30;
+/// A panel's size in pixels, and the layout: 3 × 2 panels under a legend strip.
+const PW: usize = 420;
+const PH: usize = 280;
+const COLS: usize = 3;
+const LEGEND: usize = 26;
+/// The picture's size: (1260, 586).
+pub const SIZE: (usize, usize) = (COLS * PW, LEGEND + 2 * PH);
 
-/// 3×5 glyphs, rows top to bottom, 3 bits each (MSB left).
-fn glyph(c: char) -> [u8; 5] {
-    match c.to_ascii_uppercase() {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 1, 1, 1],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        '.' => [0, 0, 0, 0, 2],
-        '-' => [0, 0, 7, 0, 0],
-        '%' => [5, 1, 2, 4, 5],
-        '/' => [1, 1, 2, 4, 4],
-        'A' => [2, 5, 7, 5, 5],
-        'C' => [7, 4, 4, 4, 7],
-        'D' => [6, 5, 5, 5, 6],
-        'E' => [7, 4, 7, 4, 7],
-        'F' => [7, 4, 7, 4, 4],
-        'G' => [7, 4, 5, 5, 7],
-        'H' => [5, 5, 7, 5, 5],
-        'I' => [7, 2, 2, 2, 7],
-        'K' => [5, 5, 6, 5, 5],
-        'L' => [4, 4, 4, 4, 7],
-        'M' => [5, 7, 7, 5, 5],
-        'N' => [6, 5, 5, 5, 5],
-        'O' => [7, 5, 5, 5, 7],
-        'P' => [7, 5, 7, 4, 4],
-        'R' => [6, 5, 6, 5, 5],
-        'S' => [7, 4, 7, 1, 7],
-        'T' => [7, 2, 2, 2, 2],
-        'U' => [5, 5, 5, 5, 7],
-        'V' => [5, 5, 5, 5, 2],
-        'W' => [5, 5, 7, 7, 5],
-        _ => [0; 5],
-    }
+/// Points averaged by the smoothed line.
+const SMOOTH: usize = 20;
+
+const WHITE: Rgb = [255, 255, 255];
+const INK: Rgb = [40, 40, 40];
+const GRID: Rgb = [228, 228, 228];
+const AXIS: Rgb = [150, 150, 150];
+/// Colour-blind-safe colours (Okabe–Ito), one per run in order.
+const PALETTE: [Rgb; 6] = [
+    [0, 114, 178],
+    [230, 159, 0],
+    [0, 158, 115],
+    [204, 121, 167],
+    [213, 94, 0],
+    [86, 180, 233],
+];
+
+/// `c` mixed halfway to white: the raw points under a run's smoothed line.
+fn pale(c: Rgb) -> Rgb {
+    [
+        ((c[0] as u16 + 2 * 255) / 3) as u8,
+        ((c[1] as u16 + 2 * 255) / 3) as u8,
+        ((c[2] as u16 + 2 * 255) / 3) as u8,
+    ]
 }
 
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
+/// Round tick positions covering [lo, hi]: steps of 1, 2 or 5 × 10ᵏ, at most `n` + 1 of them.
+pub fn ticks(lo: f64, hi: f64, n: usize) -> (Vec<f64>, f64) {
+    let span = (hi - lo).max(f64::MIN_POSITIVE);
+    let e = (span / n as f64).log10().floor() as i32;
+    // m · 10ᵉ, computed as an integer over a power of ten so that 3 × 0.2 reads 0.6.
+    let at = |units: f64| {
+        if e >= 0 {
+            units * 10f64.powi(e)
+        } else {
+            units / 10f64.powi(-e)
+        }
+    };
+    let m = [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .find(|&m| span / at(m) <= n as f64)
+        .unwrap_or(10.0);
+    let step = at(m);
+    let mut v = Vec::new();
+    let mut k = (lo / step).ceil();
+    while k * step <= hi + step * 1e-9 {
+        v.push(at(k * m));
+        k += 1.0;
+    }
+    (v, step)
 }
 
-impl Canvas {
-    fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = (y as usize * self.w + x as usize) * 3;
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-    fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: [u8; 3]) {
-        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
-        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
-        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
-        loop {
-            self.set(x, y, c);
-            if x == x1 && y == y1 {
-                break;
-            }
-            let e2 = 2 * err;
-            if e2 >= dy {
-                err += dy;
-                x += sx;
-            }
-            if e2 <= dx {
-                err += dx;
-                y += sy;
-            }
-        }
-    }
-    /// Text at (x, y), glyphs scaled ×2.
-    fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3]) {
-        for (k, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (r, bits) in g.iter().enumerate() {
-                for col in 0..3 {
-                    if bits >> (2 - col) & 1 == 1 {
-                        for (ox, oy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                            self.set(x + (k as i64) * 8 + col * 2 + ox, y + r as i64 * 2 + oy, c);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-fn short(v: f64) -> String {
-    let a = v.abs();
-    if a >= 1e6 {
-        format!("{:.1}M", v / 1e6)
-    } else if a >= 1e3 {
-        format!("{:.1}K", v / 1e3)
-    } else if a >= 10.0 || a == 0.0 {
-        format!("{v:.0}")
+/// A tick value as text, with as many decimals as its step needs: 20K, 1.5M, 0.25, 3.
+pub fn tick_label(v: f64, step: f64) -> String {
+    let (scale, suffix) = if step >= 1e5 {
+        (1e6, "M")
+    } else if step >= 1e3 {
+        (1e3, "K")
     } else {
-        format!("{v:.2}")
-    }
+        (1.0, "")
+    };
+    let decimals = (-(step / scale).log10().floor()).max(0.0) as usize;
+    let s = format!("{:.*}", decimals.min(6), v / scale);
+    // −0 reads as 0.
+    let s = if s.trim_start_matches(['-', '0', '.']).is_empty() {
+        "0".to_string()
+    } else {
+        s
+    };
+    format!("{s}{suffix}")
 }
 
-/// A curve: its (x, y) points, its colour, and whether its points are joined.
-type Series<'a> = (&'a [(f64, f64)], [u8; 3], bool);
+/// One run's points for a panel: the raw (x, y) and the smoothed line through them.
+struct Curve {
+    raw: Vec<(f64, f64)>,
+    smooth: Vec<(f64, f64)>,
+}
 
-/// One panel at (ox, oy).
-fn panel(cv: &mut Canvas, ox: usize, oy: usize, title: &str, series: &[Series<'_>]) {
-    let (x0, y0) = ((ox + MARGIN) as i64, (oy + H - MARGIN) as i64);
-    let (x1, y1) = ((ox + W - 10) as i64, (oy + 20) as i64);
-    let grey = [150, 150, 150];
-    cv.line((x0, y0), (x1, y0), grey);
-    cv.line((x0, y0), (x0, y1), grey);
-    cv.text(x0 + 4, (oy + 4) as i64, title, [230, 230, 230]);
-    let pts: Vec<(f64, f64)> = series
-        .iter()
-        .flat_map(|(s, _, _)| s.iter().copied())
-        .filter(|p| p.0.is_finite() && p.1.is_finite())
+fn curve(mut raw: Vec<(f64, f64)>, log: bool) -> Curve {
+    raw.retain(|p| p.0.is_finite() && p.1.is_finite() && (!log || p.1 > 0.0));
+    if log {
+        for p in &mut raw {
+            p.1 = p.1.log10();
+        }
+    }
+    let smooth = (0..raw.len())
+        .map(|i| {
+            let w = &raw[i.saturating_sub(SMOOTH - 1)..=i];
+            (
+                raw[i].0,
+                w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64,
+            )
+        })
         .collect();
+    Curve { raw, smooth }
+}
+
+/// A panel at (ox, oy): title, axes with ticks, one curve per run (log: y is log₁₀ of the
+/// value, labelled with the value).
+fn panel(
+    pic: &mut Picture,
+    ox: usize,
+    oy: usize,
+    title: &str,
+    xlabel: &str,
+    log: bool,
+    curves: &[Curve],
+) {
+    let (ox, oy) = (ox as i64, oy as i64);
+    let (x0, x1) = (ox + 58, ox + PW as i64 - 14);
+    let (y0, y1) = (oy + 24, oy + PH as i64 - 38);
+    pic.text(ox + 10, oy + 6, title, INK, Anchor::Left, TextSize::Large);
+    pic.text(x1, y1 + 22, xlabel, AXIS, Anchor::Right, TextSize::Small);
+    let pts: Vec<(f64, f64)> = curves.iter().flat_map(|c| c.raw.iter().copied()).collect();
     if pts.is_empty() {
-        cv.text(x0 + 40, (oy + H / 2) as i64, "NO DATA", grey);
+        pic.text(
+            (x0 + x1) / 2,
+            (y0 + y1) / 2,
+            "no data yet",
+            AXIS,
+            Anchor::Center,
+            TextSize::Small,
+        );
         return;
     }
-    let (mut xmin, mut xmax, mut ymin, mut ymax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in &pts {
-        (xmin, xmax, ymin, ymax) = (xmin.min(x), xmax.max(x), ymin.min(y), ymax.max(y));
-    }
+    let fold = |f: fn(f64, f64) -> f64, init: f64, y: bool| {
+        pts.iter().map(|p| if y { p.1 } else { p.0 }).fold(init, f)
+    };
+    let (mut xmin, mut xmax) = (
+        fold(f64::min, f64::MAX, false),
+        fold(f64::max, f64::MIN, false),
+    );
+    let (mut ymin, mut ymax) = (
+        fold(f64::min, f64::MAX, true),
+        fold(f64::max, f64::MIN, true),
+    );
     if xmax <= xmin {
-        xmax = xmin + 1.0;
+        (xmin, xmax) = (xmin - 0.5, xmax + 0.5);
     }
     if ymax <= ymin {
-        ymax = ymin + 1.0;
+        (ymin, ymax) = (ymin - 0.5, ymax + 0.5);
     }
-    cv.text(ox as i64 + 2, y1, &short(ymax), grey);
-    cv.text(ox as i64 + 2, y0 - 10, &short(ymin), grey);
-    cv.text(x1 - 50, y0 + 6, &short(xmax), grey);
-    let map = |(x, y): (f64, f64)| {
-        (
-            x0 + ((x - xmin) / (xmax - xmin) * (x1 - x0) as f64) as i64,
-            y0 - ((y - ymin) / (ymax - ymin) * (y0 - y1) as f64) as i64,
-        )
-    };
-    for (s, c, join) in series {
-        let mut last = None;
-        for &p in s.iter().filter(|p| p.0.is_finite() && p.1.is_finite()) {
-            let q = map(p);
-            match (join, last) {
-                (true, Some(l)) => cv.line(l, q, *c),
-                _ => cv.set(q.0, q.1, *c),
-            }
-            last = Some(q);
+    let pad = (ymax - ymin) * 0.05;
+    (ymin, ymax) = (ymin - pad, ymax + pad);
+    let sx = |x: f64| x0 + ((x - xmin) / (xmax - xmin) * (x1 - x0) as f64).round() as i64;
+    let sy = |y: f64| y1 - ((y - ymin) / (ymax - ymin) * (y1 - y0) as f64).round() as i64;
+    let (xt, xstep) = ticks(xmin, xmax, 5);
+    for &t in &xt {
+        pic.line((sx(t), y0), (sx(t), y1), GRID, 1);
+        pic.line((sx(t), y1), (sx(t), y1 + 4), AXIS, 1);
+        pic.text(
+            sx(t),
+            y1 + 7,
+            &tick_label(t, xstep),
+            INK,
+            Anchor::Center,
+            TextSize::Small,
+        );
+    }
+    let (yt, ystep) = ticks(ymin, ymax, 5);
+    for &t in &yt {
+        pic.line((x0, sy(t)), (x1, sy(t)), GRID, 1);
+        pic.line((x0 - 4, sy(t)), (x0, sy(t)), AXIS, 1);
+        let label = if log {
+            // Decades read as 0.01, 0.1, 1, 10; finer ticks with two significant digits.
+            let v = 10f64.powf(t);
+            let s = if ystep >= 1.0 {
+                v
+            } else {
+                10f64.powf(v.log10().floor() - 1.0)
+            };
+            tick_label(v, s)
+        } else {
+            tick_label(t, ystep)
+        };
+        pic.text(
+            x0 - 7,
+            sy(t) - 4,
+            &label,
+            INK,
+            Anchor::Right,
+            TextSize::Small,
+        );
+    }
+    pic.line((x0, y1), (x1, y1), AXIS, 1);
+    pic.line((x0, y0), (x0, y1), AXIS, 1);
+    for (i, c) in curves.iter().enumerate() {
+        let col = PALETTE[i % PALETTE.len()];
+        for &p in &c.raw {
+            pic.rect(sx(p.0) - 1, sy(p.1) - 1, 3, 3, pale(col));
+        }
+    }
+    for (i, c) in curves.iter().enumerate() {
+        let col = PALETTE[i % PALETTE.len()];
+        for w in c.smooth.windows(2) {
+            pic.line((sx(w[0].0), sy(w[0].1)), (sx(w[1].0), sy(w[1].1)), col, 2);
+        }
+        if let [p] = c.smooth[..] {
+            pic.rect(sx(p.0) - 2, sy(p.1) - 2, 5, 5, col);
         }
     }
 }
@@ -180,71 +233,84 @@ fn pairs(rows: &[serde_json::Value], x: &str, y: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Draws the curves of `run_dir` into `out`.
-pub fn plot(run_dir: &Path, out: &Path) -> Result<()> {
-    let metrics = read_jsonl(&run_dir.join("metrics.jsonl"));
-    let episodes = read_jsonl(&run_dir.join("episodes.jsonl"));
-    let evals = read_jsonl(&run_dir.join("evals.jsonl"));
-    if metrics.is_empty() && episodes.is_empty() {
-        return Err(Error::Invalid(format!(
-            "plot: {} has no metrics.jsonl or episodes.jsonl yet (is it a run directory?)",
-            run_dir.display()
-        )));
+/// Draws the curves of `run_dirs` (one colour each) into `out`.
+pub fn plot(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
+    if run_dirs.is_empty() {
+        return Err(Error::Invalid("plot: give at least one --run-dir".into()));
     }
-    let rets = pairs(&episodes, "env_frames", "return");
-    let avg: Vec<(f64, f64)> = (0..rets.len())
-        .map(|i| {
-            let w = &rets[i.saturating_sub(19)..=i];
-            (
-                rets[i].0,
-                w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64,
-            )
-        })
-        .collect();
-    let loss: Vec<(f64, f64)> = pairs(&metrics, "updates", "loss_wm")
-        .into_iter()
-        .filter(|p| p.1 > 0.0)
-        .map(|(x, y)| (x, y.log10()))
-        .collect();
-    let mut cv = Canvas {
-        w: 2 * W,
-        h: 2 * H,
-        px: vec![24; 2 * W * 2 * H * 3],
-    };
-    panel(
-        &mut cv,
-        0,
-        0,
-        "RETURN / FRAMES",
-        &[(&rets, [90, 90, 160], false), (&avg, [120, 200, 255], true)],
+    // Per panel, one curve per run.
+    let mut panels: Vec<Vec<Curve>> = (0..6).map(|_| Vec::new()).collect();
+    for d in run_dirs {
+        let metrics = read_jsonl(&d.join("metrics.jsonl"));
+        let episodes = read_jsonl(&d.join("episodes.jsonl"));
+        let evals = read_jsonl(&d.join("evals.jsonl"));
+        if metrics.is_empty() && episodes.is_empty() {
+            return Err(Error::Invalid(format!(
+                "plot: {} has no metrics.jsonl or episodes.jsonl yet (is it a run directory?)",
+                d.display()
+            )));
+        }
+        panels[0].push(curve(pairs(&episodes, "env_frames", "return"), false));
+        panels[1].push(curve(pairs(&evals, "env_frames", "return_mean"), false));
+        panels[2].push(curve(pairs(&metrics, "updates", "loss_wm"), true));
+        panels[3].push(curve(pairs(&metrics, "updates", "loss_rew"), true));
+        panels[4].push(curve(pairs(&metrics, "updates", "entropy"), false));
+        panels[5].push(curve(pairs(&metrics, "updates", "imagined_return"), false));
+    }
+    let (w, h) = SIZE;
+    let mut pic = Picture::new(w, h, WHITE);
+    // The legend: a swatch and the directory of each run.
+    let mut x = 12i64;
+    for (i, d) in run_dirs.iter().enumerate() {
+        let col = PALETTE[i % PALETTE.len()];
+        pic.rect(x, 9, 18, 8, col);
+        let name = d.display().to_string();
+        pic.text(x + 24, 8, &name, INK, Anchor::Left, TextSize::Small);
+        x += 24 + 6 * name.chars().count() as i64 + 24;
+    }
+    pic.text(
+        w as i64 - 12,
+        8,
+        &format!("points: raw; lines: mean of the last {SMOOTH}"),
+        AXIS,
+        Anchor::Right,
+        TextSize::Small,
     );
-    panel(
-        &mut cv,
-        W,
-        0,
-        "EVAL SCORE % / FRAMES",
-        &[(&pairs(&evals, "env_frames", "score"), [120, 230, 120], true)],
-    );
-    panel(
-        &mut cv,
-        0,
-        H,
-        "WM LOSS LOG10 / UPDATES",
-        &[(&loss, [255, 170, 80], true)],
-    );
-    panel(
-        &mut cv,
-        W,
-        H,
-        "FPS / FRAMES",
-        &[(&pairs(&metrics, "env_frames", "fps"), [230, 120, 230], true)],
-    );
-    let file = std::fs::File::create(out)
-        .map_err(|e| Error::Invalid(format!("--out {}: {e}", out.display())))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), cv.w as u32, cv.h as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    enc.write_header()
-        .and_then(|mut w| w.write_image_data(&cv.px))
-        .map_err(|e| Error::Invalid(format!("writing {}: {e}", out.display())))
+    let titles: [(&str, &str, bool); 6] = [
+        ("training-episode return", "environment frames", false),
+        (
+            "eval return (mean of its episodes)",
+            "environment frames",
+            false,
+        ),
+        ("world-model loss (log scale)", "updates", true),
+        ("reward loss (log scale)", "updates", true),
+        ("actor entropy (nats)", "updates", false),
+        ("imagined lambda-return", "updates", false),
+    ];
+    for (k, ((title, xlabel, log), curves)) in titles.iter().zip(&panels).enumerate() {
+        let (ox, oy) = ((k % COLS) * PW, LEGEND + (k / COLS) * PH);
+        panel(&mut pic, ox, oy, title, xlabel, *log, curves);
+    }
+    pic.save_png(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{tick_label, ticks};
+
+    #[test]
+    fn ticks_are_round_and_cover_the_range() {
+        assert_eq!(ticks(0.0, 97.0, 5).0, vec![0.0, 20.0, 40.0, 60.0, 80.0]);
+        assert_eq!(ticks(0.13, 0.87, 5).0, vec![0.2, 0.4, 0.6, 0.8]);
+        assert_eq!(ticks(-1.2, 1.2, 5).0, vec![-1.0, -0.5, 0.0, 0.5, 1.0]);
+        let (t, s) = ticks(1_000.0, 11_000.0, 5);
+        assert_eq!((t[0], s), (2_000.0, 2_000.0));
+        assert_eq!(tick_label(20_000.0, 5_000.0), "20K");
+        assert_eq!(tick_label(1_500_000.0, 500_000.0), "1.5M");
+        assert_eq!(tick_label(0.25, 0.05), "0.25");
+        assert_eq!(tick_label(3.0, 1.0), "3");
+        assert_eq!(tick_label(-0.0, 0.5), "0");
+        assert_eq!(tick_label(2.5, 0.5), "2.5");
+    }
 }

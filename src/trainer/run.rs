@@ -3,55 +3,24 @@
 //! frames after the prefill, progress on the terminal, `metrics.jsonl` and `episodes.jsonl`
 //! in the run directory, checkpoints every `checkpoint_every` updates and on Ctrl-C.
 
+use super::acting::{FRAME, frames_tensor, observe, one_hot_host, policy_actions};
 use super::checkpoint;
 use super::config::TrainConfig;
-use crate::agent::{Agent, AgentReport};
-use crate::engine::{Gpu, Tensor, ops, rng};
+use super::state::{Counters, EnvTrack, Trainer};
+use crate::agent::Agent;
+use crate::engine::{Gpu, rng};
 use crate::envs::crafter::data;
-use crate::envs::{EnvMaker, EnvSpec, VecEnv};
+use crate::envs::{EnvMaker, EnvSpec};
 use crate::error::{Error, Result};
-use crate::model::{ActState, Batch, Memory};
+use crate::model::Batch;
 use crate::replay::{HostBatch, Replay, Step};
-use serde::{Deserialize, Serialize};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-/// Bytes of one 64×64×3 frame.
-pub const FRAME: usize = 64 * 64 * 3;
-
 /// Updates in a row with a non-finite loss or gradient after which the run stops.
 const MAX_BAD_UPDATES: u32 = 3;
-
-/// One environment's episode so far and the step it is showing.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EnvTrack {
-    /// Crafter's episode number (1 = the first of its seed).
-    pub episode: u64,
-    /// Actions since the episode began (to rebuild it on resume).
-    pub actions: Vec<u8>,
-    /// The replay fields of the frame on show: the action that led to it, the reward and
-    /// continue that came with it, whether it starts an episode.
-    pub action: u8,
-    pub reward: f32,
-    pub cont: bool,
-    pub first: bool,
-    pub ret: f64,
-    pub len: u64,
-}
-
-/// Counters and small state a checkpoint carries.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Counters {
-    pub env_frames: u64,
-    pub updates: u64,
-    pub episodes: u64,
-    pub frames_since_update: u64,
-    pub bad_streak: u32,
-    /// Returns of the last 20 episodes.
-    pub recent_returns: Vec<f64>,
-}
 
 /// What `run` reports when it ends.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,105 +29,6 @@ pub struct TrainSummary {
     pub updates: u64,
     pub episodes: u64,
     pub interrupted: bool,
-}
-
-pub struct Trainer {
-    pub cfg: TrainConfig,
-    pub gpu: Gpu,
-    pub agent: Agent,
-    pub(crate) replay: Replay,
-    pub(crate) envs: VecEnv,
-    pub(crate) maker: EnvMaker,
-    pub(crate) tracks: Vec<EnvTrack>,
-    pub(crate) act: Option<ActState>,
-    pub(crate) memory: Option<Memory>,
-    pub counters: Counters,
-    pub run_dir: PathBuf,
-    last: Option<AgentReport>,
-}
-
-/// The run's environments: env i plays seed `seed + i`.
-pub fn make_envs(maker: &EnvMaker, cfg: &TrainConfig, seed: u64, n: usize) -> Result<VecEnv> {
-    if maker.spec.name() != cfg.env {
-        return Err(Error::Invalid(format!(
-            "the run's environment is {}, the env maker's {}",
-            cfg.env,
-            maker.spec.name()
-        )));
-    }
-    let envs = maker.make(seed, n, cfg.episode_limit())?;
-    if envs.num_actions() != cfg.wm.actions {
-        return Err(Error::Invalid(format!(
-            "{} has {} actions, the world model {}",
-            cfg.env,
-            envs.num_actions(),
-            cfg.wm.actions
-        )));
-    }
-    Ok(envs)
-}
-
-/// Frames (n × 64×64×3 bytes) → (n, 64, 64, 3) in [−0.5, 0.5] (spec §1).
-pub fn frames_tensor(g: &Gpu, bytes: &[u8], lead: &[usize]) -> Result<Tensor> {
-    let v: Vec<f32> = bytes.iter().map(|&b| b as f32 / 255.0 - 0.5).collect();
-    let mut shape = lead.to_vec();
-    shape.extend_from_slice(&[64, 64, 3]);
-    g.upload("frames", &shape, &v)
-}
-
-fn one_hot_host(idx: &[u8], k: usize) -> Vec<f32> {
-    let mut v = vec![0.0; idx.len() * k];
-    for (i, &a) in idx.iter().enumerate() {
-        v[i * k + a as usize] = 1.0;
-    }
-    v
-}
-
-/// One acting observation for N envs: the frames on show, the action that led to each and
-/// whether each starts an episode, through `WorldModel::observe_step` (latent sampled from
-/// stream `stream`).
-pub(crate) fn observe(
-    agent: &Agent,
-    frames: &[u8],
-    prev: &[u8],
-    first: &[bool],
-    state: Option<&ActState>,
-    seed: u64,
-    stream: u64,
-) -> Result<ActState> {
-    let g = agent.wm.params.group.params()[0].gpu().clone();
-    let (n, a_n) = (prev.len(), agent.wm.cfg.actions);
-    let obs = frames_tensor(&g, frames, &[n])?;
-    let action = g.upload("prev action", &[n, a_n], &one_hot_host(prev, a_n))?;
-    let fl: Vec<f32> = first.iter().map(|&f| f as u8 as f32).collect();
-    let fl = g.upload("is_first", &[n], &fl)?;
-    agent
-        .wm
-        .observe_step(&obs, state, &action, &fl, seed, stream)
-}
-
-/// The actor's sampled action (unimixed by `mix`, stream `stream`) for each env of `state`:
-/// one readback of N values.
-pub(crate) fn policy_actions(
-    agent: &Agent,
-    state: &ActState,
-    mix: f32,
-    seed: u64,
-    stream: u64,
-) -> Result<Vec<usize>> {
-    let a = state.z.gpu().no_grad(|| -> Result<Tensor> {
-        let logits = agent.ac.policy_logits(&state.z, &state.h)?;
-        ops::argmax(&ops::categorical_sample(&logits, mix, seed, stream)?)
-    })?;
-    Ok(a.to_vec()?.iter().map(|&x| x as usize).collect())
-}
-
-/// The policy's most likely action per env.
-pub(crate) fn mode_actions(agent: &Agent, state: &ActState) -> Result<Vec<usize>> {
-    let a = state.z.gpu().no_grad(|| -> Result<Tensor> {
-        ops::argmax(&agent.ac.policy_logits(&state.z, &state.h)?)
-    })?;
-    Ok(a.to_vec()?.iter().map(|&x| x as usize).collect())
 }
 
 /// A host batch as the world model's tensors (B, T, …).
@@ -507,6 +377,7 @@ impl Trainer {
         let Some(r) = &self.last else { return Ok(()) };
         let rr = &self.counters.recent_returns;
         let mean_ret = (!rr.is_empty()).then(|| rr.iter().sum::<f64>() / rr.len() as f64);
+        let pool = self.gpu.pool_stats();
         let rec = serde_json::json!({
             "updates": self.counters.updates,
             "env_frames": self.counters.env_frames,
@@ -530,6 +401,11 @@ impl Trainer {
             "grad_norm_actor": r.grad_norms[1],
             "grad_norm_critic": r.grad_norms[2],
             "episode_return_recent": mean_ret,
+            // Memory, to see a leak in a long run (tools/soak.sh reads these).
+            "pool_live_bytes": pool.live_bytes,
+            "pool_total_bytes": pool.total_bytes,
+            "pool_buffers_created": pool.created + pool.staging_created,
+            "rss_bytes": resident_bytes(),
         });
         append_line(&self.run_dir.join("metrics.jsonl"), &rec.to_string())
     }
@@ -654,6 +530,20 @@ impl Trainer {
             interrupted,
         })
     }
+}
+
+/// The process's resident memory in bytes (`VmRSS` of `/proc/self/status`; None where
+/// there is none).
+fn resident_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    Some(kb * 1024)
 }
 
 fn eta(secs: f64) -> String {
