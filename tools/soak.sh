@@ -7,8 +7,8 @@
 # warm-up (the first 10 % of the updates, at least 600: the replay is full by then), the
 # samples are split in two halves; the run fails if the second half's peak exceeds the
 # first half's by more than the tolerance: 1 % for the pool's bytes and buffers (a pool
-# that reuses its buffers does not grow at all), 5 % for the resident memory (the
-# allocator's own slack).
+# that reuses its buffers does not grow at all), 8 MiB for the resident memory (the
+# allocator's own slack; a leak of one frame per step is ~12 KiB a frame).
 #
 # usage: tools/soak.sh [--updates N] [--log N] [--out DIR] [--bin PATH] [--check-only]
 #   --updates 10000   updates to run (4 frames each after a 32-frame prefill)
@@ -69,25 +69,27 @@ post = [r for r in rows if r["updates"] > warm]
 if len(post) < 4:
     sys.exit(f"soak: only {len(post)} samples after the warm-up of {warm} updates; run longer")
 half = len(post) // 2
-checks = [("pool_live_bytes", 0.01), ("pool_total_bytes", 0.01),
-          ("pool_buffers_created", 0.01), ("rss_bytes", 0.05)]
+# (key, relative tolerance, absolute tolerance): both must be exceeded to fail.
+checks = [("pool_live_bytes", 0.01, 0), ("pool_total_bytes", 0.01, 0),
+          ("pool_buffers_created", 0.01, 0), ("rss_bytes", 0.0, 8 << 20)]
 print(f"soak: {len(rows)} samples up to update {last}; warm-up {warm} updates")
-print(f"{'update':>7} " + " ".join(f"{k:>22}" for k, _ in checks))
+print(f"{'update':>7} " + " ".join(f"{k:>22}" for k, _, _ in checks))
 step = max(1, len(rows) // 10)
 for r in rows[::step] + [rows[-1]]:
-    print(f"{r['updates']:>7} " + " ".join(f"{(r.get(k) or 0):>22,}" for k, _ in checks))
+    print(f"{r['updates']:>7} " + " ".join(f"{(r.get(k) or 0):>22,}" for k, _, _ in checks))
 failed = []
-for k, tol in checks:
+for k, tol, slack in checks:
     a = [r[k] for r in post[:half] if r.get(k) is not None]
     b = [r[k] for r in post[half:] if r.get(k) is not None]
     if not a or not b:
         print(f"{k}: not measured on this machine")
         continue
     growth = (max(b) - max(a)) / max(max(a), 1)
-    verdict = "ok" if growth <= tol else "GROWS"
+    grows = growth > tol and max(b) - max(a) > slack
+    verdict = "GROWS" if grows else "ok"
     print(f"{k}: peak {max(a):,} in the first half after warm-up, {max(b):,} in the second "
-          f"({growth:+.2%}; tolerance {tol:.0%}): {verdict}")
-    if growth > tol:
+          f"({growth:+.2%}, {max(b) - max(a):+,}; tolerance {tol:.0%} or {slack:,}): {verdict}")
+    if grows:
         failed.append(k)
 if failed:
     sys.exit("soak: memory grows after warm-up: " + ", ".join(failed))
