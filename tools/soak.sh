@@ -4,7 +4,8 @@
 #
 # The run logs, every LOG updates, the engine pool's live bytes, its total bytes, the
 # buffers it ever created and the process's resident memory (metrics.jsonl). After the
-# warm-up (the first 10 % of the updates, at least 600: the replay is full by then), the
+# warm-up (the first 10 % of the updates, at least 1 000: by then the replay's mapped file,
+# its 2 000 frames plus a checkpoint interval of slack per env, is all touched), the
 # samples are split in two halves; the run fails if the second half's peak exceeds the
 # first half's by more than the tolerance: 1 % for the pool's bytes and buffers (a pool
 # that reuses its buffers does not grow at all), 8 MiB for the resident memory (the
@@ -53,7 +54,7 @@ if [ "$check_only" = 0 ]; then
     echo "soak: $updates tiny updates ($frames frames) into $out, a sample every $log updates ($(date -u +%H:%M))"
     start=$(date +%s)
     "$bin" train --preset tiny --run-dir "$out" --steps "$frames" \
-        --set log_every="$log" --set checkpoint_every=1000 --quiet
+        --set log_every="$log" --set checkpoint_every=100 --quiet
     echo "soak: the run took $(( $(date +%s) - start )) s"
 fi
 
@@ -64,7 +65,7 @@ rows = [r for r in rows if "pool_live_bytes" in r]
 if not rows:
     sys.exit(f"soak: no memory samples in {sys.argv[1]}")
 last = rows[-1]["updates"]
-warm = max(600, last // 10)
+warm = max(1000, last // 10)
 post = [r for r in rows if r["updates"] > warm]
 if len(post) < 4:
     sys.exit(f"soak: only {len(post)} samples after the warm-up of {warm} updates; run longer")
