@@ -420,10 +420,10 @@ pub fn load_agent(
 ) -> Result<(super::TrainConfig, crate::agent::Agent)> {
     let bytes = std::fs::read(file)
         .map_err(|e| Error::Invalid(format!("cannot read checkpoint {}: {e}", file.display())))?;
-    let prev = file.with_file_name("checkpoint.prev.safetensors");
-    let hint = if file.file_name() == Some(std::ffi::OsStr::new("checkpoint.safetensors"))
-        && prev.exists()
-    {
+    // A run directory's checkpoint: name the one before it, as `load` does.
+    let dir = file.parent().unwrap_or(Path::new("."));
+    let prev = prev_path(dir);
+    let hint = if file == path(dir) && prev.exists() {
         format!(
             " The previous checkpoint {} may still be whole.",
             prev.display()

@@ -33,7 +33,7 @@ const PALETTE: [Rgb; 6] = [
     [86, 180, 233],
 ];
 
-/// `c` mixed halfway to white: the raw points under a run's smoothed line.
+/// `c` mixed two thirds of the way to white: the raw points under a run's smoothed line.
 fn pale(c: Rgb) -> Rgb {
     [
         ((c[0] as u16 + 2 * 255) / 3) as u8,
