@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # The project's test command (README, .ci/run): format and lint checks, then every unit,
 # kernel and environment test in release mode: kernels on the best adapter here (lavapipe on
-# a machine without a GPU, installed on first use), the Crafter port against the Python
-# package in the project's `.venv` (made on first use).
+# a machine without a GPU, installed on first use), every kernel translated for Metal, DX12
+# and GL with naga and its SPIR-V checked by spirv-val (installed on first use), the Crafter
+# port against the Python package in the project's `.venv` (made on first use).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 tools/install-lavapipe.sh
+tools/install-spirv-tools.sh
 tools/setup-python.sh
 # The Vulkan loader warns on every device open without it; compute needs no display.
 if [ -z "${XDG_RUNTIME_DIR:-}" ]; then

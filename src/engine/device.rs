@@ -78,11 +78,15 @@ restricts which APIs are searched.";
 /// All adapters of the instance, best first.
 pub(crate) fn ranked_adapters(instance: &wgpu::Instance) -> Vec<Adapter> {
     let mut all = pollster::block_on(instance.enumerate_adapters(instance_backends()));
-    // Compute needs storage buffers in the compute stage; WebGL-class adapters without them are useless.
-    all.retain(|a| a.limits().max_storage_buffers_per_shader_stage >= 4);
+    // Adapters that offer less than the kernels need go last: chosen only when named or
+    // alone, and then refused by `check_limits` with the limit named.
     all.sort_by_key(|a| {
         let i = a.get_info();
-        (type_rank(i.device_type), backend_rank(i.backend))
+        (
+            !check_limits(&a.limits()).is_empty(),
+            type_rank(i.device_type),
+            backend_rank(i.backend),
+        )
     });
     all
 }
@@ -128,8 +132,24 @@ pub(crate) fn select_adapter(instance: &wgpu::Instance, choice: &AdapterChoice) 
     })
 }
 
-/// Opens the device with the adapter's own limits (not wgpu's conservative defaults).
+/// The limits of `limits` below what the kernels need (`variants::limits_short`), one line
+/// each; empty when the adapter can run the engine.
+pub fn check_limits(limits: &wgpu::Limits) -> Vec<String> {
+    super::variants::limits_short(limits)
+}
+
+/// Opens the device with the adapter's own limits (not wgpu's conservative defaults),
+/// refusing an adapter that offers less than the kernels need.
 pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queue)> {
+    let short = check_limits(&adapter.limits());
+    if !short.is_empty() {
+        return Err(Error::Device(format!(
+            "adapter {} offers less than emerald-wgpu's kernels need: {}. Choose another \
+             adapter with --adapter or {ADAPTER_ENV} (`emerald-wgpu info --all` lists them)",
+            describe(adapter),
+            short.join("; ")
+        )));
+    }
     // SUBGROUP: the `shuffle` and `packed` matmul variants (engine/variants.rs).
     let wanted =
         wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16 | wgpu::Features::SUBGROUP;
@@ -149,6 +169,17 @@ pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queu
 pub fn list_adapters() -> Vec<String> {
     ranked_adapters(&make_instance())
         .iter()
-        .map(describe)
+        .map(|a| {
+            let short = check_limits(&a.limits());
+            if short.is_empty() {
+                describe(a)
+            } else {
+                format!(
+                    "{} — too small for the kernels: {}",
+                    describe(a),
+                    short.join("; ")
+                )
+            }
+        })
         .collect()
 }

@@ -19,6 +19,11 @@ use std::sync::{Arc, Mutex};
 /// Environment variable: `1` keeps naga's runtime bounds checks in every kernel.
 pub const CHECKED_ENV: &str = "EMERALD_CHECKED_SHADERS";
 
+/// Environment variable: a file to which every pipeline compiled is appended, one key a line
+/// (`shader:entry:NAME=value…`); `tools/harvest-pipelines.sh` builds the translation test's
+/// catalogue this way.
+pub const PIPELINE_LOG_ENV: &str = "EMERALD_PIPELINE_LOG";
+
 /// Dispatches one batch can hold before it is submitted on its own.
 const ARENA_SLOTS: usize = 8192;
 
@@ -65,6 +70,7 @@ pub(crate) struct GpuInner {
     pub(crate) limits: wgpu::Limits,
     pub(crate) features: wgpu::Features,
     checked: bool,
+    pipeline_log: Option<std::path::PathBuf>,
     modules: RefCell<HashMap<&'static str, Rc<wgpu::ShaderModule>>>,
     pipes: RefCell<HashMap<String, Rc<Pipe>>>,
     pub(crate) pool: Pool,
@@ -138,6 +144,9 @@ impl Gpu {
             device,
             queue,
             checked,
+            pipeline_log: std::env::var_os(PIPELINE_LOG_ENV)
+                .filter(|v| !v.is_empty())
+                .map(Into::into),
             modules: RefCell::default(),
             pipes: RefCell::default(),
             pool: Pool::new(),
@@ -261,10 +270,7 @@ impl Gpu {
     }
 
     fn pipe(&self, shader: &'static str, entry: &str, consts: &[(&str, f64)]) -> Result<Rc<Pipe>> {
-        let mut key = format!("{shader}:{entry}");
-        for (k, v) in consts {
-            key.push_str(&format!(":{k}={v}"));
-        }
+        let key = super::backends::Pipeline::key(shader, entry, consts);
         if let Some(p) = self.0.pipes.borrow().get(&key) {
             return Ok(p.clone());
         }
@@ -284,6 +290,20 @@ impl Gpu {
                 cache: None,
             });
         self.take_errors(&format!("compiling kernel {key}"))?;
+        if let Some(log) = &self.0.pipeline_log {
+            use std::io::Write;
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(log)
+                .and_then(|mut f| writeln!(f, "{key}"))
+                .map_err(|e| {
+                    Error::Invalid(format!(
+                        "{PIPELINE_LOG_ENV}={}: cannot append to it: {e}",
+                        log.display()
+                    ))
+                })?;
+        }
         let layout = pipeline.get_bind_group_layout(0);
         let p = Rc::new(Pipe { pipeline, layout });
         self.0.pipes.borrow_mut().insert(key, p.clone());

@@ -110,12 +110,5 @@ fn expand(raw: &str) -> Option<String> {
 
 /// Parses and validates one WGSL source with naga, as wgpu would; no device needed.
 pub fn validate_wgsl(name: &str, src: &str) -> Result<(), String> {
-    let module = naga::front::wgsl::parse_str(src).map_err(|e| e.emit_to_string(src))?;
-    let mut v = naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::all(),
-    );
-    v.validate(&module)
-        .map_err(|e| format!("{name}: {}", e.emit_to_string(src)))?;
-    Ok(())
+    super::backends::Module::new(name, src).map(|_| ())
 }

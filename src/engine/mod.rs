@@ -1,5 +1,6 @@
 //! The compute engine: device, pooled tensors, recorded dispatches, tape, ops, optimizer.
 
+pub mod backends;
 pub mod check;
 pub mod device;
 pub mod gpu;

@@ -157,6 +157,7 @@ impl Gpu {
         let info = self.adapter_info();
         variants::unsupported(
             v,
+            info.backend,
             self.limits(),
             self.features(),
             (info.subgroup_min_size, info.subgroup_max_size),

@@ -26,9 +26,16 @@ pub const KERNELS_ENV: &str = "EMERALD_KERNELS";
 /// Environment variable of the tuning policy: `auto` (default), `on`, `off`.
 pub const TUNE_ENV: &str = "EMERALD_TUNE";
 
-/// What a variant needs from the adapter beyond WebGPU's baseline.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What a kernel needs from the adapter: what `backends::Module::needs` reflects from a
+/// shader, and what each variant below declares (the test `kernels-tests/backends.rs` holds
+/// the two equal).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Needs {
+    /// Storage buffers per shader stage.
+    pub storage_buffers: u32,
+    /// Uniform buffers per shader stage (the params block included), each bound with up
+    /// to 64 KiB.
+    pub uniform_buffers: u32,
     /// Bytes of `var<workgroup>` memory.
     pub workgroup_bytes: u32,
     /// Invocations per workgroup.
@@ -36,47 +43,158 @@ pub struct Needs {
     /// `wgpu::Features::SUBGROUP` (shuffles, broadcasts).
     pub subgroups: bool,
     /// Subgroups of exactly this many lanes, made of consecutive `local_invocation_id.x`
-    /// (0: any size). llvmpipe's are 8; a GPU's 32 or 64.
+    /// (0: any size). llvmpipe's are 8; a GPU's 32 or 64. Not visible in a shader: declared.
     pub subgroup_lanes: u32,
-    /// Uniform buffers per shader stage (the params block included), each bound with up
-    /// to 64 KiB.
-    pub uniform_buffers: u32,
 }
 
 impl Needs {
-    const fn basic(invocations: u32) -> Needs {
+    const fn basic(storage_buffers: u32, invocations: u32) -> Needs {
         Needs {
+            storage_buffers,
+            uniform_buffers: 1,
             workgroup_bytes: 0,
             invocations,
             subgroups: false,
             subgroup_lanes: 0,
-            uniform_buffers: 1,
         }
     }
+
+    /// The larger of each need.
+    pub fn max(self, o: Needs) -> Needs {
+        Needs {
+            storage_buffers: self.storage_buffers.max(o.storage_buffers),
+            uniform_buffers: self.uniform_buffers.max(o.uniform_buffers),
+            workgroup_bytes: self.workgroup_bytes.max(o.workgroup_bytes),
+            invocations: self.invocations.max(o.invocations),
+            subgroups: self.subgroups || o.subgroups,
+            subgroup_lanes: self.subgroup_lanes.max(o.subgroup_lanes),
+        }
+    }
+
+    /// Each need above what `limits` offers, as `limit: needs N, the adapter offers M`.
+    pub fn over(&self, limits: &wgpu::Limits) -> Vec<String> {
+        [
+            (
+                "max_storage_buffers_per_shader_stage",
+                self.storage_buffers,
+                limits.max_storage_buffers_per_shader_stage,
+            ),
+            (
+                "max_uniform_buffers_per_shader_stage",
+                self.uniform_buffers,
+                limits.max_uniform_buffers_per_shader_stage,
+            ),
+            (
+                "max_compute_workgroup_storage_size",
+                self.workgroup_bytes,
+                limits.max_compute_workgroup_storage_size,
+            ),
+            (
+                "max_compute_invocations_per_workgroup",
+                self.invocations,
+                limits.max_compute_invocations_per_workgroup,
+            ),
+        ]
+        .into_iter()
+        .filter(|(_, need, offer)| need > offer)
+        .map(|(name, need, offer)| format!("{name}: needs {need}, the adapter offers {offer}"))
+        .collect()
+    }
 }
+
+/// What every kernel outside the variants below needs at most: checked against the adapter
+/// when a device is opened (`device::check_limits`), so an adapter that offers less is
+/// refused with the limit named, not failed at its first dispatch. The backends test holds
+/// this equal to the maximum it reflects from the shaders.
+pub const BASELINE: Needs = Needs {
+    workgroup_bytes: 8192,
+    ..Needs::basic(6, 256)
+};
 
 /// Bytes of one uniform tile of `matmul_packed`.
 pub const UNIFORM_TILE_BYTES: u32 = 65536;
 
+/// A kernel that only one variant dispatches: its file, entry point, and the override
+/// constant that tells variants sharing a file apart (attention's workgroup size `WG`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KernelRef {
+    pub shader: &'static str,
+    pub entry: &'static str,
+    pub constant: Option<(&'static str, f64)>,
+}
+
+const fn k(shader: &'static str, entry: &'static str) -> KernelRef {
+    KernelRef {
+        shader,
+        entry,
+        constant: None,
+    }
+}
+
+const fn kc(shader: &'static str, entry: &'static str, name: &'static str, v: f64) -> KernelRef {
+    KernelRef {
+        shader,
+        entry,
+        constant: Some((name, v)),
+    }
+}
+
+const ATTENTION_ENTRIES: [&str; 5] = [
+    "attn_bounds",
+    "attn_forward",
+    "attn_backward_q",
+    "attn_backward_kv",
+    "attn_backward_pos",
+];
+
+const fn attention(wg: f64) -> [KernelRef; 5] {
+    let e = ATTENTION_ENTRIES;
+    [
+        kc("rel_pos_attention", e[0], "WG", wg),
+        kc("rel_pos_attention", e[1], "WG", wg),
+        kc("rel_pos_attention", e[2], "WG", wg),
+        kc("rel_pos_attention", e[3], "WG", wg),
+        kc("rel_pos_attention", e[4], "WG", wg),
+    ]
+}
+
+const ATTENTION_WG256: [KernelRef; 5] = attention(256.0);
+const ATTENTION_WG64: [KernelRef; 5] = attention(64.0);
+
 /// One variant of a family.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Variant {
     pub name: &'static str,
+    /// The most any of its kernels needs.
     pub needs: Needs,
+    /// The kernels it dispatches that no other variant does (the ones it falls back to are
+    /// their own variant's).
+    pub kernels: &'static [KernelRef],
     /// One line for `emerald-wgpu kernels`.
     pub about: &'static str,
 }
 
 /// A kernel family: its shape classes and its variants.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Family {
     pub name: &'static str,
     pub classes: &'static [&'static str],
     pub variants: &'static [Variant],
 }
 
+const TILES: Needs = Needs {
+    storage_buffers: 3,
+    uniform_buffers: 1,
+    workgroup_bytes: 16384,
+    invocations: 256,
+    subgroups: false,
+    subgroup_lanes: 0,
+};
+
 /// Every family with variants. Adding a variant: its entry here, its dispatch in the op,
 /// its rule below if it should ever be the default, and it is tuned and tested by name.
+/// This table is the one place that says which variant needs which adapter feature and
+/// limit; `unsupported` reads it, and nothing selects a variant `unsupported` refuses.
 pub const FAMILIES: &[Family] = &[
     Family {
         name: "matmul",
@@ -86,59 +204,62 @@ pub const FAMILIES: &[Family] = &[
         variants: &[
             Variant {
                 name: "general",
-                needs: Needs::basic(64),
+                needs: Needs::basic(3, 64),
+                kernels: &[k("matmul", "matmul_general")],
                 about: "any strides, 4×4 outputs per invocation in 32×32 tiles, scalar loads",
             },
             Variant {
                 name: "fast",
-                needs: Needs::basic(64),
+                needs: Needs::basic(3, 64),
+                kernels: &[k("matmul", "matmul_fast")],
                 about: "llvmpipe-shaped: 8×8 outputs per invocation, vec4 loads, no workgroup memory \
                         (K % 4 == 0; falls back to general otherwise)",
             },
             Variant {
                 name: "tiled",
-                needs: Needs {
-                    workgroup_bytes: 16384,
-                    invocations: 256,
-                    subgroups: false,
-                    subgroup_lanes: 0,
-                    uniform_buffers: 1,
-                },
+                needs: TILES,
+                kernels: &[k("matmul", "matmul_tiled")],
                 about: "GPU-shaped: 64×64 tiles in workgroup memory, K tiles of 16 double-buffered, \
                         4×4 per invocation, any strides",
             },
             Variant {
                 name: "tiled_vec4",
-                needs: Needs {
-                    workgroup_bytes: 16384,
-                    invocations: 256,
-                    subgroups: false,
-                    subgroup_lanes: 0,
-                    uniform_buffers: 1,
-                },
+                needs: TILES,
+                kernels: &[k("matmul", "matmul_tiled_vec4")],
                 about: "tiled with vec4 loads (fast's preconditions; falls back to tiled otherwise)",
             },
             Variant {
                 name: "shuffle",
                 needs: Needs {
+                    storage_buffers: 4,
+                    uniform_buffers: 1,
                     workgroup_bytes: 0,
                     invocations: 32,
                     subgroups: true,
                     subgroup_lanes: 8,
-                    uniform_buffers: 1,
                 },
+                kernels: &[
+                    k("matmul_shuffle", "matmul_shuffle"),
+                    k("matmul_shuffle", "matmul_shuffle_b4"),
+                    k("matmul_shuffle", "matmul_shuffle_bt4"),
+                ],
                 about: "llvmpipe-shaped: A loaded once per 8 k by 8 lanes and shared by constant-index \
                         subgroupShuffle, 32 rows × 4 columns per lane, any strides, one dispatch",
             },
             Variant {
                 name: "packed",
                 needs: Needs {
+                    storage_buffers: 2,
+                    uniform_buffers: 9,
                     workgroup_bytes: 0,
-                    invocations: 32,
+                    invocations: 64,
                     subgroups: true,
                     subgroup_lanes: 8,
-                    uniform_buffers: 9,
                 },
+                kernels: &[
+                    k("matmul_pack", "matmul_pack"),
+                    k("matmul_shuffle", "matmul_packed"),
+                ],
                 about: "llvmpipe-shaped: both operands packed on the device into 64 KiB uniform tiles \
                         (branch-free loads) + shuffle; a dispatch per block of C (up to 128×128) and 4 K tiles",
             },
@@ -150,32 +271,91 @@ pub const FAMILIES: &[Family] = &[
         variants: &[
             Variant {
                 name: "wg256",
-                needs: Needs::basic(256),
+                // attn_backward_q binds 12 storage buffers: above WebGPU's default of 8.
+                needs: Needs::basic(12, 256),
+                kernels: &ATTENTION_WG256,
                 about: "one invocation per (batch, query, head), 256 per workgroup",
             },
             Variant {
                 name: "wg64",
-                needs: Needs::basic(64),
+                needs: Needs::basic(12, 64),
+                kernels: &ATTENTION_WG64,
                 about: "the same in workgroups of 64: 4× the workgroups, for GPUs with many cores",
             },
         ],
     },
 ];
 
+/// What `limits` lack for the engine, one line each: the needs of every kernel outside the
+/// variants (`BASELINE`), and each family none of whose variants fits. Empty: the adapter
+/// can run every op.
+pub fn limits_short(limits: &wgpu::Limits) -> Vec<String> {
+    let mut out = BASELINE.over(limits);
+    for f in FAMILIES {
+        let least = f
+            .variants
+            .iter()
+            .map(|v| (v.name, v.needs.over(limits)))
+            .min_by_key(|(_, o)| o.len());
+        if let Some((name, over)) = least
+            && !over.is_empty()
+        {
+            out.push(format!(
+                "{} (no variant fits; {name}): {}",
+                f.name,
+                over.join(", ")
+            ));
+        }
+    }
+    out
+}
+
+/// The variant that owns the pipeline (`shader`, `entry`, `constants`), or `None` for a
+/// kernel every adapter runs (`BASELINE`).
+pub fn owner(
+    shader: &str,
+    entry: &str,
+    constants: &[(&str, f64)],
+) -> Option<(&'static Family, &'static Variant)> {
+    FAMILIES.iter().find_map(|f| {
+        f.variants
+            .iter()
+            .find(|v| {
+                v.kernels.iter().any(|kr| {
+                    // A pipeline that leaves the telling constant at its default is the
+                    // first variant's (whose value is the shader's default).
+                    kr.shader == shader
+                        && kr.entry == entry
+                        && kr.constant.is_none_or(|c| {
+                            constants.contains(&c) || !constants.iter().any(|(n, _)| *n == c.0)
+                        })
+                })
+            })
+            .map(|v| (f, v))
+    })
+}
+
 /// The family named `name`.
 pub fn family(name: &str) -> Option<&'static Family> {
     FAMILIES.iter().find(|f| f.name == name)
 }
 
-/// Why `v` cannot run on an adapter with these limits, features and subgroup sizes
-/// (`(min, max)` lanes, as `wgpu::AdapterInfo` gives them), or `None` if it can.
+/// Why `v` cannot run on an adapter of this back end with these limits, features and
+/// subgroup sizes (`(min, max)` lanes, as `wgpu::AdapterInfo` gives them), or `None` if it can.
 pub fn unsupported(
     v: &Variant,
+    backend: wgpu::Backend,
     limits: &wgpu::Limits,
     features: wgpu::Features,
     subgroup_sizes: (u32, u32),
 ) -> Option<String> {
     let n = v.needs;
+    if n.storage_buffers > limits.max_storage_buffers_per_shader_stage {
+        return Some(format!(
+            "needs {} storage buffers per shader stage, the adapter offers {}",
+            n.storage_buffers, limits.max_storage_buffers_per_shader_stage
+        ));
+    }
     if n.workgroup_bytes > limits.max_compute_workgroup_storage_size {
         return Some(format!(
             "needs {} bytes of workgroup memory, the adapter offers {}",
@@ -187,6 +367,11 @@ pub fn unsupported(
             "needs {} invocations per workgroup, the adapter offers {}",
             n.invocations, limits.max_compute_invocations_per_workgroup
         ));
+    }
+    // wgpu 30's GL back end has no subgroup operations (it never offers the feature); said
+    // here too so that no adapter's report can select a subgroup kernel there.
+    if n.subgroups && backend == wgpu::Backend::Gl {
+        return Some("needs subgroup operations, which wgpu's GL back end does not have".into());
     }
     if n.subgroups && !features.contains(wgpu::Features::SUBGROUP) {
         return Some("needs subgroup operations, which the adapter lacks".into());
@@ -443,12 +628,26 @@ mod tests {
         // WebGPU's downlevel limits give 16 352 bytes of workgroup memory: not the tiles' 16 KiB.
         let low = wgpu::Limits::downlevel_defaults();
         let tiled = family("matmul").expect("matmul").variants[2];
-        let why = unsupported(&tiled, &low, wgpu::Features::empty(), (8, 8)).expect("refused");
+        let why = unsupported(
+            &tiled,
+            wgpu::Backend::Vulkan,
+            &low,
+            wgpu::Features::empty(),
+            (8, 8),
+        )
+        .expect("refused");
         assert!(why.contains("16384 bytes of workgroup memory"), "{why}");
         let ok = |v: &str| {
             let f = family("matmul").expect("matmul");
             let v = f.variants.iter().find(|x| x.name == v).expect("variant");
-            unsupported(v, &low, wgpu::Features::empty(), (8, 8)).is_none()
+            unsupported(
+                v,
+                wgpu::Backend::Vulkan,
+                &low,
+                wgpu::Features::empty(),
+                (8, 8),
+            )
+            .is_none()
         };
         assert_eq!(rule("matmul", "large", false, ok), "general");
         assert_eq!(rule("matmul", "large", false, |_| true), "tiled_vec4");
@@ -461,6 +660,7 @@ mod tests {
             let v = f.variants.iter().find(|x| x.name == v).expect("variant");
             unsupported(
                 v,
+                wgpu::Backend::Vulkan,
                 &wgpu::Limits::default(),
                 wgpu::Features::SUBGROUP,
                 (32, 64),
@@ -473,6 +673,7 @@ mod tests {
         let shuffle = family("matmul").expect("matmul").variants[4];
         let why = unsupported(
             &shuffle,
+            wgpu::Backend::Vulkan,
             &wgpu::Limits::default(),
             wgpu::Features::SUBGROUP,
             (32, 64),
@@ -481,6 +682,7 @@ mod tests {
         assert!(why.contains("exactly 8 lanes"), "{why}");
         let why = unsupported(
             &shuffle,
+            wgpu::Backend::Vulkan,
             &wgpu::Limits::default(),
             wgpu::Features::empty(),
             (8, 8),
@@ -492,12 +694,46 @@ mod tests {
             max_uniform_buffers_per_shader_stage: 8,
             ..Default::default()
         };
-        let why = unsupported(&packed, &few, wgpu::Features::SUBGROUP, (8, 8)).expect("refused");
+        let why = unsupported(
+            &packed,
+            wgpu::Backend::Vulkan,
+            &few,
+            wgpu::Features::SUBGROUP,
+            (8, 8),
+        )
+        .expect("refused");
         assert!(why.contains("9 uniform buffers"), "{why}");
+        // On GL no subgroup variant is ever selectable, whatever the adapter reports.
+        for v in [shuffle, packed] {
+            let why = unsupported(
+                &v,
+                wgpu::Backend::Gl,
+                &wgpu::Limits::default(),
+                wgpu::Features::SUBGROUP,
+                (8, 8),
+            )
+            .expect("refused on GL");
+            assert!(why.contains("GL back end"), "{why}");
+        }
+        let on_gl = |v: &str| {
+            let f = family("matmul").expect("matmul");
+            let v = f.variants.iter().find(|x| x.name == v).expect("variant");
+            unsupported(
+                v,
+                wgpu::Backend::Gl,
+                &wgpu::Limits::default(),
+                wgpu::Features::SUBGROUP,
+                (8, 8),
+            )
+            .is_none()
+        };
+        assert_eq!(rule("matmul", "large", true, on_gl), "fast");
+        assert_eq!(rule("matmul", "small", true, on_gl), "general");
         assert_eq!(rule("attention", "all", false, |_| true), "wg64");
         assert!(
             unsupported(
                 &tiled,
+                wgpu::Backend::Vulkan,
                 &wgpu::Limits::default(),
                 wgpu::Features::empty(),
                 (32, 32)
