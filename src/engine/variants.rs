@@ -26,7 +26,7 @@ pub const KERNELS_ENV: &str = "EMERALD_KERNELS";
 /// Environment variable of the tuning policy: `auto` (default), `on`, `off`.
 pub const TUNE_ENV: &str = "EMERALD_TUNE";
 
-/// What a kernel needs from the adapter: what `backends::Module::needs` reflects from a
+/// What a kernel needs from the adapter: what `backends::Specialised::needs` reflects from a
 /// shader, and what each variant below declares (the test `kernels-tests/backends.rs` holds
 /// the two equal).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
