@@ -11,17 +11,6 @@ use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_emerald-wgpu");
 
-fn ready() -> bool {
-    match emerald_wgpu::Gpu::from_arg(None) {
-        Ok(_) => true,
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
-        Err(e) => {
-            eprintln!("SKIPPED: no GPU adapter ({e})");
-            false
-        }
-    }
-}
-
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("emerald-devtools-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -57,7 +46,7 @@ fn text(o: &Output) -> (String, String) {
 
 #[test]
 fn selftest_passes_on_this_adapter_and_writes_json() {
-    if !ready() {
+    if !common::adapter_ready() {
         return;
     }
     let d = tmp("selftest");
@@ -96,7 +85,7 @@ fn selftest_passes_on_this_adapter_and_writes_json() {
 
 #[test]
 fn selftest_fails_naming_the_family_when_a_kernel_is_broken() {
-    if !ready() {
+    if !common::adapter_ready() {
         return;
     }
     let d = tmp("broken");
@@ -150,7 +139,7 @@ fn selftest_fails_naming_the_family_when_a_kernel_is_broken() {
 
 #[test]
 fn autotune_cache_is_written_reused_and_ignored_when_the_driver_changes() {
-    if !ready() {
+    if !common::adapter_ready() {
         return;
     }
     let d = tmp("tune");
@@ -217,7 +206,7 @@ fn autotune_cache_is_written_reused_and_ignored_when_the_driver_changes() {
 
 #[test]
 fn forced_variants_are_checked_by_name_and_against_the_adapter() {
-    if !ready() {
+    if !common::adapter_ready() {
         return;
     }
     let d = tmp("forced");
@@ -244,7 +233,7 @@ fn forced_variants_are_checked_by_name_and_against_the_adapter() {
 
 #[test]
 fn bench_quick_measures_and_writes_json() {
-    if !ready() {
+    if !common::adapter_ready() {
         return;
     }
     let d = tmp("bench");
@@ -299,7 +288,7 @@ fn bench_quick_measures_and_writes_json() {
 
 #[test]
 fn gpu_check_quick_runs_end_to_end() {
-    if !ready() || common::textures().is_none() {
+    if !common::adapter_ready() || common::textures().is_none() {
         return;
     }
     let tex = emerald_wgpu::envs::crafter::assets::find_assets(None).expect("textures");

@@ -10,23 +10,9 @@ use std::process::Command;
 const BIN: &str = env!("CARGO_BIN_EXE_emerald-wgpu");
 const CATALOGUE: &str = include_str!("../kernels-tests/pipelines.txt");
 
-fn ready() -> bool {
-    if common::textures().is_none() {
-        return false;
-    }
-    match emerald_wgpu::Gpu::from_arg(None) {
-        Ok(_) => true,
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
-        Err(e) => {
-            eprintln!("SKIPPED: no GPU adapter ({e})");
-            false
-        }
-    }
-}
-
 #[test]
 fn every_pipeline_a_run_compiles_is_in_the_catalogue() {
-    if !ready() {
+    if !common::trainer_ready() {
         return;
     }
     let known: std::collections::HashSet<&str> = CATALOGUE

@@ -13,22 +13,6 @@ use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_emerald-wgpu");
 
-/// Whether the machine can run these tests (an adapter and the textures); under CI=true
-/// a missing one fails.
-fn ready() -> bool {
-    if common::textures().is_none() {
-        return false;
-    }
-    match emerald_wgpu::Gpu::from_arg(None) {
-        Ok(_) => true,
-        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
-        Err(e) => {
-            eprintln!("SKIPPED: no GPU adapter ({e})");
-            false
-        }
-    }
-}
-
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!(
         "emerald-trainer-test-{}-{name}",
@@ -85,7 +69,7 @@ fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
-    if !ready() {
+    if !common::trainer_ready() {
         return;
     }
     // Uninterrupted.
@@ -347,7 +331,7 @@ fn bad_arguments_get_clear_errors() {
     // A run directory that cannot be created (its parent is a file).
     let file = std::env::temp_dir().join(format!("emerald-not-a-dir-{}", std::process::id()));
     std::fs::write(&file, b"x").expect("file");
-    if ready() {
+    if common::trainer_ready() {
         let sub = file.join("run").display().to_string();
         let out = run(&["train", "--preset", "tiny", "--run-dir", &sub]);
         let err = String::from_utf8_lossy(&out.stderr);
@@ -445,7 +429,7 @@ fn tiny_train(d: &Path, steps: u64, sets: &[&str]) -> Output {
 /// Periodic evaluation: every `eval_every` updates a line in evals.jsonl and a dream image.
 #[test]
 fn periodic_evaluation_writes_evals_and_dreams() {
-    if !ready() {
+    if !common::trainer_ready() {
         return;
     }
     let d = dir("evals");
@@ -509,7 +493,7 @@ fn periodic_evaluation_writes_evals_and_dreams() {
 /// world model's parameters explode after its first step, so every later loss is NaN.
 #[test]
 fn non_finite_updates_are_skipped_then_stop_the_run() {
-    if !ready() {
+    if !common::trainer_ready() {
         return;
     }
     let d = dir("nan");
@@ -537,7 +521,7 @@ fn non_finite_updates_are_skipped_then_stop_the_run() {
 fn corrupted_checkpoints_are_refused_never_loaded() {
     use emerald_wgpu::trainer::checkpoint::verify;
     use rand::{Rng, SeedableRng};
-    if !ready() {
+    if !common::trainer_ready() {
         return;
     }
     let d = dir("corrupt");
@@ -610,7 +594,7 @@ fn corrupted_checkpoints_are_refused_never_loaded() {
 
 #[test]
 fn runs_record_their_kernel_variants_and_resume_with_them() {
-    if !ready() {
+    if !common::trainer_ready() {
         return;
     }
     let d = dir("kernels");

@@ -17,3 +17,21 @@ pub fn textures() -> Option<Arc<Textures>> {
         }
     }
 }
+
+/// Whether this machine has a GPU adapter for the tests that run the binary; a missing one
+/// prints `SKIPPED` with the reason, or fails under `CI=true`.
+pub fn adapter_ready() -> bool {
+    match emerald_wgpu::Gpu::from_arg(None) {
+        Ok(_) => true,
+        Err(e) if std::env::var("CI").is_ok_and(|v| v == "true") => panic!("CI=true: {e}"),
+        Err(e) => {
+            eprintln!("SKIPPED: no GPU adapter ({e})");
+            false
+        }
+    }
+}
+
+/// `adapter_ready`, and Crafter's textures too (training and evaluation need them).
+pub fn trainer_ready() -> bool {
+    textures().is_some() && adapter_ready()
+}
