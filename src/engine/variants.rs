@@ -599,6 +599,19 @@ impl Selection {
 mod tests {
     use super::*;
 
+    /// Whether the rule may pick matmul variant `name` on an adapter with these facts.
+    fn matmul_selectable(
+        name: &str,
+        backend: wgpu::Backend,
+        limits: &wgpu::Limits,
+        features: wgpu::Features,
+        subgroup_sizes: (u32, u32),
+    ) -> bool {
+        let f = family("matmul").expect("matmul");
+        let v = f.variants.iter().find(|x| x.name == name).expect("variant");
+        unsupported(v, backend, limits, features, subgroup_sizes).is_none()
+    }
+
     #[test]
     fn choices_parse_and_round_trip() {
         let c = parse_choices("matmul=tiled, attention=wg64,matmul.small=general", "test")
@@ -638,16 +651,13 @@ mod tests {
         .expect("refused");
         assert!(why.contains("16384 bytes of workgroup memory"), "{why}");
         let ok = |v: &str| {
-            let f = family("matmul").expect("matmul");
-            let v = f.variants.iter().find(|x| x.name == v).expect("variant");
-            unsupported(
+            matmul_selectable(
                 v,
                 wgpu::Backend::Vulkan,
                 &low,
                 wgpu::Features::empty(),
                 (8, 8),
             )
-            .is_none()
         };
         assert_eq!(rule("matmul", "large", false, ok), "general");
         assert_eq!(rule("matmul", "large", false, |_| true), "tiled_vec4");
@@ -656,16 +666,13 @@ mod tests {
         // Without subgroups of 8 lanes (a GPU, or an adapter lacking the feature) the CPU
         // rule falls back to the kernels that need none.
         let gpu_like = |v: &str| {
-            let f = family("matmul").expect("matmul");
-            let v = f.variants.iter().find(|x| x.name == v).expect("variant");
-            unsupported(
+            matmul_selectable(
                 v,
                 wgpu::Backend::Vulkan,
                 &wgpu::Limits::default(),
                 wgpu::Features::SUBGROUP,
                 (32, 64),
             )
-            .is_none()
         };
         assert_eq!(rule("matmul", "large", true, gpu_like), "fast");
         assert_eq!(rule("matmul", "thin", true, gpu_like), "fast");
@@ -716,16 +723,13 @@ mod tests {
             assert!(why.contains("GL back end"), "{why}");
         }
         let on_gl = |v: &str| {
-            let f = family("matmul").expect("matmul");
-            let v = f.variants.iter().find(|x| x.name == v).expect("variant");
-            unsupported(
+            matmul_selectable(
                 v,
                 wgpu::Backend::Gl,
                 &wgpu::Limits::default(),
                 wgpu::Features::SUBGROUP,
                 (8, 8),
             )
-            .is_none()
         };
         assert_eq!(rule("matmul", "large", true, on_gl), "fast");
         assert_eq!(rule("matmul", "small", true, on_gl), "general");
