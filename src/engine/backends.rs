@@ -68,9 +68,7 @@ impl Target {
             wgpu::Features::empty()
         }
     }
-}
 
-impl Target {
     /// What naga may accept for this target: what wgpu-core validates a module against
     /// (the device's features, here the most this target's devices can have) and what
     /// naga's writer for it supports.
