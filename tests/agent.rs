@@ -158,9 +158,10 @@ fn a_1000_step_rollout_keeps_the_pool_flat() {
     ac_cfg.horizon = 1000;
     let agent = Agent::new(&g, cfg.clone(), ac_cfg, 2).expect("agent");
     let b = model_ref::batch(&g, &cfg, 2, 6, 11);
-    let (_, _, _, post) = g
+    let post = g
         .no_grad(|| agent.wm.losses_full(&b, None, 1, 0))
-        .expect("observe");
+        .expect("observe")
+        .posterior;
     let st = starts(&post, &b.continues, cfg.context, 1).expect("starts");
     drop(post);
     let mut marks = Vec::new();

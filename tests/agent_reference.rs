@@ -131,9 +131,10 @@ fn setup(g: &Gpu, steps: usize) -> (Agent, Starts, WmConfig) {
     fill(&pick(&agent.ac.critic_params, "critic.out.bias"), 4, 2.0);
     fill(&pick(&agent.ac.slow_params, "critic.out.weight"), 5, 2.0);
     let b = batch(g, &cfg, 2, 6, 7);
-    let (_, _, _, post) = g
+    let post = g
         .no_grad(|| agent.wm.losses_full(&b, None, 4, 0))
-        .expect("observe");
+        .expect("observe")
+        .posterior;
     let st = starts(&post, &b.continues, cfg.context, 1).expect("starts");
     (agent, st, cfg)
 }

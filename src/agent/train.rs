@@ -22,6 +22,11 @@ pub struct ImaginedLosses {
     pub ret: Tensor,
     pub reward: Tensor,
     pub scale: Tensor,
+    /// Diagnostics over starts and k < H (detached): the normalised advantage's mean and
+    /// mean square, and the critic's mean |v(s_k) − R_k| against its λ-return targets.
+    pub adv_mean: Tensor,
+    pub adv_sq: Tensor,
+    pub critic_error: Tensor,
 }
 
 /// What one agent step reports (one readback).
@@ -34,6 +39,11 @@ pub struct AgentReport {
     pub ret: f32,
     pub reward: f32,
     pub scale: f32,
+    /// The normalised advantage (R − v)/S: mean and standard deviation over starts and k.
+    pub adv_mean: f32,
+    pub adv_sd: f32,
+    /// The critic's mean |v(s_k) − R_k| against its λ-return targets (before its update).
+    pub critic_error: f32,
     /// Global gradient norms (before clipping) of the world model, actor and critic; a
     /// non-finite one means Adam skipped that group's update.
     pub grad_norms: [f32; 3],
@@ -135,6 +145,7 @@ impl Agent {
         let scale = ops::slice(&ac.retnorm, 0, 2, 1)?;
         let count = (starts.len() * h_len) as f32;
         let (mut actor, mut critic, mut ent, mut rsum) = (None, None, None, None);
+        let (mut asum, mut asq, mut cerr) = (None, None, None);
         let add = |acc: Option<Tensor>, x: Tensor| -> Result<Option<Tensor>> {
             Ok(Some(match acc {
                 None => x,
@@ -145,6 +156,16 @@ impl Agent {
             let n = p.ret.shape()[0];
             let v = ops::slice(&p.val, 1, 0, h_len)?;
             let adv = gpu.no_grad(|| p.ret.sub(&v)?.div(&scale))?;
+            let (a1, a2, ce) = gpu.no_grad(|| -> Result<_> {
+                Ok((
+                    ops::sum_all(&adv)?,
+                    ops::sum_all(&adv.square()?)?,
+                    ops::sum_all(&p.ret.sub(&v)?.abs()?)?,
+                ))
+            })?;
+            asum = add(asum, a1)?;
+            asq = add(asq, a2)?;
+            cerr = add(cerr, ce)?;
             let logp = ops::categorical_log_prob(&p.policy_logits, &p.actions, cfg.unimix)?;
             let entropy = ops::categorical_entropy(&p.policy_logits, cfg.unimix)?; // (n, H)
             let obj = logp.mul(&adv)?.add(&entropy.mul_scalar(cfg.entropy)?)?;
@@ -173,6 +194,9 @@ impl Agent {
             ret: rsum.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
             reward: rew_all,
             scale,
+            adv_mean: asum.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
+            adv_sq: asq.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
+            critic_error: cerr.ok_or_else(missing)?.mul_scalar(1.0 / count)?,
         })
     }
 
@@ -213,6 +237,9 @@ impl Agent {
                 &l.ret.detach(),
                 &l.reward.detach(),
                 &l.scale,
+                &l.adv_mean,
+                &l.adv_sq,
+                &l.critic_error,
                 self.wm.params.group.grad_norm(),
                 self.ac.actor_params.group.grad_norm(),
                 self.ac.critic_params.group.grad_norm(),
@@ -229,7 +256,10 @@ impl Agent {
                 ret: v[3],
                 reward: v[4],
                 scale: v[5],
-                grad_norms: [v[6], v[7], v[8]],
+                adv_mean: v[6],
+                adv_sd: (v[7] - v[6] * v[6]).max(0.0).sqrt(),
+                critic_error: v[8],
+                grad_norms: [v[9], v[10], v[11]],
             },
             memory,
         ))

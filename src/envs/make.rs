@@ -48,6 +48,7 @@ impl EnvMaker {
                 )),
                 None,
             ),
+            EnvSpec::Task(_) => (None, None),
             _ => (None, Some(Launcher::new()?)),
         };
         let timeout = match std::env::var("EMERALD_WORKER_TIMEOUT_S") {
@@ -82,14 +83,20 @@ impl EnvMaker {
         })
     }
 
-    /// `n` envs, env i seeded `seed + i`; Crafter episodes last at most `length` steps.
+    /// `n` envs, env i seeded `seed + i`; Crafter episodes last at most `length` steps (the
+    /// learning tasks have their own fixed lengths).
     pub fn make(&self, seed: u64, n: usize, length: Option<u64>) -> Result<VecEnv> {
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
         if let (EnvSpec::Crafter, Some(tex)) = (self.spec, &self.textures) {
             let list = native_crafters(tex, seed, n, length);
-            let threads = std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1);
             return VecEnv::new(list, threads);
+        }
+        if let EnvSpec::Task(task) = self.spec {
+            // Microseconds a step: one thread, no hand-offs between workers.
+            let list = (0..n as u64).map(|i| task.make(seed + i)).collect();
+            return VecEnv::new(list, 1);
         }
         let game = match self.spec {
             EnvSpec::Atari(g) => Some(g),

@@ -1,5 +1,6 @@
 //! Environments for the trainer: the `Env` trait, a vectorised set stepped on worker
-//! threads, the native Crafter, and stock Crafter and Atari in Python worker processes;
+//! threads, the native Crafter, the small learning tasks (`tasks`), and stock Crafter and
+//! Atari in Python worker processes;
 //! `EnvSpec` names them (`--env`), `EnvMaker` builds them.
 
 pub mod atari;
@@ -7,6 +8,7 @@ pub mod crafter;
 pub mod make;
 pub mod python;
 pub mod spec;
+pub mod tasks;
 pub mod vec_env;
 
 pub use make::EnvMaker;

@@ -1,6 +1,8 @@
-//! `--env` values: the native Crafter, stock Crafter through Python, an Atari game.
+//! `--env` values: the native Crafter, stock Crafter through Python, an Atari game, or one
+//! of the small learning tasks.
 
 use super::atari::{self, AtariGame};
+use super::tasks::Task;
 use crate::error::{Error, Result};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -11,6 +13,8 @@ pub enum EnvSpec {
     CrafterPy,
     /// An Atari 100k game through ALE in Python workers (`atari:GAME`).
     Atari(&'static AtariGame),
+    /// A small native task with a known optimum (`identity`, `catch`, `memory`).
+    Task(Task),
 }
 
 impl EnvSpec {
@@ -22,6 +26,9 @@ impl EnvSpec {
         if s == "crafter-py" {
             return Ok(EnvSpec::CrafterPy);
         }
+        if let Some(t) = Task::parse(s) {
+            return Ok(EnvSpec::Task(t));
+        }
         if let Some(game) = s.strip_prefix("atari:") {
             return atari::find(game).map(EnvSpec::Atari).ok_or_else(|| {
                 Error::Invalid(format!(
@@ -31,7 +38,7 @@ impl EnvSpec {
             });
         }
         Err(Error::Invalid(format!(
-            "--env {s}: unknown environment; use crafter (the native port), crafter-py (stock Crafter through Python) or atari:GAME (e.g. atari:Breakout)"
+            "--env {s}: unknown environment; use crafter (the native port), crafter-py (stock Crafter through Python), atari:GAME (e.g. atari:Breakout) or a learning task: identity, catch, memory"
         )))
     }
 
@@ -41,6 +48,7 @@ impl EnvSpec {
             EnvSpec::Crafter => "crafter".into(),
             EnvSpec::CrafterPy => "crafter-py".into(),
             EnvSpec::Atari(g) => format!("atari:{}", g.name),
+            EnvSpec::Task(t) => t.name().into(),
         }
     }
 
@@ -49,6 +57,14 @@ impl EnvSpec {
     }
 
     pub fn is_python(&self) -> bool {
-        !matches!(self, EnvSpec::Crafter)
+        matches!(self, EnvSpec::CrafterPy | EnvSpec::Atari(_))
+    }
+
+    /// The learning task, for `identity`, `catch` and `memory`.
+    pub fn task(&self) -> Option<Task> {
+        match self {
+            EnvSpec::Task(t) => Some(*t),
+            _ => None,
+        }
     }
 }

@@ -18,4 +18,4 @@ pub use cnn::{Decoder, Encoder};
 pub use config::WmConfig;
 pub use maskgit::MaskGit;
 pub use tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};
-pub use world_model::{ActState, Batch, LossConfig, Losses, Posterior, WorldModel};
+pub use world_model::{ActState, Batch, LossConfig, Losses, Posterior, WmForward, WorldModel};

@@ -78,6 +78,20 @@ pub struct Losses {
     pub dyn_: f32,
     pub rep: f32,
     pub mask: f32,
+    /// Not a loss: the reward head's mean absolute error |E[r̂_t] − r_t| over the batch, in
+    /// reward units (a diagnostic; the reward loss is a log-likelihood over 255 bins).
+    pub rew_err: f32,
+}
+
+/// One forward pass of the world-model losses (`losses_full`).
+pub struct WmForward {
+    pub total: Tensor,
+    /// rec, rew, con, dyn, rep, mask.
+    pub parts: [Tensor; 6],
+    /// The reward head's mean |E[r̂] − r| over the batch (1), detached.
+    pub reward_error: Tensor,
+    pub memory: Memory,
+    pub posterior: Posterior,
 }
 
 pub struct WorldModel {
@@ -179,18 +193,19 @@ impl WorldModel {
         seed: u64,
         step: u64,
     ) -> Result<(Tensor, [Tensor; 6], Memory)> {
-        let (total, parts, memory, _) = self.losses_full(batch, memory, seed, step)?;
-        Ok((total, parts, memory))
+        let f = self.losses_full(batch, memory, seed, step)?;
+        Ok((f.total, f.parts, f.memory))
     }
 
-    /// As `losses`, also returning the detached posterior for the actor-critic.
+    /// As `losses`, also returning the detached posterior for the actor-critic and the
+    /// reward head's error.
     pub fn losses_full(
         &self,
         batch: &Batch,
         memory: Option<&Memory>,
         seed: u64,
         step: u64,
-    ) -> Result<(Tensor, [Tensor; 6], Memory, Posterior)> {
+    ) -> Result<WmForward> {
         let cfg = &self.cfg;
         let p = &self.params;
         let s = batch.obs.shape();
@@ -256,10 +271,12 @@ impl WorldModel {
         let rec = self.decoder.forward(p, &z, &h)?;
         let l_rec = ops::sum_all(&rec.sub(&obs)?.square()?)?.mul_scalar(1.0 / n as f32)?;
         let rew = self.reward.forward(p, &z, &h)?;
-        let l_rew = ops::mean_all(&ops::symlog_twohot_loss(
-            &rew,
-            &batch.rewards.reshape(&[n])?,
-        )?)?;
+        let rewards = batch.rewards.reshape(&[n])?;
+        let l_rew = ops::mean_all(&ops::symlog_twohot_loss(&rew, &rewards)?)?;
+        let reward_error = z.gpu().no_grad(|| {
+            let e = ops::twohot_mean(&rew.detach())?.sub(&rewards)?;
+            ops::mean_all(&e.abs()?)
+        })?;
         let con = self.cont.forward(p, &z, &h)?;
         let l_con = ops::mean_all(&ops::bernoulli_nll(
             &con,
@@ -317,12 +334,13 @@ impl WorldModel {
             .add(&l_dyn.mul_scalar(self.loss.dyn_scale)?)?
             .add(&l_rep.mul_scalar(self.loss.rep_scale)?)?
             .add(&l_mask.mul_scalar(self.loss.mask_scale)?)?;
-        Ok((
+        Ok(WmForward {
             total,
-            [l_rec, l_rew, l_con, l_dyn, l_rep, l_mask],
-            new_memory,
+            parts: [l_rec, l_rew, l_con, l_dyn, l_rep, l_mask],
+            reward_error,
+            memory: new_memory,
             posterior,
-        ))
+        })
     }
 
     /// One acting step for N environments (spec §4.4, TWISTER's `env_step`): obs (N, H, W, 3)
@@ -399,7 +417,13 @@ impl WorldModel {
     ) -> Result<(Losses, Memory, Posterior)> {
         let gpu = batch.obs.gpu().clone();
         let tape = gpu.tape()?;
-        let (total, parts, memory, posterior) = self.losses_full(batch, memory, seed, step)?;
+        let WmForward {
+            total,
+            parts,
+            reward_error,
+            memory,
+            posterior,
+        } = self.losses_full(batch, memory, seed, step)?;
         tape.backward(&total)?;
         self.params.group.adam_step(adam)?;
         let all = ops::concat(
@@ -411,6 +435,7 @@ impl WorldModel {
                 &parts[3].detach(),
                 &parts[4].detach(),
                 &parts[5].detach(),
+                &reward_error,
             ],
             0,
         )?;
@@ -424,6 +449,7 @@ impl WorldModel {
                 dyn_: v[4],
                 rep: v[5],
                 mask: v[6],
+                rew_err: v[7],
             },
             memory,
             posterior,

@@ -94,7 +94,8 @@ pub fn dream(
             continues: g.full(&[1, context], 1.0)?,
             is_first: g.upload("is_first", &[1, context], &first)?,
         };
-        let (_, _, memory, post) = wm.losses_full(&batch, None, seed, 0)?;
+        let f = wm.losses_full(&batch, None, seed, 0)?;
+        let (memory, post) = (f.memory, f.posterior);
         let z = post.z.reshape(&[context, g2, c.groups, c.classes])?;
         let h = post.h.reshape(&[context, c.width])?;
         let recon = wm.decoder.forward(p, &z, &h)?;

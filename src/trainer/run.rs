@@ -394,6 +394,13 @@ impl Trainer {
             "loss_actor": r.actor,
             "loss_critic": r.critic,
             "entropy": r.entropy,
+            // The policy's entropy as a fraction of the uniform policy's (DreamerV3's
+            // `rand/`): a run whose policy does not move stays at 1.
+            "entropy_fraction": r.entropy / (self.cfg.wm.actions as f32).ln(),
+            "advantage_mean": r.adv_mean,
+            "advantage_sd": r.adv_sd,
+            "critic_error": r.critic_error,
+            "reward_error": r.wm.rew_err,
             "imagined_return": r.ret,
             "imagined_reward": r.reward,
             "return_scale": r.scale,
