@@ -39,12 +39,13 @@ enum Command {
         #[arg(long, requires = "preset")]
         measure_step: bool,
     },
-    /// Train EMERALD on Crafter or Atari: acting, replay, world-model and actor-critic
+    /// Train EMERALD on Crafter, Atari or a learning task: acting, replay, world-model and actor-critic
     /// updates, progress, metrics.jsonl, checkpoints (every `checkpoint_every` updates and on
     /// Ctrl-C).
     Train(TrainArgs),
-    /// Evaluate a trained agent (or a uniform random policy) on Crafter: score,
-    /// per-achievement success rates, return and length.
+    /// Evaluate a trained agent (or a uniform random policy): return and length; on Crafter
+    /// the score and per-achievement success rates, on Atari the human-normalised score,
+    /// on the learning tasks the fraction of the optimal return.
     Eval {
         /// A run directory (its checkpoint.safetensors).
         #[arg(long, value_name = "DIR", conflicts_with = "checkpoint")]
@@ -59,8 +60,8 @@ enum Command {
         /// evaluation; the default samples, as the agent acts in training).
         #[arg(long, conflicts_with = "random")]
         greedy: bool,
-        /// With --random: the environment (crafter, crafter-py, atari:GAME); an agent is
-        /// evaluated on the environment it was trained on.
+        /// With --random: the environment (crafter, crafter-py, atari:GAME, identity, catch,
+        /// memory); an agent is evaluated on the environment it was trained on.
         #[arg(long, requires = "random")]
         env: Option<String>,
         #[arg(long, default_value_t = 256)]
@@ -330,12 +331,14 @@ fn checkpoint_file(
 #[derive(clap::Args)]
 struct TrainArgs {
     /// Environment: crafter (the native Rust port, default), crafter-py (stock crafter
-    /// 1.8.3 in Python workers) or atari:GAME (one of the 26 Atari 100k games, e.g.
-    /// atari:Breakout, through ALE). Python envs set up their venv on first use
+    /// 1.8.3 in Python workers), atari:GAME (one of the 26 Atari 100k games, e.g.
+    /// atari:Breakout, through ALE) or a learning task with a known optimum: identity,
+    /// catch, memory (use --preset learn). Python envs set up their venv on first use
     /// ($EMERALD_VENV, default ~/.cache/emerald-wgpu/venv).
     #[arg(long)]
     env: Option<String>,
-    /// auto (paper on a discrete GPU, small elsewhere), paper, small or tiny.
+    /// auto (learn for the learning tasks, else paper on a discrete GPU and small
+    /// elsewhere), paper, small, tiny or learn.
     #[arg(long, default_value = "auto")]
     preset: String,
     /// Environment frames in total (overrides the preset's).
@@ -417,7 +420,11 @@ fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
     }
     let gpu = Gpu::from_arg(adapter)?;
     let preset = if a.preset == "auto" {
-        auto_preset(gpu.adapter_info().device_type).to_string()
+        if env.task().is_some() {
+            "learn".to_string()
+        } else {
+            auto_preset(gpu.adapter_info().device_type).to_string()
+        }
     } else {
         a.preset.clone()
     };
@@ -432,7 +439,8 @@ fn train(adapter: Option<&str>, a: TrainArgs) -> emerald_wgpu::Result<()> {
     if let Some(s) = a.seed {
         cfg.seed = s;
     }
-    if a.env.is_some() || a.config.is_none() {
+    // The preset's or the file's environment unless --env names one.
+    if a.env.is_some() {
         cfg.env = env.name();
     }
     for (k, v) in &sets {

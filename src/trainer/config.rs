@@ -44,7 +44,7 @@ pub struct TrainConfig {
 }
 
 /// The presets `--preset` names.
-pub const PRESETS: &[&str] = &["paper", "small", "tiny"];
+pub const PRESETS: &[&str] = &["paper", "small", "tiny", "learn"];
 
 /// A 64×64 world model small enough for end-to-end tests on lavapipe.
 fn tiny_wm() -> WmConfig {
@@ -68,6 +68,22 @@ fn tiny_wm() -> WmConfig {
         head_width: 16,
         head_layers: 1,
         ..WmConfig::tiny()
+    }
+}
+
+/// The world model of the `learn` preset: `tiny`'s encoder and decoder without residual
+/// blocks (at B·T = 256 frames a step the 64×64 convolutions are most of an update's time
+/// on a CPU adapter, and the tasks' frames are flat shapes), a transformer twice as wide
+/// with the 16-step context `memory` needs (its cue lies 8 steps back).
+fn learn_wm() -> WmConfig {
+    WmConfig {
+        res_blocks: 0,
+        width: 32,
+        heads: 2,
+        ffn: 64,
+        context: 16,
+        head_width: 128,
+        ..tiny_wm()
     }
 }
 
@@ -146,6 +162,39 @@ impl TrainConfig {
                 eval_episodes: 2,
                 log_every: 5,
                 episode_length: 10_000,
+                kernels: String::new(),
+            },
+            // The learning tasks (identity, catch, memory): learned from pixels in minutes
+            // on a CPU adapter (README, "Does it learn?"). Where it departs from the spec's
+            // constants, it is for that budget: higher learning rates, a short horizon.
+            "learn" => TrainConfig {
+                preset: name.into(),
+                env: "identity".into(),
+                wm: learn_wm(),
+                agent: {
+                    let mut a = AgentConfig {
+                        horizon: 8,
+                        slow_rate: 0.1,
+                        ..agent
+                    };
+                    a.wm_adam.lr = 2e-3;
+                    a.actor_adam.lr = 1e-3;
+                    a.critic_adam.lr = 1e-3;
+                    a
+                },
+                envs: 4,
+                batch: 4,
+                seq: 16,
+                frames_per_update: 4,
+                prefill: 256,
+                replay: 20_000,
+                steps: 4_000,
+                seed: 0,
+                checkpoint_every: 100,
+                eval_every: 0,
+                eval_episodes: 16,
+                log_every: 5,
+                episode_length: 0,
                 kernels: String::new(),
             },
             other => {

@@ -10,6 +10,7 @@ use crate::agent::Agent;
 use crate::engine::rng;
 use crate::envs::atari::AtariGame;
 use crate::envs::crafter::data;
+use crate::envs::tasks::Task;
 use crate::envs::{EnvMaker, EnvSpec};
 use crate::error::Result;
 
@@ -28,6 +29,8 @@ pub struct EvalReport {
     pub length_sd: f64,
     /// Atari only: raw episode scores and their human-normalised mean.
     pub atari: Option<AtariScores>,
+    /// The learning tasks: which one (its optimal and random returns come with it).
+    pub task: Option<Task>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -72,6 +75,7 @@ impl EvalReport {
             length_mean,
             length_sd,
             atari: None,
+            task: None,
         }
     }
 
@@ -93,6 +97,21 @@ impl EvalReport {
     }
 
     pub fn to_json(&self) -> serde_json::Value {
+        if let Some(t) = self.task {
+            return serde_json::json!({
+                "episodes": self.episodes,
+                "env": t.name(),
+                "return_mean": self.return_mean,
+                "return_sd": self.return_sd,
+                "return_se": self.return_se(),
+                "optimal": t.optimal_return(),
+                "random_expected": t.random_return(),
+                "fraction_of_optimal": self.return_mean / t.optimal_return(),
+                "returns": self.returns,
+                "length_mean": self.length_mean,
+                "length_sd": self.length_sd,
+            });
+        }
         if let Some(a) = &self.atari {
             return serde_json::json!({
                 "episodes": self.episodes,
@@ -130,6 +149,21 @@ impl EvalReport {
 
     /// The terminal table.
     pub fn table(&self) -> String {
+        if let Some(t) = self.task {
+            return format!(
+                "episodes {}\nenv      {}\nreturn   {:.3} ± {:.3} (sd; standard error {:.3})\noptimal  {} ({:.1} % of it); uniform random policy {}\nlength   {:.1} ± {:.1} (sd)\n",
+                self.episodes,
+                t.name(),
+                self.return_mean,
+                self.return_sd,
+                self.return_se(),
+                t.optimal_return(),
+                100.0 * self.return_mean / t.optimal_return(),
+                t.random_return(),
+                self.length_mean,
+                self.length_sd
+            );
+        }
         if let Some(a) = &self.atari {
             return format!(
                 "episodes {}\ngame     {}\nscore    {:.1} ± {:.1} (sd, raw)\nhuman-normalised {:.1} % (paper's Random {} / Human {})\nlength   {:.1} ± {:.1} (sd, agent steps)\n",
@@ -281,6 +315,10 @@ fn run_episodes(
     let report = EvalReport::from_episodes(&returns, &lengths, &unlocked);
     Ok(match maker.spec {
         EnvSpec::Atari(g) => report.with_atari(g, &raw),
+        EnvSpec::Task(t) => EvalReport {
+            task: Some(t),
+            ..report
+        },
         _ => report,
     })
 }

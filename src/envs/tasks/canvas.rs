@@ -11,6 +11,18 @@ pub const BACKGROUND: Rgb = [24, 24, 32];
 /// Colours far apart in RGB, so that symbols differ in colour as well as shape.
 pub const PALETTE: [Rgb; 4] = [[230, 60, 50], [60, 200, 80], [70, 110, 240], [240, 210, 60]];
 
+/// `c` at a third of its brightness: a symbol's background, so that the whole frame (not
+/// only the shape's pixels) tells the symbols apart and a small encoder learns them fast.
+pub fn dim(c: Rgb) -> Rgb {
+    [c[0] / 3, c[1] / 3, c[2] / 3]
+}
+
+/// A symbol: its shape in its colour over its dimmed colour.
+pub fn symbol(c: &mut Canvas, k: usize) {
+    c.clear(dim(PALETTE[k]));
+    c.shape(SHAPES[k], 8, 8, 48, PALETTE[k]);
+}
+
 /// The shapes symbols are drawn as.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Shape {

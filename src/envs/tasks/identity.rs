@@ -40,14 +40,7 @@ impl Game for Identity {
     }
 
     fn draw(&self, c: &mut Canvas) {
-        c.clear(canvas::BACKGROUND);
-        c.shape(
-            canvas::SHAPES[self.symbol],
-            12,
-            12,
-            40,
-            canvas::PALETTE[self.symbol],
-        );
+        canvas::symbol(c, self.symbol);
     }
 }
 

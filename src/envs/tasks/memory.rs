@@ -53,13 +53,7 @@ impl Game for Memory {
     fn draw(&self, c: &mut Canvas) {
         c.clear(canvas::BACKGROUND);
         if self.t == 0 {
-            c.shape(
-                canvas::SHAPES[self.cue],
-                12,
-                12,
-                40,
-                canvas::PALETTE[self.cue],
-            );
+            canvas::symbol(c, self.cue);
         } else if self.t == BLANKS + 1 {
             c.frame(4, 4, 60, 60, 6, QUERY);
         }
