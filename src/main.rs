@@ -99,7 +99,8 @@ enum Command {
         crafter_assets: Option<std::path::PathBuf>,
     },
     /// PNG curves of one run or several overlaid: episode and eval returns against frames;
-    /// world-model and reward losses, actor entropy, imagined return against updates.
+    /// losses and the actor-critic's diagnostics (entropy / uniform, advantage, return
+    /// scale, critic and reward-head errors) against updates.
     Plot {
         /// A run directory; repeat it to overlay several runs, one colour each.
         #[arg(long, value_name = "DIR", required = true)]
@@ -107,6 +108,10 @@ enum Command {
         /// Output file (default, for one run: DIR/curves.png; several runs need it).
         #[arg(long, value_name = "FILE.png")]
         out: Option<std::path::PathBuf>,
+        /// One panel per run instead: its training-episode return against updates, with
+        /// the optimal and random returns of a learning task as lines.
+        #[arg(long)]
+        learning: bool,
     },
     /// Compare every op family's GPU kernels (forward and backward, every variant this
     /// adapter can run) with the CPU reference on seeded inputs; non-zero exit on a mismatch.
@@ -231,7 +236,11 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             json,
             crafter_assets,
         ),
-        Command::Plot { run_dir, out } => {
+        Command::Plot {
+            run_dir,
+            out,
+            learning,
+        } => {
             let out = match (out, &run_dir[..]) {
                 (Some(o), _) => o,
                 (None, [one]) => one.join("curves.png"),
@@ -241,7 +250,11 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
                     ));
                 }
             };
-            emerald_wgpu::trainer::plot(&run_dir, &out)?;
+            if learning {
+                emerald_wgpu::trainer::plot_learning(&run_dir, &out)?;
+            } else {
+                emerald_wgpu::trainer::plot(&run_dir, &out)?;
+            }
             println!("{}", out.display());
             Ok(())
         }

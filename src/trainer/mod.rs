@@ -14,6 +14,6 @@ pub mod state;
 pub use config::{KEYS, PRESETS, TrainConfig, auto_preset};
 pub use dream::dream;
 pub use eval::{EvalPolicy, EvalReport, evaluate, evaluate_random};
-pub use plot::plot;
+pub use plot::{plot, plot_learning};
 pub use run::TrainSummary;
 pub use state::Trainer;

@@ -48,6 +48,10 @@ impl Picture {
         }
     }
 
+    pub fn width(&self) -> usize {
+        self.w
+    }
+
     pub fn set(&mut self, x: i64, y: i64, c: Rgb) {
         if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
             let i = (y as usize * self.w + x as usize) * 3;

@@ -1,20 +1,28 @@
-//! `emerald-wgpu plot`: a run's curves, or several runs' overlaid, as one PNG of six panels:
-//! training-episode return and eval return against environment frames; world-model loss,
-//! reward loss, actor entropy and imagined λ-return against updates. Each panel has tick
-//! values on both axes, the raw points (pale) and a smoothed line (a trailing mean of 20
-//! points), one colour per run and a legend.
+//! `emerald-wgpu plot`: a run's curves, or several runs' overlaid, as one PNG of twelve
+//! panels: training-episode and eval return against environment frames; against updates the
+//! world-model and reward losses, and the diagnostics that say why a policy does or does not
+//! move (issue 24): the reward head's error on the replayed batch, the imagined λ-return, the
+//! return scale S, the critic's error against its λ-return targets, the policy's entropy as
+//! a fraction of uniform (1 = a policy that has not moved), the normalised advantage's mean
+//! and spread, and updates per second. Each panel has tick values on both axes, the raw
+//! points (pale) and a smoothed line (a trailing mean of 20 points), one colour per run and
+//! a legend. On the learning tasks the return panels draw the optimal and the random
+//! policy's return as dashed lines. `--learning` draws instead one panel per run: its
+//! training-episode return against updates, with those two lines.
 
 use super::picture::{Anchor, Picture, Rgb, TextSize};
+use crate::envs::tasks::Task;
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
-/// A panel's size in pixels, and the layout: 3 × 2 panels under a legend strip.
+/// A panel's size in pixels, and the layout: 4 × 3 panels under a legend strip.
 const PW: usize = 420;
 const PH: usize = 280;
-const COLS: usize = 3;
+const COLS: usize = 4;
+const ROWS: usize = 3;
 const LEGEND: usize = 26;
-/// The picture's size: (1260, 586).
-pub const SIZE: (usize, usize) = (COLS * PW, LEGEND + 2 * PH);
+/// The picture's size: (1680, 866).
+pub const SIZE: (usize, usize) = (COLS * PW, LEGEND + ROWS * PH);
 
 /// Points averaged by the smoothed line.
 const SMOOTH: usize = 20;
@@ -23,6 +31,9 @@ const WHITE: Rgb = [255, 255, 255];
 const INK: Rgb = [40, 40, 40];
 const GRID: Rgb = [228, 228, 228];
 const AXIS: Rgb = [150, 150, 150];
+/// The reference lines: optimal return (green) and the random policy's (red).
+const OPTIMAL: Rgb = [0, 150, 70];
+const RANDOM: Rgb = [200, 40, 40];
 /// Colour-blind-safe colours (Okabe–Ito), one per run in order.
 const PALETTE: [Rgb; 6] = [
     [0, 114, 178],
@@ -113,8 +124,36 @@ fn curve(mut raw: Vec<(f64, f64)>, log: bool) -> Curve {
     Curve { raw, smooth }
 }
 
+/// A horizontal reference line of a panel: its value, colour and label.
+#[derive(Debug, Clone, Copy)]
+struct Reference {
+    y: f64,
+    colour: Rgb,
+    label: &'static str,
+}
+
+/// The optimal and random returns of a learning task's runs, as reference lines.
+fn task_references(task: Option<Task>) -> Vec<Reference> {
+    task.map(|t| {
+        vec![
+            Reference {
+                y: t.optimal_return(),
+                colour: OPTIMAL,
+                label: "optimal",
+            },
+            Reference {
+                y: t.random_return(),
+                colour: RANDOM,
+                label: "random",
+            },
+        ]
+    })
+    .unwrap_or_default()
+}
+
 /// A panel at (ox, oy): title, axes with ticks, one curve per run (log: y is log₁₀ of the
-/// value, labelled with the value).
+/// value, labelled with the value) and dashed reference lines (not with log).
+#[allow(clippy::too_many_arguments)]
 fn panel(
     pic: &mut Picture,
     ox: usize,
@@ -123,6 +162,7 @@ fn panel(
     xlabel: &str,
     log: bool,
     curves: &[Curve],
+    refs: &[Reference],
 ) {
     let (ox, oy) = (ox as i64, oy as i64);
     let (x0, x1) = (ox + 58, ox + PW as i64 - 14);
@@ -152,6 +192,9 @@ fn panel(
         fold(f64::min, f64::MAX, true),
         fold(f64::max, f64::MIN, true),
     );
+    for r in refs {
+        (ymin, ymax) = (ymin.min(r.y), ymax.max(r.y));
+    }
     if xmax <= xmin {
         (xmin, xmax) = (xmin - 0.5, xmax + 0.5);
     }
@@ -202,6 +245,15 @@ fn panel(
     }
     pic.line((x0, y1), (x1, y1), AXIS, 1);
     pic.line((x0, y0), (x0, y1), AXIS, 1);
+    for r in refs {
+        let y = sy(r.y);
+        let mut x = x0;
+        while x < x1 {
+            pic.line((x, y), ((x + 6).min(x1), y), r.colour, 1);
+            x += 10;
+        }
+        pic.text(x1 - 2, y - 11, r.label, r.colour, Anchor::Right, TextSize::Small);
+    }
     for (i, c) in curves.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
         for &p in &c.raw {
@@ -233,33 +285,15 @@ fn pairs(rows: &[serde_json::Value], x: &str, y: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Draws the curves of `run_dirs` (one colour each) into `out`.
-pub fn plot(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
-    if run_dirs.is_empty() {
-        return Err(Error::Invalid("plot: give at least one --run-dir".into()));
-    }
-    // Per panel, one curve per run.
-    let mut panels: Vec<Vec<Curve>> = (0..6).map(|_| Vec::new()).collect();
-    for d in run_dirs {
-        let metrics = read_jsonl(&d.join("metrics.jsonl"));
-        let episodes = read_jsonl(&d.join("episodes.jsonl"));
-        let evals = read_jsonl(&d.join("evals.jsonl"));
-        if metrics.is_empty() && episodes.is_empty() {
-            return Err(Error::Invalid(format!(
-                "plot: {} has no metrics.jsonl or episodes.jsonl yet (is it a run directory?)",
-                d.display()
-            )));
-        }
-        panels[0].push(curve(pairs(&episodes, "env_frames", "return"), false));
-        panels[1].push(curve(pairs(&evals, "env_frames", "return_mean"), false));
-        panels[2].push(curve(pairs(&metrics, "updates", "loss_wm"), true));
-        panels[3].push(curve(pairs(&metrics, "updates", "loss_rew"), true));
-        panels[4].push(curve(pairs(&metrics, "updates", "entropy"), false));
-        panels[5].push(curve(pairs(&metrics, "updates", "imagined_return"), false));
-    }
-    let (w, h) = SIZE;
-    let mut pic = Picture::new(w, h, WHITE);
-    // The legend: a swatch and the directory of each run.
+/// The learning task a run directory trained on (its config.toml's `env`), if any.
+fn run_task(d: &Path) -> Option<Task> {
+    let text = std::fs::read_to_string(d.join("config.toml")).ok()?;
+    let t: toml::Table = text.parse().ok()?;
+    Task::parse(t.get("env")?.as_str()?)
+}
+
+/// The legend strip: a swatch and the directory of each run.
+fn legend(pic: &mut Picture, run_dirs: &[PathBuf]) {
     let mut x = 12i64;
     for (i, d) in run_dirs.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
@@ -269,28 +303,122 @@ pub fn plot(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
         x += 24 + 6 * name.chars().count() as i64 + 24;
     }
     pic.text(
-        w as i64 - 12,
+        pic.width() as i64 - 12,
         8,
         &format!("points: raw; lines: mean of the last {SMOOTH}"),
         AXIS,
         Anchor::Right,
         TextSize::Small,
     );
-    let titles: [(&str, &str, bool); 6] = [
-        ("training-episode return", "environment frames", false),
-        (
-            "eval return (mean of its episodes)",
-            "environment frames",
-            false,
-        ),
-        ("world-model loss (log scale)", "updates", true),
-        ("reward loss (log scale)", "updates", true),
-        ("actor entropy (nats)", "updates", false),
-        ("imagined lambda-return", "updates", false),
+}
+
+fn logs(d: &Path) -> Result<[Vec<serde_json::Value>; 3]> {
+    let metrics = read_jsonl(&d.join("metrics.jsonl"));
+    let episodes = read_jsonl(&d.join("episodes.jsonl"));
+    let evals = read_jsonl(&d.join("evals.jsonl"));
+    if metrics.is_empty() && episodes.is_empty() {
+        return Err(Error::Invalid(format!(
+            "plot: {} has no metrics.jsonl or episodes.jsonl yet (is it a run directory?)",
+            d.display()
+        )));
+    }
+    Ok([metrics, episodes, evals])
+}
+
+/// Draws the curves of `run_dirs` (one colour each) into `out`.
+pub fn plot(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
+    if run_dirs.is_empty() {
+        return Err(Error::Invalid("plot: give at least one --run-dir".into()));
+    }
+    // (title, x label, log scale, log file, x key, y key), one panel each.
+    const PANELS: [(&str, &str, bool, usize, &str, &str); COLS * ROWS] = [
+        ("training-episode return", "environment frames", false, 1, "env_frames", "return"),
+        ("eval return (mean of its episodes)", "environment frames", false, 2, "env_frames", "return_mean"),
+        ("world-model loss (log scale)", "updates", true, 0, "updates", "loss_wm"),
+        ("reward loss (log scale)", "updates", true, 0, "updates", "loss_rew"),
+        ("reward head's error |E[r] - r|", "updates", false, 0, "updates", "reward_error"),
+        ("imagined lambda-return", "updates", false, 0, "updates", "imagined_return"),
+        ("return scale S", "updates", false, 0, "updates", "return_scale"),
+        ("critic's error |v - R| on its targets", "updates", false, 0, "updates", "critic_error"),
+        ("policy entropy / uniform's", "updates", false, 0, "updates", "entropy_fraction"),
+        ("advantage mean (normalised)", "updates", false, 0, "updates", "advantage_mean"),
+        ("advantage spread (sd, normalised)", "updates", false, 0, "updates", "advantage_sd"),
+        ("updates per second", "updates", false, 0, "updates", "updates_per_s"),
     ];
-    for (k, ((title, xlabel, log), curves)) in titles.iter().zip(&panels).enumerate() {
+    let mut panels: Vec<Vec<Curve>> = (0..PANELS.len()).map(|_| Vec::new()).collect();
+    for d in run_dirs {
+        let files = logs(d)?;
+        for (k, p) in PANELS.iter().enumerate() {
+            panels[k].push(curve(pairs(&files[p.3], p.4, p.5), p.2));
+        }
+    }
+    // Reference lines where every run is of the same learning task.
+    let tasks: Vec<Option<Task>> = run_dirs.iter().map(|d| run_task(d)).collect();
+    let same = tasks.windows(2).all(|w| w[0] == w[1]);
+    let returns = task_references(if same { tasks[0] } else { None });
+    let uniform = [Reference {
+        y: 1.0,
+        colour: RANDOM,
+        label: "uniform",
+    }];
+    let (w, h) = SIZE;
+    let mut pic = Picture::new(w, h, WHITE);
+    legend(&mut pic, run_dirs);
+    for (k, (p, curves)) in PANELS.iter().zip(&panels).enumerate() {
         let (ox, oy) = ((k % COLS) * PW, LEGEND + (k / COLS) * PH);
-        panel(&mut pic, ox, oy, title, xlabel, *log, curves);
+        let refs: &[Reference] = match k {
+            0 | 1 => &returns,
+            8 => &uniform,
+            _ => &[],
+        };
+        panel(&mut pic, ox, oy, p.0, p.1, p.2, curves, refs);
+    }
+    pic.save_png(out)
+}
+
+/// `plot --learning`: one panel per run, its training-episode return against updates
+/// (episodes.jsonl), with the task's optimal and random returns as lines.
+pub fn plot_learning(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
+    if run_dirs.is_empty() {
+        return Err(Error::Invalid("plot: give at least one --run-dir".into()));
+    }
+    let cols = run_dirs.len().min(COLS);
+    let rows = run_dirs.len().div_ceil(cols);
+    let mut pic = Picture::new(cols * PW, LEGEND + rows * PH, WHITE);
+    legend(&mut pic, run_dirs);
+    for (k, d) in run_dirs.iter().enumerate() {
+        let [_, episodes, _] = logs(d)?;
+        let pts = pairs(&episodes, "updates", "return");
+        if pts.is_empty() && !episodes.is_empty() {
+            return Err(Error::Invalid(format!(
+                "plot --learning: {}'s episodes.jsonl has no `updates` (a run from before they were logged)",
+                d.display()
+            )));
+        }
+        let task = run_task(d);
+        let title = match task {
+            Some(t) => format!("{}: training-episode return", t.name()),
+            None => "training-episode return".to_string(),
+        };
+        let c = curve(pts, false);
+        let single: Vec<Curve> = (0..k)
+            .map(|_| Curve {
+                raw: Vec::new(),
+                smooth: Vec::new(),
+            })
+            .chain([c])
+            .collect();
+        let (ox, oy) = ((k % cols) * PW, LEGEND + (k / cols) * PH);
+        panel(
+            &mut pic,
+            ox,
+            oy,
+            &title,
+            "updates",
+            false,
+            &single,
+            &task_references(task),
+        );
     }
     pic.save_png(out)
 }

@@ -291,6 +291,7 @@ impl Trainer {
                 }
                 let mut rec = serde_json::json!({
                     "env_frames": self.counters.env_frames,
+                    "updates": self.counters.updates,
                     "env": i,
                     "return": t.ret,
                     "length": t.len,
