@@ -679,3 +679,110 @@ fn runs_record_their_kernel_variants_and_resume_with_them() {
         "{err}"
     );
 }
+
+/// A learning task through the binary (issue 24): a short `learn` run on `catch` logs the
+/// diagnostics, its evaluation reports the task's optimal and random returns, the random
+/// baseline runs on the task, and `plot --learning` draws one panel per run.
+#[test]
+fn a_learning_task_trains_evaluates_and_plots() {
+    if !common::adapter_ready() {
+        return;
+    }
+    let d = dir("catch");
+    let dd = d.display().to_string();
+    // Prefill 256 frames, then an update per step of 4 envs: 11 updates.
+    let out = run(&[
+        "train",
+        "--env",
+        "catch",
+        "--seed",
+        "3",
+        "--steps",
+        "300",
+        "--quiet",
+        "--run-dir",
+        &dd,
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("training `learn` on catch"), "{err}");
+    let metrics = std::fs::read_to_string(d.join("metrics.jsonl")).expect("metrics");
+    let last: serde_json::Value =
+        serde_json::from_str(metrics.lines().last().expect("a line")).expect("json");
+    for k in [
+        "entropy_fraction",
+        "advantage_mean",
+        "advantage_sd",
+        "return_scale",
+        "critic_error",
+        "reward_error",
+    ] {
+        assert!(last[k].as_f64().is_some_and(f64::is_finite), "{k}: {last}");
+    }
+    let frac = last["entropy_fraction"].as_f64().expect("fraction");
+    assert!(frac > 0.0 && frac <= 1.0 + 1e-6, "{frac}");
+    let episodes = std::fs::read_to_string(d.join("episodes.jsonl")).expect("episodes");
+    let ep: serde_json::Value =
+        serde_json::from_str(episodes.lines().last().expect("an episode")).expect("json");
+    assert!(ep["updates"].as_u64().is_some(), "{ep}");
+    assert!(
+        [-1.0, 1.0].contains(&ep["return"].as_f64().expect("return")),
+        "{ep}"
+    );
+    assert_eq!(ep["length"], 9, "{ep}");
+    let json = d.join("eval.json");
+    let out = run(&[
+        "eval",
+        "--run-dir",
+        &dd,
+        "--episodes",
+        "6",
+        "--json",
+        &json.display().to_string(),
+    ]);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        table.contains("env      catch") && table.contains("optimal  1"),
+        "{table}"
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("eval json")).expect("json");
+    assert_eq!(
+        (j["env"].as_str(), j["episodes"].as_u64()),
+        (Some("catch"), Some(6))
+    );
+    assert!((j["random_expected"].as_f64().expect("random") + 0.6).abs() < 1e-9);
+    let out = run(&["eval", "--random", "--env", "memory", "--episodes", "20"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("env      memory"));
+    let pic = d.join("learning.png");
+    let out = run(&[
+        "plot",
+        "--learning",
+        "--run-dir",
+        &dd,
+        "--out",
+        &pic.display().to_string(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&pic).expect("png"),
+    ))
+    .read_info()
+    .expect("a PNG");
+    assert_eq!((r.info().width, r.info().height), (420, 26 + 280));
+    let _ = std::fs::remove_dir_all(&d);
+}

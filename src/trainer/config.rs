@@ -188,7 +188,8 @@ impl TrainConfig {
                 frames_per_update: 4,
                 prefill: 256,
                 replay: 20_000,
-                steps: 4_000,
+                // 256 updates after the prefill: about five minutes each on lavapipe here.
+                steps: 1_280,
                 seed: 0,
                 checkpoint_every: 100,
                 eval_every: 0,

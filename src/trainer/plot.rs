@@ -252,7 +252,14 @@ fn panel(
             pic.line((x, y), ((x + 6).min(x1), y), r.colour, 1);
             x += 10;
         }
-        pic.text(x1 - 2, y - 11, r.label, r.colour, Anchor::Right, TextSize::Small);
+        pic.text(
+            x1 - 2,
+            y - 11,
+            r.label,
+            r.colour,
+            Anchor::Right,
+            TextSize::Small,
+        );
     }
     for (i, c) in curves.iter().enumerate() {
         let col = PALETTE[i % PALETTE.len()];
@@ -332,18 +339,102 @@ pub fn plot(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
     }
     // (title, x label, log scale, log file, x key, y key), one panel each.
     const PANELS: [(&str, &str, bool, usize, &str, &str); COLS * ROWS] = [
-        ("training-episode return", "environment frames", false, 1, "env_frames", "return"),
-        ("eval return (mean of its episodes)", "environment frames", false, 2, "env_frames", "return_mean"),
-        ("world-model loss (log scale)", "updates", true, 0, "updates", "loss_wm"),
-        ("reward loss (log scale)", "updates", true, 0, "updates", "loss_rew"),
-        ("reward head's error |E[r] - r|", "updates", false, 0, "updates", "reward_error"),
-        ("imagined lambda-return", "updates", false, 0, "updates", "imagined_return"),
-        ("return scale S", "updates", false, 0, "updates", "return_scale"),
-        ("critic's error |v - R| on its targets", "updates", false, 0, "updates", "critic_error"),
-        ("policy entropy / uniform's", "updates", false, 0, "updates", "entropy_fraction"),
-        ("advantage mean (normalised)", "updates", false, 0, "updates", "advantage_mean"),
-        ("advantage spread (sd, normalised)", "updates", false, 0, "updates", "advantage_sd"),
-        ("updates per second", "updates", false, 0, "updates", "updates_per_s"),
+        (
+            "training-episode return",
+            "environment frames",
+            false,
+            1,
+            "env_frames",
+            "return",
+        ),
+        (
+            "eval return (mean of its episodes)",
+            "environment frames",
+            false,
+            2,
+            "env_frames",
+            "return_mean",
+        ),
+        (
+            "world-model loss (log scale)",
+            "updates",
+            true,
+            0,
+            "updates",
+            "loss_wm",
+        ),
+        (
+            "reward loss (log scale)",
+            "updates",
+            true,
+            0,
+            "updates",
+            "loss_rew",
+        ),
+        (
+            "reward head's error |E[r] - r|",
+            "updates",
+            false,
+            0,
+            "updates",
+            "reward_error",
+        ),
+        (
+            "imagined lambda-return",
+            "updates",
+            false,
+            0,
+            "updates",
+            "imagined_return",
+        ),
+        (
+            "return scale S",
+            "updates",
+            false,
+            0,
+            "updates",
+            "return_scale",
+        ),
+        (
+            "critic's error |v - R| on its targets",
+            "updates",
+            false,
+            0,
+            "updates",
+            "critic_error",
+        ),
+        (
+            "policy entropy / uniform's",
+            "updates",
+            false,
+            0,
+            "updates",
+            "entropy_fraction",
+        ),
+        (
+            "advantage mean (normalised)",
+            "updates",
+            false,
+            0,
+            "updates",
+            "advantage_mean",
+        ),
+        (
+            "advantage spread (sd, normalised)",
+            "updates",
+            false,
+            0,
+            "updates",
+            "advantage_sd",
+        ),
+        (
+            "updates per second",
+            "updates",
+            false,
+            0,
+            "updates",
+            "updates_per_s",
+        ),
     ];
     let mut panels: Vec<Vec<Curve>> = (0..PANELS.len()).map(|_| Vec::new()).collect();
     for d in run_dirs {

@@ -95,7 +95,10 @@ mod tests {
         let mut ball = None;
         for row in 0..ROWS {
             for col in 0..COLUMNS {
-                let (x, y) = (ORIGIN + col * CELL_W + CELL_W / 2, ORIGIN + row * CELL_H + 2);
+                let (x, y) = (
+                    ORIGIN + col * CELL_W + CELL_W / 2,
+                    ORIGIN + row * CELL_H + 2,
+                );
                 if at(x, y) == BALL {
                     ball = Some(col);
                 }

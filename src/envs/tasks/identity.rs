@@ -81,7 +81,10 @@ mod tests {
                     .zip(frames[b].chunks_exact(3))
                     .filter(|(p, q)| p != q)
                     .count();
-                assert!(differ > 500, "symbols {a} and {b} differ in {differ} pixels");
+                assert!(
+                    differ > 500,
+                    "symbols {a} and {b} differ in {differ} pixels"
+                );
             }
         }
         let mut seen = [0usize; SYMBOLS];

@@ -75,7 +75,10 @@ mod tests {
         let mut cue = 0;
         let rets = play(Task::Memory, 4, 100, |o, t| {
             if t == 0 {
-                cue = canvas::PALETTE.iter().position(|c| *c == centre(o)).unwrap();
+                cue = canvas::PALETTE
+                    .iter()
+                    .position(|c| *c == centre(o))
+                    .unwrap();
                 assert!(cue < 2);
             }
             cue
@@ -84,7 +87,10 @@ mod tests {
         let mut cue = 0;
         let rets = play(Task::Memory, 4, 100, |o, t| {
             if t == 0 {
-                cue = canvas::PALETTE.iter().position(|c| *c == centre(o)).unwrap();
+                cue = canvas::PALETTE
+                    .iter()
+                    .position(|c| *c == centre(o))
+                    .unwrap();
             }
             1 - cue
         });

@@ -93,8 +93,8 @@ impl Draws {
     pub fn below(&mut self, n: usize) -> usize {
         let b = rng::bits(self.key, self.next);
         self.next += 1;
-        // n ≤ 16 here: the modulo bias (< 2^-27) is far below anything a test can see.
-        (b as u64 * n as u64 >> 32) as usize
+        // Multiply-shift: for n ≤ 16 the bias (< n/2^32) is far below anything a test sees.
+        ((b as u64 * n as u64) >> 32) as usize
     }
 }
 
@@ -288,8 +288,7 @@ mod tests {
             c.reset(Some(5));
             d.reset(Some(6));
             let (mut same, mut differ) = (true, false);
-            let mut n = 0;
-            for i in 0..40usize {
+            for (i, frame) in frames.iter().enumerate() {
                 let act = (i * 7 + 3) % task.num_actions();
                 if c.step(act).done {
                     c.reset(None);
@@ -298,11 +297,14 @@ mod tests {
                     d.reset(None);
                 }
                 differ |= c.obs() != d.obs();
-                same &= c.obs() == frames[n].as_slice();
-                n += 1;
+                same &= c.obs() == frame.as_slice();
             }
             assert!(same, "{}: not deterministic", task.name());
-            assert!(differ, "{}: seeds 5 and 6 gave the same frames", task.name());
+            assert!(
+                differ,
+                "{}: seeds 5 and 6 gave the same frames",
+                task.name()
+            );
         }
     }
 
