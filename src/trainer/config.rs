@@ -71,12 +71,14 @@ fn tiny_wm() -> WmConfig {
     }
 }
 
-/// The world model of the `learn` preset: `tiny`'s encoder and decoder without residual
-/// blocks (at B·T = 256 frames a step the 64×64 convolutions are most of an update's time
-/// on a CPU adapter, and the tasks' frames are flat shapes), a transformer twice as wide
-/// with the 16-step context `memory` needs (its cue lies 8 steps back).
+/// The world model of the `learn` preset: `tiny`'s layout with stage widths 8, 8, 16, 16
+/// and no residual blocks (the 64×64 convolutions are most of an update's time on a CPU
+/// adapter, and the tasks' frames are flat shapes), a transformer twice as wide with the
+/// 16-step context `memory` needs (its cue lies 8 steps back), heads 128 wide (a zero-
+/// initialised 255-bin output over a 32-wide hidden layer moved its logits ~4× slower).
 fn learn_wm() -> WmConfig {
     WmConfig {
+        channels: vec![8, 8, 16, 16],
         res_blocks: 0,
         width: 32,
         heads: 2,
@@ -177,8 +179,11 @@ impl TrainConfig {
                         slow_rate: 0.1,
                         ..agent
                     };
+                    // The actor at 1e-4 (the `small` preset's): at 1e-3 its policy drifted
+                    // to a low entropy on noise before the world model's rewards carried a
+                    // signal (BENCHMARKS.md, learning tasks).
                     a.wm_adam.lr = 2e-3;
-                    a.actor_adam.lr = 1e-3;
+                    a.actor_adam.lr = 1e-4;
                     a.critic_adam.lr = 1e-3;
                     a
                 },

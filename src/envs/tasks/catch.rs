@@ -58,7 +58,7 @@ impl Game for Catch {
         c.clear(canvas::BACKGROUND);
         let cell = |col: usize, row: usize| (ORIGIN + col * CELL_W, ORIGIN + row * CELL_H);
         let (bx, by) = cell(self.ball.0, self.ball.1);
-        c.rect(bx + 3, by, bx + CELL_W - 3, by + CELL_H, BALL);
+        c.rect(bx + 1, by, bx + CELL_W - 1, by + CELL_H, BALL);
         let (px, py) = cell(self.paddle, ROWS - 1);
         c.rect(px, py + 1, px + CELL_W, py + CELL_H, PADDLE);
     }
