@@ -3,8 +3,8 @@
 //! learn`, the code path of every run), then evaluated on seeds the training never saw and
 //! held to a return threshold and against the uniform random policy on the same seeds.
 //! They fail on return, never on time. With `EMERALD_LEARN_RESULTS=DIR` each writes its
-//! figures (and the command that made the run) to DIR/learn-TASK.json, which is how
-//! docs/results/learn-*.json are made.
+//! figures (and the command that made the run) to DIR/learn-TASK.json and the run's logs to
+//! DIR/learn-TASK/, which is how docs/results/learn-* are made.
 
 mod common;
 
@@ -133,9 +133,12 @@ fn learns(task: &str, episodes: usize, threshold: f64) {
             serde_json::to_string_pretty(&result).expect("json"),
         )
         .expect("write results");
-        // The run's logs too, for the curves.
+        // The run's logs too, as a folder `plot` reads (`plot --learning --run-dir
+        // DIR/learn-TASK` draws the curve).
+        let logs = out.join(format!("learn-{task}"));
+        std::fs::create_dir_all(&logs).expect("logs dir");
         for f in ["metrics.jsonl", "episodes.jsonl", "config.toml"] {
-            let _ = std::fs::copy(run_dir.join(f), out.join(format!("learn-{task}-{f}")));
+            std::fs::copy(run_dir.join(f), logs.join(f)).expect("copy a log");
         }
     }
     let diff_se = (se * se + rse * rse).sqrt();

@@ -690,7 +690,8 @@ fn a_learning_task_trains_evaluates_and_plots() {
     }
     let d = dir("catch");
     let dd = d.display().to_string();
-    // Prefill 256 frames, then an update per step of 4 envs: 11 updates.
+    // Prefill 256 frames, then an update per step of 4 envs: 11 updates, an evaluation and
+    // a dream at 5 and 10 (a dream of half a 9-step episode each way).
     let out = run(&[
         "train",
         "--env",
@@ -700,12 +701,25 @@ fn a_learning_task_trains_evaluates_and_plots() {
         "--steps",
         "300",
         "--quiet",
+        "--set",
+        "eval_every=5",
+        "--set",
+        "eval_episodes=2",
         "--run-dir",
         &dd,
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(err.contains("training `learn` on catch"), "{err}");
+    assert!(!err.contains("no dream picture"), "{err}");
+    for u in ["0000005", "0000010"] {
+        assert!(
+            d.join(format!("dreams/dream-{u}.png")).exists(),
+            "dream at {u}: {err}"
+        );
+    }
+    let evals = std::fs::read_to_string(d.join("evals.jsonl")).expect("evals");
+    assert_eq!(evals.lines().count(), 2, "{evals}");
     let metrics = std::fs::read_to_string(d.join("metrics.jsonl")).expect("metrics");
     let last: serde_json::Value =
         serde_json::from_str(metrics.lines().last().expect("a line")).expect("json");

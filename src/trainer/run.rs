@@ -486,15 +486,30 @@ impl Trainer {
                 std::fs::create_dir_all(&dreams).map_err(|e| {
                     Error::Invalid(format!("cannot create {}: {e}", dreams.display()))
                 })?;
-                super::dream::dream(
+                // 16 frames observed, 32 imagined; half an episode each on the short tasks.
+                let (context, horizon) = match self.maker.spec.task() {
+                    Some(t) => {
+                        let l = t.episode_length();
+                        (l / 2, l - l / 2)
+                    }
+                    None => (16, 32),
+                };
+                // A picture that cannot be made (an episode shorter than its context) is
+                // reported, never the end of the run.
+                if let Err(e) = super::dream::dream(
                     &self.agent,
                     &self.cfg,
                     self.cfg.seed + 2_000_000,
-                    16,
-                    32,
+                    context,
+                    horizon,
                     &dreams.join(format!("dream-{:07}.png", self.counters.updates)),
                     &self.maker,
-                )?;
+                ) {
+                    eprintln!(
+                        "\nupdate {}: no dream picture this time: {e}",
+                        self.counters.updates
+                    );
+                }
                 if !quiet {
                     eprintln!(
                         "\neval at {} updates: score {:.2} %, return {:.2}",

@@ -47,6 +47,15 @@ impl Task {
         }
     }
 
+    /// Steps in every episode (each task's episodes have one fixed length).
+    pub fn episode_length(self) -> usize {
+        match self {
+            Task::Identity => identity::LENGTH,
+            Task::Catch => catch::ROWS - 1,
+            Task::Memory => memory::BLANKS + 2,
+        }
+    }
+
     /// The best expected episode return.
     pub fn optimal_return(self) -> f64 {
         match self {
@@ -216,6 +225,23 @@ impl<G: Game> Env for TaskEnv<G> {
 pub(crate) mod test_util {
     use super::*;
 
+    /// The lengths of `episodes` episodes of `task` under action 0.
+    pub fn lengths(task: Task, seed: u64, episodes: usize) -> Vec<usize> {
+        let mut env = task.make(seed);
+        env.reset(Some(seed));
+        let mut out = Vec::new();
+        let mut t = 0;
+        while out.len() < episodes {
+            t += 1;
+            if env.step(0).done {
+                out.push(t);
+                t = 0;
+                env.reset(None);
+            }
+        }
+        out
+    }
+
     /// Plays `episodes` episodes of `task` with `policy(obs, step) → action`; the returns.
     pub fn play(
         task: Task,
@@ -251,6 +277,11 @@ mod tests {
     #[test]
     fn names_round_trip() {
         for t in Task::ALL {
+            let lengths = test_util::lengths(t, 3, 5);
+            assert!(
+                lengths.iter().all(|&l| l == t.episode_length()),
+                "{lengths:?}"
+            );
             assert_eq!(Task::parse(t.name()), Some(t));
             assert_eq!(t.make(0).num_actions(), t.num_actions());
         }
