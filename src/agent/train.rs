@@ -155,13 +155,12 @@ impl Agent {
         for p in &parts {
             let n = p.ret.shape()[0];
             let v = ops::slice(&p.val, 1, 0, h_len)?;
-            let adv = gpu.no_grad(|| p.ret.sub(&v)?.div(&scale))?;
-            let (a1, a2, ce) = gpu.no_grad(|| -> Result<_> {
-                Ok((
-                    ops::sum_all(&adv)?,
-                    ops::sum_all(&adv.square()?)?,
-                    ops::sum_all(&p.ret.sub(&v)?.abs()?)?,
-                ))
+            // R − v once: the advantage (over S) and the critic's error both use it.
+            let (adv, a1, a2, ce) = gpu.no_grad(|| -> Result<_> {
+                let d = p.ret.sub(&v)?;
+                let adv = d.div(&scale)?;
+                let (a1, a2) = (ops::sum_all(&adv)?, ops::sum_all(&adv.square()?)?);
+                Ok((adv, a1, a2, ops::sum_all(&d.abs()?)?))
             })?;
             asum = add(asum, a1)?;
             asq = add(asq, a2)?;

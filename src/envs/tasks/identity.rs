@@ -46,16 +46,12 @@ impl Game for Identity {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{Task, test_util::play};
+    use super::super::{Task, test_util};
     use super::*;
+    use test_util::play;
 
-    /// The symbol on show, read back from the frame's colour at the centre.
     fn symbol_of(obs: &[u8]) -> usize {
-        let i = (32 * canvas::SIZE + 32) * 3;
-        canvas::PALETTE
-            .iter()
-            .position(|c| c[..] == obs[i..i + 3])
-            .expect("a symbol colour at the centre")
+        test_util::symbol_shown(obs).expect("a symbol colour at the centre")
     }
 
     #[test]

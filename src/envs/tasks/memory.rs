@@ -62,12 +62,13 @@ impl Game for Memory {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{Task, test_util::play};
+    use super::super::{Task, test_util};
     use super::*;
+    use test_util::play;
 
-    fn centre(obs: &[u8]) -> [u8; 3] {
-        let i = (32 * canvas::SIZE + 32) * 3;
-        [obs[i], obs[i + 1], obs[i + 2]]
+    /// The cue a frame shows.
+    fn cue_of(obs: &[u8]) -> usize {
+        test_util::symbol_shown(obs).expect("a cue colour at the centre")
     }
 
     #[test]
@@ -75,10 +76,7 @@ mod tests {
         let mut cue = 0;
         let rets = play(Task::Memory, 4, 100, |o, t| {
             if t == 0 {
-                cue = canvas::PALETTE
-                    .iter()
-                    .position(|c| *c == centre(o))
-                    .unwrap();
+                cue = cue_of(o);
                 assert!(cue < 2);
             }
             cue
@@ -87,10 +85,7 @@ mod tests {
         let mut cue = 0;
         let rets = play(Task::Memory, 4, 100, |o, t| {
             if t == 0 {
-                cue = canvas::PALETTE
-                    .iter()
-                    .position(|c| *c == centre(o))
-                    .unwrap();
+                cue = cue_of(o);
             }
             1 - cue
         });

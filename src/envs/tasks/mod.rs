@@ -129,7 +129,6 @@ pub trait Game: Send + Sized + 'static {
 pub struct TaskEnv<G: Game> {
     seed: u64,
     episode: u64,
-    steps: u64,
     draws: Draws,
     game: G,
     canvas: Canvas,
@@ -145,21 +144,15 @@ impl<G: Game> TaskEnv<G> {
         TaskEnv {
             seed,
             episode: 0,
-            steps: 0,
             draws,
             game,
             canvas,
         }
     }
 
-    pub fn game(&self) -> &G {
-        &self.game
-    }
-
     fn start_episode(&mut self) {
         self.draws = Draws::new(self.seed, self.episode);
         self.game = G::start(&mut self.draws);
-        self.steps = 0;
         self.game.draw(&mut self.canvas);
     }
 }
@@ -181,7 +174,6 @@ impl<G: Game> Env for TaskEnv<G> {
         // Out-of-range actions are refused by `VecEnv::step`; here they act as action 0.
         let action = if action < G::ACTIONS { action } else { 0 };
         let o = self.game.step(action, &mut self.draws);
-        self.steps += 1;
         self.game.draw(&mut self.canvas);
         Transition {
             obs: self.canvas.pixels(),
@@ -224,6 +216,13 @@ impl<G: Game> Env for TaskEnv<G> {
 #[cfg(test)]
 pub(crate) mod test_util {
     use super::*;
+
+    /// The symbol a frame shows (identity's symbol, memory's cue), read back from the
+    /// colour at its centre; None for a frame without one.
+    pub fn symbol_shown(obs: &[u8]) -> Option<usize> {
+        let i = (32 * canvas::SIZE + 32) * 3;
+        canvas::PALETTE.iter().position(|c| c[..] == obs[i..i + 3])
+    }
 
     /// The lengths of `episodes` episodes of `task` under action 0.
     pub fn lengths(task: Task, seed: u64, episodes: usize) -> Vec<usize> {
