@@ -9,6 +9,7 @@ pub mod cpu;
 pub mod engine;
 pub mod envs;
 pub mod error;
+pub mod files;
 pub mod model;
 pub mod nn;
 pub mod replay;

@@ -141,9 +141,7 @@ impl Cache {
         std::fs::create_dir_all(&dir).map_err(io)?;
         let text = serde_json::to_string_pretty(self)
             .map_err(|e| Error::Invalid(format!("autotune cache: {e}")))?;
-        let tmp = dir.join(format!("kernels.json.{}.tmp", std::process::id()));
-        std::fs::write(&tmp, text).map_err(io)?;
-        std::fs::rename(&tmp, cache_file()).map_err(io)
+        crate::files::write_atomic(&cache_file(), text.as_bytes()).map_err(io)
     }
 }
 

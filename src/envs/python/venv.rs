@@ -130,15 +130,12 @@ pub fn ensure_at(dir: &Path) -> Result<(PathBuf, PathBuf)> {
     }
     let script = dir.join("emerald_env_worker.py");
     if std::fs::read_to_string(&script).ok().as_deref() != Some(WORKER_SCRIPT) {
-        let tmp = dir.join(format!("emerald_env_worker.py.{}", std::process::id()));
-        std::fs::write(&tmp, WORKER_SCRIPT)
-            .and_then(|_| std::fs::rename(&tmp, &script))
-            .map_err(|e| {
-                Error::Invalid(format!(
-                    "cannot write the worker script {}: {e}",
-                    script.display()
-                ))
-            })?;
+        crate::files::write_atomic(&script, WORKER_SCRIPT.as_bytes()).map_err(|e| {
+            Error::Invalid(format!(
+                "cannot write the worker script {}: {e}",
+                script.display()
+            ))
+        })?;
     }
     Ok((py, script))
 }
