@@ -11,6 +11,7 @@ fn sample(key: &str) -> &'static str {
         "preset" => "tiny",
         "env" => "crafter",
         "kernels" => "",
+        "head_init" => "prefill",
         k if k.ends_with("lr")
             || [
                 "agent.gamma",
@@ -20,6 +21,8 @@ fn sample(key: &str) -> &'static str {
                 "agent.slow_rate",
                 "agent.unimix",
                 "wm.dropout",
+                "wm.rec_scale",
+                "wm.mask_scale",
             ]
             .contains(&k) =>
         {
@@ -110,9 +113,16 @@ fn bad_keys_and_values_name_the_problem() {
             "is not one of the 26 Atari 100k games",
         ),
         ("kernels", "matmul.small=nonsense", "kernels"),
+        (
+            "head_init",
+            "random",
+            "head_init `random`: choose one of zero, prefill",
+        ),
     ] {
+        let before = c.clone();
         let e = c.set(key, value).expect_err(key).to_string();
         assert!(e.contains(want), "--set {key}={value}: {e}");
+        assert_eq!(c, before, "a refused --set {key}={value} changes nothing");
     }
     for (text, want) in [
         (

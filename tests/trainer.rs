@@ -800,3 +800,49 @@ fn a_learning_task_trains_evaluates_and_plots() {
     assert_eq!((r.info().width, r.info().height), (420, 26 + 280));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn head_init_prefill_starts_the_reward_head_at_the_replays_rewards() {
+    if !common::adapter_ready() {
+        return;
+    }
+    // One update after catch's 256 prefill frames (rewards: 0 on 8 steps of 9, ±1 on the
+    // last): started from the prefill the reward head puts ~0.88 of its mass on the zero
+    // bin; started at zero (the paper's) 1/255, and one Adam step of 2e-3 cannot move that.
+    let bias_mass_at_zero = |init: &str| -> f64 {
+        let d = dir(&format!("head-init-{init}"));
+        let dd = d.display().to_string();
+        let out = run(&[
+            "train",
+            "--env",
+            "catch",
+            "--steps",
+            "260",
+            "--quiet",
+            "--set",
+            &format!("head_init={init}"),
+            "--run-dir",
+            &dd,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let (_, bytes) = tensors(&d.join("checkpoint.safetensors"))
+            .into_iter()
+            .find(|(n, _)| n == "wm/reward.out.bias")
+            .expect("the reward head's bias in the checkpoint");
+        let logits: Vec<f64> = bytemuck::pod_collect_to_vec::<u8, f32>(&bytes)
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        assert_eq!(logits.len(), 255);
+        let z: f64 = logits.iter().map(|l| l.exp()).sum();
+        logits[127].exp() / z
+    };
+    let prefill = bias_mass_at_zero("prefill");
+    assert!((0.8..0.95).contains(&prefill), "prefill: {prefill}");
+    let zero = bias_mass_at_zero("zero");
+    assert!(zero < 0.01, "zero: {zero}");
+}

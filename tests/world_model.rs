@@ -428,3 +428,50 @@ fn the_memory_hands_the_last_latent_to_the_next_segment() {
         "is_first at the segment start resets the input"
     );
 }
+
+#[test]
+fn heads_started_from_the_prefill_predict_its_marginals() {
+    use emerald_wgpu::model::WorldModel;
+    let Some(g) = gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let wm = WorldModel::new(&g, cfg.clone(), 5).expect("wm");
+    // Three rewards of 0 and one of 1: symlog(1) = ln 2 lies 0.40 of the way from bin 131 to
+    // bin 132 of linspace(−20, 20, 255), so the histogram is 3/4 at bin 127, 0.6/4 at 131,
+    // 0.4/4 at 132 (mixed with 1 % uniform); three continues of 1 and one of 0.
+    wm.init_head_biases(&[0.0, 0.0, 1.0, 0.0], &[1.0, 1.0, 0.0, 1.0])
+        .expect("init");
+    let bias = |name: &str| {
+        wm.params
+            .group
+            .param(name)
+            .expect(name)
+            .to_vec()
+            .expect("read")
+    };
+    let logits = bias("reward.out.bias");
+    let z: f64 = logits.iter().map(|&l| (l as f64).exp()).sum();
+    let p: Vec<f64> = logits.iter().map(|&l| (l as f64).exp() / z).collect();
+    let u = 0.01 / 255.0;
+    let pos = (2f64.ln() + 20.0) / (40.0 / 254.0) - 131.0;
+    for (k, want) in [
+        (127, 0.99 * 0.75 + u),
+        (131, 0.99 * (1.0 - pos) / 4.0 + u),
+        (132, 0.99 * pos / 4.0 + u),
+        (0, u),
+        (200, u),
+    ] {
+        assert!((p[k] - want).abs() < 1e-5, "bin {k}: {} vs {want}", p[k]);
+    }
+    // The reward output's weights are zero at initialisation, so every state predicts
+    // exactly this distribution.
+    assert!(bias("reward.out.weight").iter().all(|&w| w == 0.0));
+    let c = bias("continue.out.bias");
+    assert!(
+        (c[0] as f64 - 3f64.ln()).abs() < 1e-6,
+        "continue logit {c:?}"
+    );
+    assert!(
+        wm.init_head_biases(&[], &[]).is_err(),
+        "an empty replay is refused"
+    );
+}

@@ -37,6 +37,9 @@ pub struct WmConfig {
     pub head_width: usize,
     pub head_layers: usize,
     pub bins: usize,
+    /// Weights of the reconstruction (1) and MaskGIT (0.5) loss terms (spec §6).
+    pub rec_scale: f32,
+    pub mask_scale: f32,
 }
 
 impl WmConfig {
@@ -64,6 +67,8 @@ impl WmConfig {
             head_width: 512,
             head_layers: 2,
             bins: 255,
+            rec_scale: 1.0,
+            mask_scale: 0.5,
         }
     }
 
@@ -115,6 +120,8 @@ impl WmConfig {
             head_width: 16,
             head_layers: 1,
             bins: 255,
+            rec_scale: 1.0,
+            mask_scale: 0.5,
         }
     }
 

@@ -46,6 +46,18 @@ impl Head {
         })
     }
 
+    /// Overwrites the output layer's bias (outputs).
+    pub fn set_output_bias(&self, p: &Params, values: &[f32]) -> Result<()> {
+        match self.out.bias(p)? {
+            Some(b) if b.numel() == values.len() => b.overwrite(values),
+            _ => Err(crate::error::Error::Shape(format!(
+                "head output bias: {} values for a layer of {} outputs",
+                values.len(),
+                self.out.out
+            ))),
+        }
+    }
+
     /// z (N, grid², G, K), h (N, W) → (N, outputs).
     pub fn forward(&self, p: &Params, z: &Tensor, h: &Tensor) -> Result<Tensor> {
         let e = self.proj.forward(p, z)?;

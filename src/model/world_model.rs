@@ -16,6 +16,7 @@ use crate::nn::{Dropout, ParamBuilder, Params};
 /// Loss weights and constants of spec §6 (`paper()` values).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LossConfig {
+    pub rec_scale: f32,
     pub dyn_scale: f32,
     pub rep_scale: f32,
     pub mask_scale: f32,
@@ -29,9 +30,10 @@ pub struct LossConfig {
 impl LossConfig {
     pub fn paper(cfg: &WmConfig) -> LossConfig {
         LossConfig {
+            rec_scale: cfg.rec_scale,
             dyn_scale: 0.5,
             rep_scale: 0.1,
-            mask_scale: 0.5,
+            mask_scale: cfg.mask_scale,
             free_nats: 1.0,
             tokens_per_clip: cfg.groups,
             unimix: 0.01,
@@ -175,6 +177,39 @@ impl WorldModel {
             cont,
             init_deter,
         })
+    }
+
+    /// Starts the reward and continue heads at the marginals of `rewards` and `continues`
+    /// (the replay after the prefill; `head_init = "prefill"`): the reward head's output bias
+    /// becomes the log of the rewards' twohot histogram over the 255 bins (mixed with 1 %
+    /// uniform so no bin is impossible), the continue head's the logit of the mean continue.
+    /// With the paper's zero-initialised 255-bin output a head must first move its logits
+    /// ~6 nats to express that marginal; the fastest way Adam finds is to make the head's
+    /// input (h, shared with the whole model) the same for every sample, which erases the
+    /// action from h (BENCHMARKS.md, learning tasks, second session).
+    pub fn init_head_biases(&self, rewards: &[f32], continues: &[f32]) -> Result<()> {
+        if rewards.is_empty() || continues.is_empty() {
+            return Err(Error::Invalid(
+                "head initialisation from the prefill: the replay holds no steps yet".into(),
+            ));
+        }
+        let bins = self.cfg.bins;
+        let mut hist = vec![0f64; bins];
+        for &r in rewards {
+            for (h, t) in hist.iter_mut().zip(crate::cpu::twohot(r as f64)) {
+                *h += t;
+            }
+        }
+        let n = rewards.len() as f64;
+        let logp: Vec<f32> = hist
+            .iter()
+            .map(|&c| (0.99 * c / n + 0.01 / bins as f64).ln() as f32)
+            .collect();
+        self.reward.set_output_bias(&self.params, &logp)?;
+        let mean = continues.iter().map(|&c| c as f64).sum::<f64>() / continues.len() as f64;
+        let mean = mean.clamp(1e-3, 1.0 - 1e-3);
+        self.cont
+            .set_output_bias(&self.params, &[(mean / (1.0 - mean)).ln() as f32])
     }
 
     /// The learned initial latent: mode(dynamics(latent(w))), (1, grid², G, K), detached.
@@ -329,6 +364,7 @@ impl WorldModel {
             tokens_n,
         )?;
         let total = l_rec
+            .mul_scalar(self.loss.rec_scale)?
             .add(&l_rew)?
             .add(&l_con)?
             .add(&l_dyn.mul_scalar(self.loss.dyn_scale)?)?

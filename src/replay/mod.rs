@@ -145,6 +145,20 @@ impl Replay {
         self.len() == 0
     }
 
+    /// The rewards and continues of every held step, stream by stream.
+    pub fn held_scalars(&self) -> (Vec<f32>, Vec<f32>) {
+        let (mut rewards, mut conts) = (Vec::new(), Vec::new());
+        for e in 0..self.envs {
+            let w = self.written[e];
+            for s in w - w.min(self.per_env as u64)..w {
+                let i = e * self.ring + (s as usize % self.ring);
+                rewards.push(self.rewards[i]);
+                conts.push(self.conts[i] as f32);
+            }
+        }
+        (rewards, conts)
+    }
+
     /// Appends one step to stream `env`.
     pub fn push(&mut self, env: usize, step: &Step<'_>) -> Result<()> {
         if env >= self.envs || step.obs.len() != self.frame {

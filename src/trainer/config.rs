@@ -41,7 +41,14 @@ pub struct TrainConfig {
     /// `engine::variants`): empty until the run starts, then recorded, so `--resume`
     /// uses exactly these and stays bit-identical.
     pub kernels: String,
+    /// How the reward and continue heads' output biases start: `zero` (the paper's
+    /// zero-initialised reward output) or `prefill` (the marginals of the replay when the
+    /// first update starts: `WorldModel::init_head_biases`).
+    pub head_init: String,
 }
+
+/// The values `head_init` takes.
+pub const HEAD_INITS: &[&str] = &["zero", "prefill"];
 
 /// The presets `--preset` names.
 pub const PRESETS: &[&str] = &["paper", "small", "tiny", "learn"];
@@ -114,6 +121,7 @@ impl TrainConfig {
                 log_every: 100,
                 episode_length: 10_000,
                 kernels: String::new(),
+                head_init: "zero".into(),
             },
             // Two hours on a 2-core CPU adapter are ~1 000 updates: a higher replay ratio
             // than the paper's model size allows (64 trained frames per 8 collected) and
@@ -142,6 +150,7 @@ impl TrainConfig {
                 log_every: 10,
                 episode_length: 10_000,
                 kernels: String::new(),
+                head_init: "zero".into(),
             },
             "tiny" => TrainConfig {
                 preset: name.into(),
@@ -165,6 +174,7 @@ impl TrainConfig {
                 log_every: 5,
                 episode_length: 10_000,
                 kernels: String::new(),
+                head_init: "zero".into(),
             },
             // The learning tasks (identity, catch, memory): learned from pixels in minutes
             // on a CPU adapter (README, "Does it learn?"). Where it departs from the spec's
@@ -202,6 +212,7 @@ impl TrainConfig {
                 log_every: 5,
                 episode_length: 0,
                 kernels: String::new(),
+                head_init: "zero".into(),
             },
             other => {
                 return Err(Error::Invalid(format!(
@@ -247,10 +258,14 @@ impl TrainConfig {
         let file: ConfigFile = toml::Value::Table(doc)
             .try_into()
             .map_err(|e: toml::de::Error| bad(e.message().to_string()))?;
-        file.apply(self).map_err(|e| match e {
+        // On a copy: a value refused after the file's keys are applied leaves `self` as it was.
+        let mut next = self.clone();
+        file.apply(&mut next).map_err(|e| match e {
             Error::Invalid(m) => bad(m),
             other => other,
-        })
+        })?;
+        *self = next;
+        Ok(())
     }
 
     /// Crafter's episode limit as envs take it (`episode_length` 0: none).
@@ -393,6 +408,13 @@ macro_rules! config_file {
                 // `--kernels` are.
                 cfg.env = crate::envs::EnvSpec::parse(&cfg.env)?.name();
                 crate::engine::variants::parse_choices(&cfg.kernels, "kernels")?;
+                if !HEAD_INITS.contains(&cfg.head_init.as_str()) {
+                    return Err(Error::Invalid(format!(
+                        "head_init `{}`: choose one of {}",
+                        cfg.head_init,
+                        HEAD_INITS.join(", ")
+                    )));
+                }
                 Ok(())
             }
         }
@@ -444,6 +466,7 @@ config_file! {
         log_every: u64 => log_every;
         episode_length: u64 => episode_length;
         kernels: String => kernels;
+        head_init: String => head_init;
     }
     agent {
         horizon: usize => agent.horizon;
@@ -468,6 +491,8 @@ config_file! {
         context: usize => wm.context;
         dropout: Number => wm.dropout;
         mask_blocks: usize => wm.mask_blocks;
+        rec_scale: Number => wm.rec_scale;
+        mask_scale: Number => wm.mask_scale;
     }
 }
 

@@ -328,6 +328,10 @@ impl Trainer {
     /// One agent update from a replay batch; returns false when the losses were not finite.
     fn update(&mut self) -> Result<bool> {
         let (b, t) = (self.cfg.batch, self.cfg.seq);
+        if self.counters.updates == 0 && self.cfg.head_init == "prefill" {
+            let (rewards, conts) = self.replay.held_scalars();
+            self.agent.wm.init_head_biases(&rewards, &conts)?;
+        }
         let hb = self.replay.sample(t)?;
         let batch = batch_tensors(&self.gpu, &hb, b, t, self.cfg.wm.actions)?;
         let (report, memory) = self.agent.train_step(
