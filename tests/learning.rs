@@ -154,20 +154,20 @@ fn learns(task: &str, episodes: usize, threshold: f64) {
 }
 
 #[test]
-#[ignore = "issue 24: the agent does not learn these tasks within the learn preset's 256 updates yet (README, Does it learn?); run with --ignored"]
+#[ignore = "issue 24 (blocked): the agent does not learn these tasks within the learn preset's 256 updates (README, Does it learn?, says why); run with --ignored"]
 fn identity_is_learned_from_pixels() {
     // ≥ 90 % of the optimal 16.
     learns("identity", 50, 0.9 * 16.0);
 }
 
 #[test]
-#[ignore = "issue 24: the agent does not learn these tasks within the learn preset's 256 updates yet (README, Does it learn?); run with --ignored"]
+#[ignore = "issue 24 (blocked): the agent does not learn these tasks within the learn preset's 256 updates (README, Does it learn?, says why); run with --ignored"]
 fn catch_is_learned_from_pixels() {
     learns("catch", 100, 0.8);
 }
 
 #[test]
-#[ignore = "issue 24: the agent does not learn these tasks within the learn preset's 256 updates yet (README, Does it learn?); run with --ignored"]
+#[ignore = "issue 24 (blocked): the agent does not learn these tasks within the learn preset's 256 updates (README, Does it learn?, says why); run with --ignored"]
 fn memory_is_learned_from_pixels() {
     learns("memory", 100, 0.8);
 }
