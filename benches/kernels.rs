@@ -69,7 +69,7 @@ fn matmul(c: &mut Criterion) {
         let chosen = g.variant("matmul", class).expect("variant");
         let fig = |v: &'static str| {
             let mut u = bench::matmul_variant(&g, s, Some(v)).expect("matmul");
-            bench::measure(&mut u, 1.0, 3, 20, |_| {})
+            bench::measure(&g, &mut u, 1.0, 3, 20, |_| {})
                 .expect("measure")
                 .value
         };

@@ -12,8 +12,9 @@ use emerald_wgpu::trainer::TrainConfig;
 fn run(g: &Gpu, preset: &str, iterations: usize) {
     let cfg = TrainConfig::preset(preset).expect("preset");
     let mut u = emerald_wgpu::bench::wm_step(g, &cfg).expect("wm-step unit");
-    let f = emerald_wgpu::bench::measure(&mut u, 0.0, iterations, iterations, |s| eprintln!("{s}"))
-        .expect("step");
+    let f =
+        emerald_wgpu::bench::measure(g, &mut u, 0.0, iterations, iterations, |s| eprintln!("{s}"))
+            .expect("step");
     println!(
         "train_step/{preset} (B {}, T {}): median {:.3} s/step over {} steps (min {:.3}, max {:.3}), {:.1} frames/s",
         cfg.batch,
@@ -26,7 +27,7 @@ fn run(g: &Gpu, preset: &str, iterations: usize) {
     );
     // The same step on the kernels before issue 14, in the same run, while selectable.
     let old = emerald_wgpu::bench::with_old_path(g, || {
-        emerald_wgpu::bench::measure(&mut u, 0.0, iterations, iterations, |_| {})
+        emerald_wgpu::bench::measure(g, &mut u, 0.0, iterations, iterations, |_| {})
     })
     .expect("old-path step");
     if let Some(o) = old {

@@ -276,7 +276,26 @@ fn bench_quick_measures_and_writes_json() {
         let x = f["value"].as_f64().expect("value");
         assert!(x.is_finite() && x > 0.0, "{f}");
         assert!(f["best"].as_f64() >= Some(0.0) && f["iterations"].as_u64() >= Some(1));
+        assert!(f["dispatches"].as_u64() >= Some(1), "{f}");
     }
+    // The dispatch chain records exactly its 100 ops; imagination reports its count per
+    // imagined step too (the tiny preset's horizon).
+    let fig = |bench: &str| figs.iter().find(|f| f["bench"] == bench).expect(bench);
+    assert_eq!(fig("dispatch")["dispatches"], 100, "{v}");
+    let img = fig("imagination");
+    let h = emerald_wgpu::trainer::TrainConfig::preset("tiny")
+        .expect("tiny")
+        .agent
+        .horizon as f64;
+    let per = img["dispatches_per_step"].as_f64().expect("per step");
+    assert!(
+        (per * h - img["dispatches"].as_f64().expect("dispatches")).abs() < 1e-6,
+        "{img}"
+    );
+    assert!(
+        se.contains("dispatches") || so.contains("dispatches"),
+        "{so}"
+    );
     let bad = run(&["bench", "matmull"], &[], &d);
     assert!(!bad.status.success());
     assert!(

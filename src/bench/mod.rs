@@ -79,6 +79,12 @@ pub struct Figure {
     pub median_seconds: f64,
     /// The untimed first iteration (pipeline compilation, buffer pool).
     pub warmup_seconds: f64,
+    /// Compute dispatches one iteration records (counted over the first; every iteration
+    /// records the same chain).
+    pub dispatches: u64,
+    /// For imagination: `dispatches` per imagined step (the rollout's H steps).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dispatches_per_step: Option<f64>,
     /// The same case by other means in the same run (numpy's BLAS, the previous kernel),
     /// with `value / baseline`.
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -99,6 +105,7 @@ pub struct Baseline {
 /// `max_iters` iterations) and reports the median. `say` gets a line before the timed part
 /// when one iteration is slow enough to be worth announcing.
 pub fn measure(
+    g: &Gpu,
     u: &mut Unit,
     budget_s: f64,
     min_iters: usize,
@@ -106,8 +113,10 @@ pub fn measure(
     mut say: impl FnMut(&str),
 ) -> Result<Figure> {
     let t0 = Instant::now();
+    let d0 = g.exec_stats().dispatches;
     u.run()?;
     let warm = t0.elapsed().as_secs_f64();
+    let dispatches = g.exec_stats().dispatches - d0;
     let iters = if warm > 0.0 {
         ((budget_s / warm) as usize).clamp(min_iters.max(1), max_iters.max(1))
     } else {
@@ -141,6 +150,8 @@ pub fn measure(
         iterations: times.len(),
         median_seconds: med,
         warmup_seconds: warm,
+        dispatches,
+        dispatches_per_step: None,
         baselines: Vec::new(),
     })
 }

@@ -110,7 +110,7 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
             } else {
                 (3, 50)
             };
-            let mut f = bench::measure(&mut u, budget, min, max, |s| eprintln!("{s}"))?;
+            let mut f = bench::measure(&gpu, &mut u, budget, min, max, |s| eprintln!("{s}"))?;
             if a.baselines
                 && let Some(b) = old_path(&gpu, part, &mut u, (budget, min, max), f.value)?
             {
@@ -121,9 +121,16 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
                 .iter()
                 .map(|b| format!("; {} {:.3} → {:.2}×", b.name, b.value, b.ratio))
                 .collect();
+            if part == "imagination" {
+                f.dispatches_per_step = Some(f.dispatches as f64 / preset.agent.horizon as f64);
+            }
+            let per_step = f
+                .dispatches_per_step
+                .map(|d| format!(", {d:.0} per imagined step"))
+                .unwrap_or_default();
             println!(
-                "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs){cmp}",
-                f.bench, f.case, f.value, f.unit, f.best, f.worst, f.iterations
+                "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs; {} dispatches{per_step}){cmp}",
+                f.bench, f.case, f.value, f.unit, f.best, f.worst, f.iterations, f.dispatches
             );
             figures.push(f);
             // Each unit's tensors go back to the pool; the next unit starts from the same.
@@ -169,7 +176,7 @@ fn old_path(
         return Ok(None);
     }
     let Some(o) = bench::with_old_path(gpu, || {
-        bench::measure(u, budget, min, max, |s| eprintln!("{s}"))
+        bench::measure(gpu, u, budget, min, max, |s| eprintln!("{s}"))
     })?
     else {
         return Ok(None);
@@ -217,12 +224,12 @@ fn matmul_part(
         let class = emerald_wgpu::engine::ops::matmul_shape_class(s.batch, s.m, s.k, s.n);
         let chosen = gpu.variant("matmul", class)?;
         let mut u = bench::matmul_variant(gpu, s, Some(chosen))?;
-        let mut f = bench::measure(&mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
+        let mut f = bench::measure(gpu, &mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
         drop(u);
         let old = "fast";
         if baselines && chosen != old && gpu.variant_unsupported("matmul", old).is_none() {
             let mut u = bench::matmul_variant(gpu, s, Some(old))?;
-            let o = bench::measure(&mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
+            let o = bench::measure(gpu, &mut u, budget, 3, 50, |t| eprintln!("{t}"))?;
             f.baselines.push(Baseline {
                 name: format!("{old} (same run)"),
                 value: o.value,
