@@ -79,8 +79,8 @@ pub struct Figure {
     pub median_seconds: f64,
     /// The untimed first iteration (pipeline compilation, buffer pool).
     pub warmup_seconds: f64,
-    /// Compute dispatches one iteration records (counted over the first; every iteration
-    /// records the same chain).
+    /// Compute dispatches one iteration records (counted over the first timed one, after
+    /// the untimed first has made whatever is made once).
     pub dispatches: u64,
     /// For imagination: `dispatches` per imagined step (the rollout's H steps).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -113,10 +113,8 @@ pub fn measure(
     mut say: impl FnMut(&str),
 ) -> Result<Figure> {
     let t0 = Instant::now();
-    let d0 = g.exec_stats().dispatches;
     u.run()?;
     let warm = t0.elapsed().as_secs_f64();
-    let dispatches = g.exec_stats().dispatches - d0;
     let iters = if warm > 0.0 {
         ((budget_s / warm) as usize).clamp(min_iters.max(1), max_iters.max(1))
     } else {
@@ -131,10 +129,15 @@ pub fn measure(
         ));
     }
     let mut times = Vec::with_capacity(iters);
-    for _ in 0..iters {
-        let t = Instant::now();
+    let mut dispatches = 0;
+    for i in 0..iters {
+        let (t, d0) = (Instant::now(), g.exec_stats().dispatches);
         u.run()?;
         times.push(t.elapsed().as_secs_f64());
+        if i == 0 {
+            // After the untimed first: anything made once (tables, caches) is made by then.
+            dispatches = g.exec_stats().dispatches - d0;
+        }
     }
     times.sort_by(f64::total_cmp);
     let med = times[times.len() / 2];
