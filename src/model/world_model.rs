@@ -363,8 +363,13 @@ impl WorldModel {
             self.loss.free_nats,
             tokens_n,
         )?;
-        let total = l_rec
-            .mul_scalar(self.loss.rec_scale)?
+        // The paper's weight 1 costs no dispatch.
+        let rec_term = if self.loss.rec_scale == 1.0 {
+            l_rec.clone()
+        } else {
+            l_rec.mul_scalar(self.loss.rec_scale)?
+        };
+        let total = rec_term
             .add(&l_rew)?
             .add(&l_con)?
             .add(&l_dyn.mul_scalar(self.loss.dyn_scale)?)?

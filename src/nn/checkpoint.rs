@@ -5,7 +5,6 @@
 use super::params::Params;
 use crate::error::{Error, Result};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-use std::io::Write;
 use std::path::Path;
 
 impl Params {
@@ -28,13 +27,7 @@ impl Params {
             .collect::<Result<_>>()?;
         let bytes = safetensors::tensor::serialize(views, &None)
             .map_err(|e| Error::Invalid(format!("serialising the checkpoint: {e}")))?;
-        let tmp = path.with_extension("safetensors.tmp");
-        {
-            let mut f = std::fs::File::create(&tmp).map_err(|e| io("creating", e))?;
-            f.write_all(&bytes).map_err(|e| io("writing", e))?;
-            f.sync_all().map_err(|e| io("flushing", e))?;
-        }
-        std::fs::rename(&tmp, path).map_err(|e| io("renaming the temporary file onto", e))
+        crate::files::write_atomic(path, &bytes).map_err(|e| io("writing", e))
     }
 
     /// Reads every parameter from `path`; names, dtypes and shapes must match exactly.
