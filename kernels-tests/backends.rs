@@ -363,23 +363,42 @@ fn declared_needs_match_the_shaders() {
     );
 }
 
+/// Every pipeline, each one reflected from its shader (not the declared needs), fits WebGPU's
+/// default limits: at most 8 storage buffers and 12 uniform buffers per stage, 16 KiB of
+/// workgroup memory, 256 invocations. Subgroups are a feature, checked apart.
+#[test]
+fn every_pipeline_fits_webgpu_default_limits() {
+    let mods = modules();
+    let default = wgpu::Limits::default();
+    let mut over = Vec::new();
+    let mut most_storage = 0;
+    for p in pipelines(&mods) {
+        let n = mods[p.shader.as_str()]
+            .pipeline(&p.entry, &p.constant_refs())
+            .and_then(|s| s.needs())
+            .unwrap_or_else(|e| panic!("{e}"));
+        most_storage = most_storage.max(n.storage_buffers);
+        let o = n.over(&default);
+        if !o.is_empty() {
+            over.push(format!("{}: {}", p.to_key(), o.join(", ")));
+        }
+    }
+    assert!(
+        over.is_empty(),
+        "over WebGPU's defaults:\n{}",
+        over.join("\n")
+    );
+    assert_eq!(most_storage, 8, "the most storage buffers one kernel binds");
+}
+
 /// What the engine needs against WebGPU's two limit sets, exactly: a change here is a
 /// change of which adapters can run it, and README's back-end section says the same.
 #[test]
 fn what_the_engine_needs_against_webgpu_default_and_downlevel_limits() {
-    // The default limits: everything fits but attention, whose backward pass binds 12
-    // storage buffers (WebGPU guarantees 8); an adapter offering fewer is refused when its
-    // device is opened, naming that limit. Every Vulkan, Metal and DX12 GPU wgpu 30 reports
-    // offers more, but the guarantee is 8 (a known gap: splitting `attn_backward_q`).
+    // WebGPU's default limits: every kernel fits (attention's backward binds 8 storage
+    // buffers, the guarantee; it bound 12 before its biases and bounds shared one buffer).
     let default = wgpu::Limits::default();
-    assert_eq!(
-        device::check_limits(&default),
-        vec![
-            "attention (no variant fits; wg256): max_storage_buffers_per_shader_stage: \
-             needs 12, the adapter offers 8"
-                .to_string()
-        ]
-    );
+    assert_eq!(device::check_limits(&default), Vec::<String>::new());
     // Downlevel (GL ES 3.1-class) adapters: 4 storage buffers per stage, 16 352 bytes of
     // workgroup memory; several kernels bind more buffers than that.
     let low = device::check_limits(&wgpu::Limits::downlevel_defaults());
@@ -389,18 +408,25 @@ fn what_the_engine_needs_against_webgpu_default_and_downlevel_limits() {
         vec![
             "max_storage_buffers_per_shader_stage: needs 6, the adapter offers 4".to_string(),
             "attention (no variant fits; wg256): max_storage_buffers_per_shader_stage: \
-             needs 12, the adapter offers 4"
+             needs 8, the adapter offers 4"
                 .to_string(),
         ]
     );
-    // An adapter with the engine's needs is accepted.
-    let enough = wgpu::Limits {
-        max_storage_buffers_per_shader_stage: 12,
+    // One storage buffer fewer than the guarantee is refused, naming attention.
+    let seven = wgpu::Limits {
+        max_storage_buffers_per_shader_stage: 7,
         ..Default::default()
     };
-    assert!(device::check_limits(&enough).is_empty());
+    assert_eq!(
+        device::check_limits(&seven),
+        vec![
+            "attention (no variant fits; wg256): max_storage_buffers_per_shader_stage: \
+             needs 8, the adapter offers 7"
+                .to_string()
+        ]
+    );
     // Every variant either fits the limits or is refused by `unsupported`.
-    for limits in [default, enough] {
+    for limits in [default, seven] {
         for f in variants::FAMILIES {
             for v in f.variants {
                 let over = v.needs.over(&limits);

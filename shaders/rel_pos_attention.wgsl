@@ -62,15 +62,27 @@ fn keep(pp: P, bi: u32, hh: u32, i: u32, j: u32) -> f32 {
 }
 
 // ---- bounds: lo[b, i] from the flags (B, S): the latest flagged key f in [a − C, a] hides
-// the keys before it (SHIFTED: up to and including it, except the query itself).
+// the keys before it (SHIFTED: up to and including it, except the query itself). Written
+// into `aux` = [lo (B·T) | u (H·D) | vb (H·D)] together with copies of the two biases, so
+// that the kernels below bind one small buffer instead of three: attn_backward_q then binds
+// 8 storage buffers, WebGPU's default limit (engine/variants.rs). One invocation per
+// (b, i) and per bias element, whichever is more.
 @group(0) @binding(0) var<uniform> pb: P;
 @group(0) @binding(1) var<storage, read> flags: array<f32>;
-@group(0) @binding(2) var<storage, read_write> lo_out: array<f32>;
+@group(0) @binding(2) var<storage, read> bnd_u: array<f32>;
+@group(0) @binding(3) var<storage, read> bnd_vb: array<f32>;
+@group(0) @binding(4) var<storage, read_write> aux_out: array<f32>;
 
 @compute @workgroup_size(WG)
 fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
-    if (r >= pb.b * pb.t) { return; }
+    let bt = pb.b * pb.t;
+    let hd = pb.h * pb.d;
+    if (r < hd) {
+        aux_out[bt + r] = bnd_u[pb.off_u + r];
+        aux_out[bt + hd + r] = bnd_vb[pb.off_vb + r];
+    }
+    if (r >= bt) { return; }
     let bi = r / pb.t;
     let i = r % pb.t;
     let a = pb.s - pb.t + i;
@@ -81,7 +93,7 @@ fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
             break;
         }
     }
-    lo_out[r] = f32(lo);
+    aux_out[r] = f32(lo);
 }
 
 // ---- forward
@@ -90,10 +102,9 @@ fn attn_bounds(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 @group(0) @binding(2) var<storage, read> k: array<f32>;
 @group(0) @binding(3) var<storage, read> v: array<f32>;
 @group(0) @binding(4) var<storage, read> pos: array<f32>;
-@group(0) @binding(5) var<storage, read> bu: array<f32>;
-@group(0) @binding(6) var<storage, read> bv: array<f32>;
-@group(0) @binding(7) var<storage, read> lob: array<f32>;
-@group(0) @binding(8) var<storage, read_write> out: array<f32>;
+// aux = [lo | u | vb] from attn_bounds; off_lo, off_u, off_vb index it.
+@group(0) @binding(5) var<storage, read> aux: array<f32>;
+@group(0) @binding(6) var<storage, read_write> out: array<f32>;
 
 @compute @workgroup_size(WG)
 fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -104,7 +115,7 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     let bi = r / (p.h * p.t);
     let hd = p.h * p.d;
     let a = p.s - p.t + i;
-    let lo = u32(lob[p.off_lo + bi * p.t + i]);
+    let lo = u32(aux[p.off_lo + bi * p.t + i]);
     let qb = p.off_q + (bi * p.t + i) * hd + hh * p.d;
     var sc: array<f32, 256>;
     // q + u and q + vb once per query, in private arrays: indexed by the (lane-uniform) loop
@@ -114,8 +125,8 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
     var qv: array<f32, 256>;
     for (var e = 0u; e < p.d; e = e + 1u) {
         let qe = q[qb + e];
-        qu[e] = qe + bu[p.off_u + hh * p.d + e];
-        qv[e] = qe + bv[p.off_vb + hh * p.d + e];
+        qu[e] = qe + aux[p.off_u + hh * p.d + e];
+        qv[e] = qe + aux[p.off_vb + hh * p.d + e];
     }
     var m = -3.0e38;
     for (var j = lo; j <= a; j = j + 1u) {
@@ -156,16 +167,12 @@ fn attn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
 @group(0) @binding(2) var<storage, read> bk: array<f32>;
 @group(0) @binding(3) var<storage, read> bvv: array<f32>;
 @group(0) @binding(4) var<storage, read> bpos: array<f32>;
-@group(0) @binding(5) var<storage, read> bbu: array<f32>;
-@group(0) @binding(6) var<storage, read> bbv: array<f32>;
-@group(0) @binding(7) var<storage, read> blo: array<f32>;
-@group(0) @binding(8) var<storage, read> bg: array<f32>;
-// (B, H, T, C + 1) each.
-@group(0) @binding(9) var<storage, read_write> ds_rows: array<f32>;
-@group(0) @binding(10) var<storage, read_write> pa_rows: array<f32>;
-// (B, T, H·D) each.
-@group(0) @binding(11) var<storage, read_write> dq_content: array<f32>;
-@group(0) @binding(12) var<storage, read_write> dq_pos: array<f32>;
+@group(0) @binding(5) var<storage, read> baux: array<f32>;
+@group(0) @binding(6) var<storage, read> bg: array<f32>;
+// (2, B, H, T, C + 1): score gradients, then post-dropout probabilities.
+@group(0) @binding(7) var<storage, read_write> rows: array<f32>;
+// (2, B, T, H·D): the content part, then the position part.
+@group(0) @binding(8) var<storage, read_write> dq: array<f32>;
 
 @compute @workgroup_size(WG)
 fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -176,7 +183,7 @@ fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     let bi = r / (pq.h * pq.t);
     let hd = pq.h * pq.d;
     let a = pq.s - pq.t + i;
-    let lo = u32(blo[pq.off_lo + bi * pq.t + i]);
+    let lo = u32(baux[pq.off_lo + bi * pq.t + i]);
     let qb = pq.off_q + (bi * pq.t + i) * hd + hh * pq.d;
     let gb = pq.off_g + (bi * pq.t + i) * hd + hh * pq.d;
     var pr: array<f32, 256>;
@@ -190,7 +197,7 @@ fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
         var dot_gv = 0.0;
         for (var e = 0u; e < pq.d; e = e + 1u) {
             let qe = bq[qb + e];
-            s = s + (qe + bbu[pq.off_u + hh * pq.d + e]) * bk[kb + e] + (qe + bbv[pq.off_vb + hh * pq.d + e]) * bpos[pbase + e];
+            s = s + (qe + baux[pq.off_u + hh * pq.d + e]) * bk[kb + e] + (qe + baux[pq.off_vb + hh * pq.d + e]) * bpos[pbase + e];
             dot_gv = dot_gv + bg[gb + e] * bvv[vb0 + e];
         }
         pr[j - lo] = s * pq.scale;
@@ -210,16 +217,17 @@ fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
     }
     let w = pq.ctx + 1u;
     let row = ((bi * pq.h + hh) * pq.t + i) * w;
+    let half = pq.b * pq.h * pq.t * w;
     // Slot of key j: j − (a − C); slots before `lo` (and before key 0) hold 0.
     for (var sl = 0u; sl < w; sl = sl + 1u) {
-        ds_rows[row + sl] = 0.0;
-        pa_rows[row + sl] = 0.0;
+        rows[row + sl] = 0.0;
+        rows[half + row + sl] = 0.0;
     }
     for (var j = lo; j <= a; j = j + 1u) {
         let sl = j + pq.ctx - a;
         let ds = pr[j - lo] * (da[j - lo] - mean) * pq.scale;
-        ds_rows[row + sl] = ds;
-        pa_rows[row + sl] = pr[j - lo] * keep(pq, bi, hh, i, j);
+        rows[row + sl] = ds;
+        rows[half + row + sl] = pr[j - lo] * keep(pq, bi, hh, i, j);
         // Reuse `da` for the scaled score gradient.
         da[j - lo] = ds;
     }
@@ -231,8 +239,8 @@ fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
             c = c + da[j - lo] * bk[pq.off_k + (bi * pq.s + j) * hd + hh * pq.d + e];
             ps = ps + da[j - lo] * bpos[pq.off_pos + (a - j) * hd + hh * pq.d + e];
         }
-        dq_content[ob + e] = c;
-        dq_pos[ob + e] = ps;
+        dq[ob + e] = c;
+        dq[pq.b * pq.t * hd + ob + e] = ps;
     }
 }
 
@@ -240,12 +248,11 @@ fn attn_backward_q(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
 // queries whose window holds key j.
 @group(0) @binding(0) var<uniform> pk: P;
 @group(0) @binding(1) var<storage, read> kq: array<f32>;
-@group(0) @binding(2) var<storage, read> ku: array<f32>;
+@group(0) @binding(2) var<storage, read> kaux: array<f32>;
 @group(0) @binding(3) var<storage, read> kg: array<f32>;
-@group(0) @binding(4) var<storage, read> kds: array<f32>;
-@group(0) @binding(5) var<storage, read> kpa: array<f32>;
-@group(0) @binding(6) var<storage, read_write> dk: array<f32>;
-@group(0) @binding(7) var<storage, read_write> dv: array<f32>;
+@group(0) @binding(4) var<storage, read> krows: array<f32>;
+@group(0) @binding(5) var<storage, read_write> dk: array<f32>;
+@group(0) @binding(6) var<storage, read_write> dv: array<f32>;
 
 @compute @workgroup_size(WG)
 fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -257,6 +264,7 @@ fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     let hd = pk.h * pk.d;
     let th = pk.s - pk.t;
     let w = pk.ctx + 1u;
+    let half = pk.b * pk.h * pk.t * w;
     // Queries i with a_i = th + i in [j, j + C].
     let i0 = select(0u, j - th, j >= th);
     let i1 = min(pk.t, j + pk.ctx + 1u - min(j + pk.ctx + 1u, th));
@@ -267,9 +275,9 @@ fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
         for (var i = i0; i < i1; i = i + 1u) {
             let sl = j + pk.ctx - (th + i);
             let row = ((bi * pk.h + hh) * pk.t + i) * w;
-            let qi = kq[pk.off_q + (bi * pk.t + i) * hd + hh * pk.d + e] + ku[pk.off_u + hh * pk.d + e];
-            ak = ak + kds[row + sl] * qi;
-            av = av + kpa[row + sl] * kg[pk.off_g + (bi * pk.t + i) * hd + hh * pk.d + e];
+            let qi = kq[pk.off_q + (bi * pk.t + i) * hd + hh * pk.d + e] + kaux[pk.off_u + hh * pk.d + e];
+            ak = ak + krows[row + sl] * qi;
+            av = av + krows[half + row + sl] * kg[pk.off_g + (bi * pk.t + i) * hd + hh * pk.d + e];
         }
         dk[ob + e] = ak;
         dv[ob + e] = av;
@@ -280,7 +288,7 @@ fn attn_backward_kv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
 // C − d, so distances above C get 0.
 @group(0) @binding(0) var<uniform> pp: P;
 @group(0) @binding(1) var<storage, read> pq2: array<f32>;
-@group(0) @binding(2) var<storage, read> pvb: array<f32>;
+@group(0) @binding(2) var<storage, read> paux: array<f32>;
 @group(0) @binding(3) var<storage, read> pds: array<f32>;
 @group(0) @binding(4) var<storage, read_write> dpos: array<f32>;
 
@@ -299,7 +307,7 @@ fn attn_backward_pos(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
         for (var bi = 0u; bi < pp.b; bi = bi + 1u) {
             for (var i = 0u; i < pp.t; i = i + 1u) {
                 let row = ((bi * pp.h + hh) * pp.t + i) * w;
-                acc = acc + pds[row + sl] * (pq2[pp.off_q + (bi * pp.t + i) * hd + col] + pvb[pp.off_vb + col]);
+                acc = acc + pds[row + sl] * (pq2[pp.off_q + (bi * pp.t + i) * hd + col] + paux[pp.off_vb + col]);
             }
         }
     }

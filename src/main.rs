@@ -573,7 +573,7 @@ fn info(adapter: Option<&str>, all: bool) -> emerald_wgpu::Result<()> {
                     .unwrap_or_else(|_| "automatic (discrete > integrated > virtual > cpu)".into())
             })
     );
-    println!("limits:");
+    println!("limits (the device's: WebGPU's defaults, the adapter's buffer sizes):");
     println!(
         "  max_storage_buffer_binding_size   {}",
         human_bytes(l.max_storage_buffer_binding_size)

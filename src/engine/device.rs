@@ -138,8 +138,37 @@ pub fn check_limits(limits: &wgpu::Limits) -> Vec<String> {
     super::variants::limits_short(limits)
 }
 
-/// Opens the device with the adapter's own limits (not wgpu's conservative defaults),
-/// refusing an adapter that offers less than the kernels need.
+/// The limits a device is opened with: WebGPU's defaults (or the adapter's, where it offers
+/// less), raised to what the kernels need where that is more (`variants::engine_needs`), and
+/// the adapter's own buffer sizes, since a tensor is one buffer and one binding. Nothing
+/// above that: wgpu then validates every pipeline against what the engine declares it
+/// uses, so a kernel that outgrows its declaration fails on every adapter alike, not only
+/// on the ones that offer less.
+pub fn requested_limits(adapter: &wgpu::Limits) -> wgpu::Limits {
+    let need = super::variants::engine_needs();
+    let base = wgpu::Limits::default().or_worse_values_from(adapter);
+    wgpu::Limits {
+        max_storage_buffers_per_shader_stage: base
+            .max_storage_buffers_per_shader_stage
+            .max(need.storage_buffers),
+        max_uniform_buffers_per_shader_stage: base
+            .max_uniform_buffers_per_shader_stage
+            .max(need.uniform_buffers),
+        max_compute_workgroup_storage_size: base
+            .max_compute_workgroup_storage_size
+            .max(need.workgroup_bytes),
+        max_compute_invocations_per_workgroup: base
+            .max_compute_invocations_per_workgroup
+            .max(need.invocations),
+        max_buffer_size: adapter.max_buffer_size,
+        max_storage_buffer_binding_size: adapter.max_storage_buffer_binding_size,
+        ..base
+    }
+    .or_worse_values_from(adapter)
+}
+
+/// Opens the device with `requested_limits`, refusing an adapter that offers less than the
+/// kernels need.
 pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queue)> {
     let short = check_limits(&adapter.limits());
     if !short.is_empty() {
@@ -156,7 +185,7 @@ pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queu
     let desc = wgpu::DeviceDescriptor {
         label: Some("emerald-wgpu"),
         required_features: adapter.features() & wanted,
-        required_limits: adapter.limits(),
+        required_limits: requested_limits(&adapter.limits()),
         experimental_features: wgpu::ExperimentalFeatures::disabled(),
         memory_hints: wgpu::MemoryHints::Performance,
         trace: wgpu::Trace::Off,
@@ -182,4 +211,41 @@ pub fn list_adapters() -> Vec<String> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requested_limits_are_webgpus_defaults_but_the_buffer_sizes() {
+        // A large adapter: everything but the buffer sizes comes back to WebGPU's defaults,
+        // which hold every kernel (kernels-tests/backends.rs).
+        let big = wgpu::Limits {
+            max_storage_buffers_per_shader_stage: 64,
+            max_compute_workgroup_storage_size: 65536,
+            max_compute_invocations_per_workgroup: 1024,
+            max_buffer_size: 1 << 40,
+            max_storage_buffer_binding_size: 1 << 32,
+            ..wgpu::Limits::default()
+        };
+        let r = requested_limits(&big);
+        let d = wgpu::Limits::default();
+        assert_eq!(r.max_storage_buffers_per_shader_stage, 8);
+        assert_eq!(
+            r.max_compute_workgroup_storage_size,
+            d.max_compute_workgroup_storage_size
+        );
+        assert_eq!(r.max_compute_invocations_per_workgroup, 256);
+        assert_eq!(r.max_buffer_size, 1 << 40);
+        assert_eq!(r.max_storage_buffer_binding_size, 1 << 32);
+        assert!(r.check_limits(&big), "requested within the adapter");
+        assert!(check_limits(&r).is_empty(), "and enough for every kernel");
+        // A small adapter: never more than it offers (it is then refused by `check_limits`
+        // with the limit named, not by wgpu's request).
+        let low = wgpu::Limits::downlevel_defaults();
+        let r = requested_limits(&low);
+        assert!(r.check_limits(&low));
+        assert_eq!(r.max_storage_buffers_per_shader_stage, 4);
+    }
 }

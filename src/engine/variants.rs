@@ -271,20 +271,29 @@ pub const FAMILIES: &[Family] = &[
         variants: &[
             Variant {
                 name: "wg256",
-                // attn_backward_q binds 12 storage buffers: above WebGPU's default of 8.
-                needs: Needs::basic(12, 256),
+                // attn_backward_q binds 8 storage buffers (the biases and bounds share one).
+                needs: Needs::basic(8, 256),
                 kernels: &ATTENTION_WG256,
                 about: "one invocation per (batch, query, head), 256 per workgroup",
             },
             Variant {
                 name: "wg64",
-                needs: Needs::basic(12, 64),
+                needs: Needs::basic(8, 64),
                 kernels: &ATTENTION_WG64,
                 about: "the same in workgroups of 64: 4× the workgroups, for GPUs with many cores",
             },
         ],
     },
 ];
+
+/// The most any kernel needs: `BASELINE` and every variant's needs together (what the
+/// device is opened with, `device::requested_limits`, where the adapter offers it).
+pub fn engine_needs() -> Needs {
+    FAMILIES
+        .iter()
+        .flat_map(|f| f.variants.iter())
+        .fold(BASELINE, |acc, v| acc.max(v.needs))
+}
 
 /// What `limits` lack for the engine, one line each: the needs of every kernel outside the
 /// variants (`BASELINE`), and each family none of whose variants fits. Empty: the adapter

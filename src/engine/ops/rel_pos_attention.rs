@@ -197,23 +197,32 @@ pub(crate) fn rel_pos_attention_variant(
     let d = hd / cfg.heads;
     let gpu = q.gpu();
     let key = rng::stream_key(cfg.seed, cfg.stream);
-    let lo = gpu.empty("attention bounds", &[b, t], false)?;
+    // [lo (B·T) | u (H·D) | vb (H·D)]: the bounds and copies of the biases in one buffer,
+    // so that no kernel binds more than WebGPU's 8 storage buffers (see the shader).
+    let aux = gpu.empty("attention bounds and biases", &[b * t + 2 * hd], false)?;
     let shifted = [
         ("SHIFTED", if cfg.shifted { 1.0 } else { 0.0 }),
         ("WG", wg as f64),
     ];
-    let ins = [q.off(), k.off(), v.off(), pos.off(), u.off(), vb.off()];
     let dims = [b, t, s, cfg.heads, d, cfg.context];
-    let params = |off_lo: usize, off_out: usize, off_g: usize| {
-        attn_params(dims, ins, [off_lo, off_out, off_g], key, cfg.dropout, ring)
+    let in_aux = [q.off(), k.off(), v.off(), pos.off(), b * t, b * t + hd];
+    let params = |off_out: usize, off_g: usize| {
+        attn_params(dims, in_aux, [0, off_out, off_g], key, cfg.dropout, ring)
     };
     gpu.dispatch(
         "rel_pos_attention",
         "attn_bounds",
         &shifted,
-        &[flags.buf(), lo.buf()],
-        &params(0, 0, flags.off()),
-        groups(b * t),
+        &[flags.buf(), u.buf(), vb.buf(), aux.buf()],
+        &attn_params(
+            dims,
+            [q.off(), k.off(), v.off(), pos.off(), u.off(), vb.off()],
+            [0, 0, flags.off()],
+            key,
+            cfg.dropout,
+            ring,
+        ),
+        groups((b * t).max(hd)),
     )?;
     let wants = gpu.wants_grad(&[q, k, v, pos, u, vb]);
     let out = gpu.empty("rel_pos_attention", &[b, t, hd], wants)?;
@@ -221,17 +230,8 @@ pub(crate) fn rel_pos_attention_variant(
         "rel_pos_attention",
         "attn_forward",
         &shifted,
-        &[
-            q.buf(),
-            k.buf(),
-            v.buf(),
-            pos.buf(),
-            u.buf(),
-            vb.buf(),
-            lo.buf(),
-            out.buf(),
-        ],
-        &params(lo.off(), out.off(), 0),
+        &[q.buf(), k.buf(), v.buf(), pos.buf(), aux.buf(), out.buf()],
+        &params(out.off(), 0),
         groups(b * t * cfg.heads),
     )?;
     if wants {
@@ -242,14 +242,7 @@ pub(crate) fn rel_pos_attention_variant(
                 super::LOOP_CHUNK
             )));
         }
-        let (qd, kd, vd, pd, ud, vbd) = (
-            q.detach(),
-            k.detach(),
-            v.detach(),
-            pos.detach(),
-            u.detach(),
-            vb.detach(),
-        );
+        let (qd, kd, vd, pd) = (q.detach(), k.detach(), v.detach(), pos.detach());
         let cfg = *cfg;
         let wg_const = [("WG", wg as f64)];
         gpu.record(
@@ -265,11 +258,16 @@ pub(crate) fn rel_pos_attention_variant(
             Box::new(move |g, needs| {
                 let gpu = g.gpu();
                 let w = cfg.context + 1;
-                let ds = gpu.empty("attention score grads", &[b, cfg.heads, t, w], false)?;
-                let pa = gpu.empty("attention probabilities", &[b, cfg.heads, t, w], false)?;
-                let dqc = gpu.empty("attention dq content", &[b, t, hd], false)?;
-                let dqp = gpu.empty("attention dq position", &[b, t, hd], false)?;
-                let p = attn_params(dims, ins, [lo.off(), 0, g.off()], key, cfg.dropout, 0);
+                // (2, B, H, T, C + 1): score gradients, then probabilities; (2, B, T, H·D):
+                // the query gradient's content part, then its position part.
+                let half = b * cfg.heads * t * w;
+                let rows = gpu.empty(
+                    "attention score grads and probabilities",
+                    &[2 * half],
+                    false,
+                )?;
+                let dq = gpu.empty("attention dq content and position", &[2, b, t, hd], false)?;
+                let p = attn_params(dims, in_aux, [0, 0, g.off()], key, cfg.dropout, 0);
                 gpu.dispatch(
                     "rel_pos_attention",
                     "attn_backward_q",
@@ -279,18 +277,16 @@ pub(crate) fn rel_pos_attention_variant(
                         kd.buf(),
                         vd.buf(),
                         pd.buf(),
-                        ud.buf(),
-                        vbd.buf(),
-                        lo.buf(),
+                        aux.buf(),
                         g.buf(),
-                        ds.buf(),
-                        pa.buf(),
-                        dqc.buf(),
-                        dqp.buf(),
+                        rows.buf(),
+                        dq.buf(),
                     ],
                     &p,
                     groups(b * t * cfg.heads),
                 )?;
+                let dqc = dq.view("attention dq content", 0, &[b, t, hd]);
+                let dqp = dq.view("attention dq position", b * t * hd, &[b, t, hd]);
                 let mut r = vec![None; 6];
                 if needs[1] || needs[2] {
                     let dk = gpu.empty("attention dk", &[b, s, hd], false)?;
@@ -299,15 +295,7 @@ pub(crate) fn rel_pos_attention_variant(
                         "rel_pos_attention",
                         "attn_backward_kv",
                         &wg_const,
-                        &[
-                            qd.buf(),
-                            ud.buf(),
-                            g.buf(),
-                            ds.buf(),
-                            pa.buf(),
-                            dk.buf(),
-                            dv.buf(),
-                        ],
+                        &[qd.buf(), aux.buf(), g.buf(), rows.buf(), dk.buf(), dv.buf()],
                         &p,
                         groups(b * s * cfg.heads),
                     )?;
@@ -320,7 +308,7 @@ pub(crate) fn rel_pos_attention_variant(
                         "rel_pos_attention",
                         "attn_backward_pos",
                         &wg_const,
-                        &[qd.buf(), vbd.buf(), ds.buf(), dpos.buf()],
+                        &[qd.buf(), aux.buf(), rows.buf(), dpos.buf()],
                         &p,
                         groups(s * hd),
                     )?;
