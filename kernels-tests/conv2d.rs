@@ -10,6 +10,22 @@ use common::*;
 use emerald_wgpu::cpu;
 use emerald_wgpu::engine::ops::{self, ConvSpec};
 
+/// The `conv` variants this adapter runs, each forced in turn (both on lavapipe; a test run
+/// under `CI=true` must have both).
+fn variants(g: &emerald_wgpu::engine::Gpu) -> Vec<&'static str> {
+    let mut out = Vec::new();
+    for v in ["im2col", "implicit"] {
+        match g.variant_unsupported("conv", v) {
+            None => out.push(v),
+            Some(why) if std::env::var("CI").is_ok_and(|c| c == "true") => {
+                panic!("CI=true: conv={v} cannot run here: it {why}")
+            }
+            Some(why) => eprintln!("SKIPPED conv={v}: it {why}"),
+        }
+    }
+    out
+}
+
 fn tol(terms: usize) -> f64 {
     1e-5 * (1.0 + terms as f64 / 64.0)
 }
@@ -23,6 +39,9 @@ fn cases() -> Vec<(usize, usize, usize, usize, usize, ConvSpec)> {
         (3, 7, 9, 2, 3, ConvSpec::same(4, 2)),
         (1, 17, 17, 3, 2, ConvSpec::new(3, 2, 0)),
         (2, 4, 4, 17, 9, ConvSpec::new(1, 1, 0)),
+        // 99 output rows and 40 columns: partial row groups and two column groups.
+        (1, 9, 11, 6, 40, ConvSpec::new(3, 1, 1)),
+        (2, 6, 6, 17, 33, ConvSpec::new(4, 2, 1)),
         (
             1,
             6,
@@ -56,7 +75,11 @@ fn conv2d_matches_cpu_forward_and_backward() {
     let Some(g) = gpu() else { return };
     let mut r = rng(120);
     // The default chunking (one chunk at these sizes), then one frame per chunk.
-    for (b, h, w, cin, cout, spec) in chunked(cases()) {
+    for (v, (b, h, w, cin, cout, spec)) in variants(&g)
+        .into_iter()
+        .flat_map(|v| chunked(cases()).map(move |c| (v, c)))
+    {
+        g.force_kernels(&format!("conv={v}")).expect("force");
         let (x, xc) = param_pair(&g, &mut r, &[b, h, w, cin], -1.0, 1.0);
         let (wt, wc) = param_pair(&g, &mut r, &[spec.k, spec.k, cin, cout], -1.0, 1.0);
         let (bs, bc) = param_pair(&g, &mut r, &[cout], -1.0, 1.0);
@@ -64,7 +87,7 @@ fn conv2d_matches_cpu_forward_and_backward() {
         let y = ops::conv2d(&x, &wt, Some(&bs), spec).expect("conv2d");
         let want = cpu::conv2d(&xc, &wc, Some(&bc), spec.k, spec.stride, spec.pad);
         assert_eq!(y.shape(), want.shape.as_slice(), "{spec:?}");
-        let what = format!("conv2d x {:?} {spec:?}", [b, h, w, cin]);
+        let what = format!("conv2d ({v}) x {:?} {spec:?}", [b, h, w, cin]);
         assert_close(&what, &read(&y), &want, tol(spec.k * spec.k * cin), 1e-5);
         let gw = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
         let gt = g.upload("g", &gw.shape, &gw.to_f32()).expect("g");
@@ -122,15 +145,23 @@ fn conv_transpose2d_matches_cpu_forward_and_backward() {
         (2, 3, 5, 2, 3, 4, 2, 1),
         (1, 2, 3, 5, 4, 3, 1, 1),
         (3, 5, 5, 3, 3, 3, 2, 0),
+        (2, 5, 6, 40, 17, 4, 2, 1),
     ];
-    for (b, h, w, cin, cout, k, s, p) in chunked(cases) {
+    for (v, (b, h, w, cin, cout, k, s, p)) in variants(&g)
+        .into_iter()
+        .flat_map(|v| chunked(cases.clone()).map(move |c| (v, c)))
+    {
+        g.force_kernels(&format!("conv={v}")).expect("force");
         let (x, xc) = param_pair(&g, &mut r, &[b, h, w, cin], -1.0, 1.0);
         let (wt, wc) = param_pair(&g, &mut r, &[k, k, cin, cout], -1.0, 1.0);
         let (bs, bc) = param_pair(&g, &mut r, &[cout], -1.0, 1.0);
         let tape = g.tape().expect("tape");
         let y = ops::conv_transpose2d(&x, &wt, Some(&bs), k, s, p).expect("convT");
         let want = cpu::conv_transpose2d(&xc, &wc, Some(&bc), k, s, p);
-        let what = format!("conv_transpose2d x {:?} k{k} s{s} p{p}", [b, h, w, cin]);
+        let what = format!(
+            "conv_transpose2d ({v}) x {:?} k{k} s{s} p{p}",
+            [b, h, w, cin]
+        );
         assert_eq!(y.shape(), want.shape.as_slice(), "{what}");
         assert_close(&what, &read(&y), &want, tol(k * k * cin), 1e-5);
         let gw = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
@@ -176,21 +207,31 @@ fn encoder_sized_conv_with_more_positions_than_one_chunk() {
     let mut r = rng(122);
     // 8 frames of 64×64×3 → 32×32×8: 8192 output positions, the weight gradient's GEMM
     // reduces over them in one piece; 20 frames: 20480 positions, split at the matmul's K
-    // limit of 8192.
-    for frames in [8, 20] {
+    // limit of 8192 (im2col), over 20 workgroups of 1 024 positions each (implicit).
+    for (v, frames) in variants(&g)
+        .into_iter()
+        .flat_map(|v| [8, 20].map(move |f| (v, f)))
+    {
+        g.force_kernels(&format!("conv={v}")).expect("force");
         let (x, xc) = param_pair(&g, &mut r, &[frames, 64, 64, 3], -0.5, 0.5);
         let (wt, wc) = param_pair(&g, &mut r, &[4, 4, 3, 8], -0.5, 0.5);
         let tape = g.tape().expect("tape");
         let y = ops::conv2d(&x, &wt, None, ConvSpec::new(4, 2, 1)).expect("conv");
         let want = cpu::conv2d(&xc, &wc, None, 4, 2, [1; 4]);
-        assert_close("encoder conv", &read(&y), &want, tol(48), 1e-5);
+        assert_close(
+            &format!("encoder conv ({v})"),
+            &read(&y),
+            &want,
+            tol(48),
+            1e-5,
+        );
         let gw = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
         let gt = g.upload("g", &gw.shape, &gw.to_f32()).expect("g");
         tape.backward(&ops::sum_all(&y.mul(&gt).expect("m")).expect("s"))
             .expect("backward");
         let (_, dw, _) = cpu::conv2d_backward(&xc, &wc, &gw, 4, 2, [1; 4]);
         assert_close(
-            "encoder dw",
+            &format!("encoder dw ({v}, {frames} frames)"),
             &read(&wt.grad().expect("dw")),
             &dw,
             tol(frames * 1024),

@@ -1,5 +1,29 @@
 // Layer norm over the last axis: y = (x − μ) · rstd · γ + β, rstd = 1/√(σ² + eps), σ² the
 // biased variance (as torch). Forward keeps (μ, rstd) per row for the backward.
+// ACT = 1: the SiLU that follows every layer norm of the model's MLPs and convolution
+// stacks, fused: z = y · σ(y), one dispatch and one pass over the row instead of two, and
+// in the backward dy = dz · σ(y)(1 + y(1 − σ(y))) with y recomputed from x. Both formulas
+// are `elementwise.wgsl`'s, so the fused op computes the same f32 values as the pair.
+
+override ACT: u32 = 0u;
+
+// σ(v), split by sign so exp never overflows (as elementwise.wgsl's), without a branch.
+fn sig(v: f32) -> f32 {
+    let e = exp(-abs(v));
+    return select(e / (1.0 + e), 1.0 / (1.0 + e), v >= 0.0);
+}
+
+// The activation of the normalised value y.
+fn act(y: f32) -> f32 {
+    if (ACT == 1u) { return y * sig(y); }
+    return y;
+}
+
+// The upstream gradient g of act(y) times act'(y): the gradient of y.
+fn act_back(g: f32, y: f32) -> f32 {
+    if (ACT == 1u) { let s = sig(y); return g * (s * (1.0 + y * (1.0 - s))); }
+    return g;
+}
 
 struct Ln {
     rows: u32,
@@ -44,7 +68,7 @@ fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
     let rstd = inverseSqrt(v / f32(p.cols) + p.eps);
     let yb = p.off_y + r * p.cols;
     for (var c = 0u; c < p.cols; c = c + 1u) {
-        y[yb + c] = (x[xb + c] - mean) * rstd * gamma[p.off_gamma + c] + beta[p.off_beta + c];
+        y[yb + c] = act((x[xb + c] - mean) * rstd * gamma[p.off_gamma + c] + beta[p.off_beta + c]);
     }
     stats[2u * r] = mean;
     stats[2u * r + 1u] = rstd;
@@ -57,6 +81,15 @@ fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
 @group(0) @binding(3) var<storage, read> dx_stats: array<f32>;
 @group(0) @binding(4) var<storage, read> dx_g: array<f32>;
 @group(0) @binding(5) var<storage, read_write> dx_out: array<f32>;
+// β, for y = x̂·γ + β under ACT (the host binds γ's buffer again without it).
+@group(0) @binding(6) var<storage, read> dx_beta: array<f32>;
+
+// The gradient of y at (row r, column c) from the upstream one.
+fn dx_dy(r: u32, c: u32, xh: f32) -> f32 {
+    let g = dx_g[pd.off_g + r * pd.cols + c];
+    if (ACT == 0u) { return g; }
+    return act_back(g, xh * dx_gamma[pd.off_gamma + c] + dx_beta[pd.off_beta + c]);
+}
 
 @compute @workgroup_size(256)
 fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -65,19 +98,19 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     let mean = dx_stats[2u * r];
     let rstd = dx_stats[2u * r + 1u];
     let xb = pd.off_x + r * pd.cols;
-    let gb = pd.off_g + r * pd.cols;
     var s1 = 0.0;
     var s2 = 0.0;
     for (var c = 0u; c < pd.cols; c = c + 1u) {
-        let gh = dx_g[gb + c] * dx_gamma[pd.off_gamma + c];
+        let xh = (dx_x[xb + c] - mean) * rstd;
+        let gh = dx_dy(r, c, xh) * dx_gamma[pd.off_gamma + c];
         s1 = s1 + gh;
         s2 = s2 + gh * (dx_x[xb + c] - mean) * rstd;
     }
     let m1 = s1 / f32(pd.cols);
     let m2 = s2 / f32(pd.cols);
     for (var c = 0u; c < pd.cols; c = c + 1u) {
-        let gh = dx_g[gb + c] * dx_gamma[pd.off_gamma + c];
         let xh = (dx_x[xb + c] - mean) * rstd;
+        let gh = dx_dy(r, c, xh) * dx_gamma[pd.off_gamma + c];
         dx_out[r * pd.cols + c] = rstd * (gh - m1 - xh * m2);
     }
 }
@@ -89,6 +122,9 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
 @group(0) @binding(2) var<storage, read> dp_stats: array<f32>;
 @group(0) @binding(3) var<storage, read> dp_g: array<f32>;
 @group(0) @binding(4) var<storage, read_write> dp_out: array<f32>;
+// γ and β, for y under ACT (the host binds x's buffer for both without it).
+@group(0) @binding(5) var<storage, read> dp_gamma: array<f32>;
+@group(0) @binding(6) var<storage, read> dp_beta: array<f32>;
 
 @compute @workgroup_size(256)
 fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -100,8 +136,11 @@ fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @bu
     var dg = 0.0;
     var db = 0.0;
     for (var r = ch * pp.chunk; r < min(pp.rows, ch * pp.chunk + pp.chunk); r = r + 1u) {
-        let g = dp_g[pp.off_g + r * pp.cols + c];
         let xh = (dp_x[pp.off_x + r * pp.cols + c] - dp_stats[2u * r]) * dp_stats[2u * r + 1u];
+        var g = dp_g[pp.off_g + r * pp.cols + c];
+        if (ACT != 0u) {
+            g = act_back(g, xh * dp_gamma[pp.off_gamma + c] + dp_beta[pp.off_beta + c]);
+        }
         dg = dg + g * xh;
         db = db + g;
     }

@@ -274,3 +274,130 @@ fn matmul_packed(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation
         }
     }
 }
+
+// ---- `implicit` (conv family, engine/ops/conv2d.rs): a convolution's GEMM with A the patch
+// matrix of an image, never written. The image `a` is a big grid (b, HB, WB, GC) in NHWC;
+// the patch matrix has a row per small-grid position q = (b, qi, qj) (HS × WS per frame) and
+// a column per window entry pc = (kh, kw, c) (KS × KS × GC), its element the pixel
+// (b, qi·STRIDE − PAD_H + kh, qj·STRIDE − PAD_W + kw, c), 0 outside (conv2d.wgsl's im2col).
+// TRANS: A is the patch matrix transposed (rows pc, K runs over q): a weight gradient. Its
+// long K (every pixel of the batch) is split over workgroup z, `p.a_sb` positions each, into
+// partial products at C + z·c_sb0 that the host sums. Otherwise z = 0 and a_sb ≥ K.
+// Each element is the sum of a row part and a column part, so a lane keeps R row parts and
+// decodes its own k once per 8 k: (offset, y, x) with the pixel at offset_q + offset_pc when
+// 0 ≤ y_q + kh < HB and 0 ≤ x_q + kw < WB.
+override HB: u32 = 1u;
+override WB: u32 = 1u;
+override GC: u32 = 1u;
+override HS: u32 = 1u;
+override WS: u32 = 1u;
+override KS: u32 = 1u;
+override STRIDE: u32 = 1u;
+override PAD_H: u32 = 0u;
+override PAD_W: u32 = 0u;
+override TRANS: bool = false;
+
+// A patch row's part (q: its top-left pixel, possibly outside) or a column's (pc: kh, kw).
+struct Part {
+    off: i32,
+    y: i32,
+    x: i32,
+}
+
+fn q_part(q: u32) -> Part {
+    let qj = q % WS;
+    let qi = (q / WS) % HS;
+    let bi = q / (WS * HS);
+    let y0 = i32(qi * STRIDE) - i32(PAD_H);
+    let x0 = i32(qj * STRIDE) - i32(PAD_W);
+    return Part(i32(bi * HB * WB * GC) + (y0 * i32(WB) + x0) * i32(GC), y0, x0);
+}
+
+fn pc_part(pc: u32) -> Part {
+    let c = pc % GC;
+    let kw = (pc / GC) % KS;
+    let kh = pc / (GC * KS);
+    return Part(i32((kh * WB + kw) * GC + c), i32(kh), i32(kw));
+}
+
+// The part of A's row `r` or column `kk` (which is which: TRANS).
+fn row_part(r: u32) -> Part {
+    if (TRANS) { return pc_part(r); }
+    return q_part(r);
+}
+
+fn col_part(kk: u32) -> Part {
+    if (TRANS) { return q_part(kk); }
+    return pc_part(kk);
+}
+
+var<private> rp: array<Part, R>;
+
+// Lane l holds A[row][k0 + l], 0 past `kend` (and outside the image). Loaded at a clamped
+// address unconditionally: no branch around the load.
+fn conv_group(k0: u32, kend: u32, l: u32) {
+    let ka = k0 + l;
+    let cp0 = col_part(min(ka, p.k - 1u));
+    let live = ka < kend;
+    for (var i = 0u; i < R; i = i + 1u) {
+        let y = rp[i].y + cp0.y;
+        let x = rp[i].x + cp0.x;
+        let inside = live && u32(y) < HB && u32(x) < WB;
+        let ia = u32(select(0, rp[i].off + cp0.off, inside));
+        av[i] = select(0.0, a[p.off_a + ia], inside);
+    }
+}
+
+fn conv_rows(row0: u32) {
+    for (var i = 0u; i < R; i = i + 1u) {
+        rp[i] = row_part(min(row0 + i, p.m - 1u));
+        acc[i] = vec4<f32>(0.0);
+    }
+}
+
+@compute @workgroup_size(8, WGY)
+fn conv_implicit(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col0 = wg.x * 32u + l * 4u;
+    conv_rows(row0);
+    let cb = vec4<u32>(p.off_b) + min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) * p.b_sn;
+    let kbeg = wg.z * p.a_sb;
+    let kend = min(kbeg + p.a_sb, p.k);
+    for (var k0 = kbeg; k0 < kend; k0 = k0 + 8u) {
+        conv_group(k0, kend, l);
+        mac(b_row(k0, cb), 0u);
+        mac(b_row(k0 + 1u, cb), 1u);
+        mac(b_row(k0 + 2u, cb), 2u);
+        mac(b_row(k0 + 3u, cb), 3u);
+        mac(b_row(k0 + 4u, cb), 4u);
+        mac(b_row(k0 + 5u, cb), 5u);
+        mac(b_row(k0 + 6u, cb), 6u);
+        mac(b_row(k0 + 7u, cb), 7u);
+    }
+    store(row0, col0, wg.z);
+}
+
+// B's rows as vec4s (contiguous along N, N % 4 == 0, its offset and row stride quads).
+@compute @workgroup_size(8, WGY)
+fn conv_implicit_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col0 = wg.x * 32u + l * 4u;
+    conv_rows(row0);
+    let cb = p.off_b + min(col0, p.n - 4u);
+    let kbeg = wg.z * p.a_sb;
+    let kend = min(kbeg + p.a_sb, p.k);
+    for (var k0 = kbeg; k0 < kend; k0 = k0 + 8u) {
+        conv_group(k0, kend, l);
+        mac(b4_row(k0, cb), 0u);
+        mac(b4_row(k0 + 1u, cb), 1u);
+        mac(b4_row(k0 + 2u, cb), 2u);
+        mac(b4_row(k0 + 3u, cb), 3u);
+        mac(b4_row(k0 + 4u, cb), 4u);
+        mac(b4_row(k0 + 5u, cb), 5u);
+        mac(b4_row(k0 + 6u, cb), 6u);
+        mac(b4_row(k0 + 7u, cb), 7u);
+    }
+    store(row0, col0, wg.z);
+}

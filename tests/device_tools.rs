@@ -71,7 +71,9 @@ fn selftest_passes_on_this_adapter_and_writes_json() {
         "matmul:tiled_vec4",
         "attention:wg256",
         "attention:wg64",
-        "conv2d",
+        "matmul:shuffle",
+        "conv2d:im2col",
+        "conv2d:implicit",
         "random",
     ] {
         let f = fams

@@ -10,8 +10,8 @@
 #   1. every kernel test (each variant forced, awkward shapes);
 #   2. `selftest` (every family and variant this adapter runs);
 #   3. one or two updates of `tiny` and `small`, `dream` and (tiny) a greedy `eval` episode,
-#      under the CPU rule, under the GPU rule (tiled_vec4 + wg64) and with each other matmul
-#      variant forced; `paper` under the CPU rule, shrunk to B 1, T 16 (the kernels and their
+#      under the CPU rule, under the GPU rule (tiled_vec4 + wg64 + im2col) and with each other
+#      matmul variant forced; `learn` under both conv variants; `paper` under the CPU rule, shrunk to B 1, T 16 (the kernels and their
 #      constants do not depend on the batch; one full paper update takes minutes here).
 # About 20 minutes on a 2-core CPU adapter.
 #
@@ -64,11 +64,15 @@ run_preset() { # preset kernels args...
     fi
 }
 
-for kernels in "" "matmul=tiled_vec4,attention=wg64" "matmul=tiled" "matmul=general" \
+# The GPU rule convolves by im2col (the `implicit` conv needs llvmpipe's 8-lane subgroups).
+for kernels in "" "matmul=tiled_vec4,attention=wg64,conv=im2col" "matmul=tiled" "matmul=general" \
     "matmul=fast" "matmul=packed"; do
     run_preset tiny "$kernels" --steps 40
     run_preset small "$kernels" --steps 80 --set prefill=64
 done
+# The learning tasks' preset: its own widths (8, 8, 16, 16 stages), under both conv variants.
+run_preset learn "" --steps 40 --set prefill=32
+run_preset learn "conv=im2col" --steps 40 --set prefill=32
 # paper under the CPU rule only: its pipelines differ from small's by the convolution
 # geometry, which the kernels' choice does not change (under the GPU rule one paper update
 # took over 5 minutes here).

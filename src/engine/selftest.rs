@@ -69,7 +69,7 @@ const FAMILIES: &[(&str, Option<&str>, Check)] = &[
     ("softmax", None, softmax),
     ("layer_norm", None, layer_norm),
     ("matmul", Some("matmul"), matmul),
-    ("conv2d", None, conv2d),
+    ("conv2d", Some("conv"), conv2d),
     ("attention", Some("attention"), attention),
     ("categorical_kl", None, categorical_kl),
     ("symlog_twohot", None, symlog_twohot),
@@ -302,6 +302,23 @@ fn layer_norm(g: &Gpu, acc: &mut Acc) -> Result<()> {
         acc.check(&format!("dgamma {what}"), &grad(&gm)?, &dg, 1e-4, 1e-5);
         acc.check(&format!("dbeta {what}"), &grad(&bt)?, &db, 1e-4, 1e-5);
     }
+    // Fused with the SiLU that follows it in the model: against the two references composed.
+    let shape = [5, 33];
+    let (x, xc) = r.pair(g, &shape, -2.0, 2.0, true)?;
+    let (gm, gc) = r.pair(g, &[33], 0.5, 1.5, true)?;
+    let (bt, bc) = r.pair(g, &[33], -0.5, 0.5, true)?;
+    let w = r.cpu(&shape, -1.0, 1.0);
+    backprop(g, &w, || ops::layer_norm_silu(&x, &gm, &bt, 1e-3))?;
+    let y = g.no_grad(|| ops::layer_norm_silu(&x, &gm, &bt, 1e-3))?;
+    let pre = cpu::layer_norm(&xc, &gc, &bc, 1e-3);
+    let what = format!("layer_norm_silu {shape:?}");
+    let want = cpu::unary(&pre, ops::UnaryOp::Silu);
+    acc.check(&what, &read(&y)?, &want, 2e-5, 1e-5);
+    let dpre = cpu::unary_backward(&pre, &w, ops::UnaryOp::Silu);
+    let (dx, dg, db) = cpu::layer_norm_backward(&xc, &gc, &dpre, 1e-3);
+    acc.check(&format!("dx {what}"), &grad(&x)?, &dx, 1e-4, 1e-4);
+    acc.check(&format!("dgamma {what}"), &grad(&gm)?, &dg, 1e-4, 1e-5);
+    acc.check(&format!("dbeta {what}"), &grad(&bt)?, &db, 1e-4, 1e-5);
     Ok(())
 }
 

@@ -365,6 +365,7 @@ impl Gpu {
         let timings = match family {
             "matmul" => tune_matmul(self, &runnable)?,
             "attention" => tune_attention(self, &runnable)?,
+            "conv" => tune_conv(self, &runnable)?,
             _ => Vec::new(),
         };
         let secs = t0.elapsed().as_secs_f64();
@@ -523,6 +524,40 @@ fn tune_matmul(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
                 variant: v.into(),
                 shape: label.into(),
                 seconds: s,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// A convolution forward and backward (input and weight gradients) per variant: the
+/// encoder's first and last convolutions and the decoder's last transposed one, 16 frames.
+fn tune_conv(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
+    let mut out = Vec::new();
+    // (label, H, Cin, Cout, transposed)
+    for (label, h, cin, cout, transposed) in [
+        ("conv 64×64×3 → 32×32×32 k4 s2", 64, 3, 32, false),
+        ("conv 8×8×128 → 4×4×256 k4 s2", 8, 128, 256, false),
+        ("convT 32×32×32 → 64×64×3 k4 s2", 32, 32, 3, true),
+    ] {
+        let x = ops::uniform(gpu, &[16, h, h, cin], 11, 1)?.into_leaf();
+        let w = ops::uniform(gpu, &[4, 4, cin, cout], 11, 2)?.into_leaf();
+        for &v in runnable {
+            let secs = time_it(gpu, || {
+                let tape = gpu.tape()?;
+                let y = if transposed {
+                    ops::conv2d::conv_transpose2d_variant(&x, &w, None, [4, 2, 1], v)?
+                } else {
+                    ops::conv2d::conv2d_variant(&x, &w, None, ops::ConvSpec::new(4, 2, 1), v)?
+                };
+                tape.backward(&ops::sum_all(&y)?)
+            })?;
+            out.push(Timing {
+                family: "conv".into(),
+                class: "all".into(),
+                variant: v.into(),
+                shape: label.into(),
+                seconds: secs,
             });
         }
     }

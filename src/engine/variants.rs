@@ -191,6 +191,16 @@ const TILES: Needs = Needs {
     subgroup_lanes: 0,
 };
 
+/// `matmul_shuffle.wgsl`'s kernels: 8 lanes × up to 4 SIMD groups, shuffles of 8 lanes.
+const SHUFFLE: Needs = Needs {
+    storage_buffers: 4,
+    uniform_buffers: 1,
+    workgroup_bytes: 0,
+    invocations: 32,
+    subgroups: true,
+    subgroup_lanes: 8,
+};
+
 /// Every family with variants. Adding a variant: its entry here, its dispatch in the op,
 /// its rule below if it should ever be the default, and it is tuned and tested by name.
 /// This table is the one place that says which variant needs which adapter feature and
@@ -230,14 +240,7 @@ pub const FAMILIES: &[Family] = &[
             },
             Variant {
                 name: "shuffle",
-                needs: Needs {
-                    storage_buffers: 4,
-                    uniform_buffers: 1,
-                    workgroup_bytes: 0,
-                    invocations: 32,
-                    subgroups: true,
-                    subgroup_lanes: 8,
-                },
+                needs: SHUFFLE,
                 kernels: &[
                     k("matmul_shuffle", "matmul_shuffle"),
                     k("matmul_shuffle", "matmul_shuffle_b4"),
@@ -262,6 +265,30 @@ pub const FAMILIES: &[Family] = &[
                 ],
                 about: "llvmpipe-shaped: both operands packed on the device into 64 KiB uniform tiles \
                         (branch-free loads) + shuffle; a dispatch per block of C (up to 128×128) and 4 K tiles",
+            },
+        ],
+    },
+    Family {
+        name: "conv",
+        classes: &["all"],
+        variants: &[
+            Variant {
+                name: "im2col",
+                needs: Needs::basic(2, 256),
+                kernels: &[k("conv2d", "im2col")],
+                about: "the patch matrix written by im2col, then the selected matmul (chunks of \
+                        frames within 32 MiB of patches)",
+            },
+            Variant {
+                name: "implicit",
+                needs: SHUFFLE,
+                kernels: &[
+                    k("matmul_shuffle", "conv_implicit"),
+                    k("matmul_shuffle", "conv_implicit_b4"),
+                ],
+                about: "llvmpipe-shaped: shuffle's GEMM with A's loads addressed into the image \
+                        (forward, weight gradients, the transposed convolution's input gradient): \
+                        no patch matrix, bias in the store",
             },
         ],
     },
@@ -418,6 +445,8 @@ pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> 
         ("matmul", _, true) => &["shuffle", "fast", "general"],
         ("matmul", "small", false) => &["general"],
         ("matmul", _, false) => &["tiled_vec4", "tiled", "general"],
+        ("conv", _, true) => &["implicit", "im2col"],
+        ("conv", _, false) => &["im2col"],
         ("attention", _, true) => &["wg256"],
         ("attention", _, false) => &["wg64", "wg256"],
         _ => &[],
@@ -636,7 +665,10 @@ mod tests {
     #[test]
     fn bad_choices_name_the_valid_ones() {
         let e = parse_choices("matmull=tiled", "X").expect_err("family");
-        assert!(e.to_string().contains("families: matmul, attention"), "{e}");
+        assert!(
+            e.to_string().contains("families: matmul, conv, attention"),
+            "{e}"
+        );
         let e = parse_choices("matmul=fastest", "X").expect_err("variant");
         assert!(e.to_string().contains("general, fast, tiled"), "{e}");
         let e = parse_choices("matmul.huge=tiled", "X").expect_err("class");

@@ -166,7 +166,7 @@ impl Decoder {
     /// z (N, grid², groups, classes) one-hot, h (N, width) → mean image (N, H, W, 3).
     pub fn forward(&self, p: &Params, z: &Tensor, h: &Tensor) -> Result<Tensor> {
         let n = z.shape()[0];
-        let hh = self.h_norm.forward(p, &self.h_in.forward(p, h)?)?.silu()?;
+        let hh = self.h_norm.forward_silu(p, &self.h_in.forward(p, h)?)?;
         let hh = hh.reshape(&[n, self.grid, self.grid, self.proj])?;
         let hh = self.h_conv.forward(p, &hh)?;
         let zc = z.shape()[2] * z.shape()[3];

@@ -117,10 +117,7 @@ impl MaskGit {
     /// h (N, W) → c (N, grid², Wm).
     pub fn latent(&self, p: &Params, h: &Tensor) -> Result<Tensor> {
         let n = h.shape()[0];
-        let x = self
-            .dec_norm
-            .forward(p, &self.dec_in.forward(p, h)?)?
-            .silu()?;
+        let x = self.dec_norm.forward_silu(p, &self.dec_in.forward(p, h)?)?;
         self.dec_pos
             .forward(p, &x.reshape(&[n, self.grid2, self.proj])?)
     }

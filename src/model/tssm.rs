@@ -55,7 +55,7 @@ impl LatentProjection {
     pub fn forward(&self, p: &Params, z: &Tensor) -> Result<Tensor> {
         let n = z.shape()[0];
         let zz = z.reshape(&[n, self.grid, self.grid, z.shape()[2] * z.shape()[3]])?;
-        let h = self.norm.forward(p, &self.conv.forward(p, &zz)?)?.silu()?;
+        let h = self.norm.forward_silu(p, &self.conv.forward(p, &zz)?)?;
         self.lin
             .forward(p, &h.reshape(&[n, self.grid * self.grid * self.proj])?)
     }
@@ -105,7 +105,7 @@ impl ActionMixer {
     /// for one-hot actions, so it is not applied).
     pub fn forward(&self, p: &Params, e: &Tensor, a: &Tensor) -> Result<Tensor> {
         let x = ops::concat(&[e, a], e.rank() - 1)?;
-        let h = self.n1.forward(p, &self.l1.forward(p, &x)?)?.silu()?;
+        let h = self.n1.forward_silu(p, &self.l1.forward(p, &x)?)?;
         self.n2.forward(p, &self.l2.forward(p, &h)?)
     }
 }

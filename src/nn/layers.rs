@@ -69,6 +69,10 @@ impl LayerNorm {
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
         ops::layer_norm(x, p.get(&self.gamma)?, p.get(&self.beta)?, self.eps)
     }
+    /// `silu(forward(x))` as one fused op (the same values).
+    pub fn forward_silu(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        ops::layer_norm_silu(x, p.get(&self.gamma)?, p.get(&self.beta)?, self.eps)
+    }
 }
 
 /// NHWC convolution, weights (K, K, Cin, Cout).
@@ -181,7 +185,7 @@ impl Mlp {
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (lin, ln) in &self.layers {
-            h = ln.forward(p, &lin.forward(p, &h)?)?.silu()?;
+            h = ln.forward_silu(p, &lin.forward(p, &h)?)?;
         }
         Ok(h)
     }
@@ -210,8 +214,8 @@ impl ResBlock {
         })
     }
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
-        let h = self.c1.forward(p, &self.n1.forward(p, x)?.silu()?)?;
-        let h = self.c2.forward(p, &self.n2.forward(p, &h)?.silu()?)?;
+        let h = self.c1.forward(p, &self.n1.forward_silu(p, x)?)?;
+        let h = self.c2.forward(p, &self.n2.forward_silu(p, &h)?)?;
         x.add(&h)
     }
 }

@@ -98,17 +98,23 @@ impl Geom {
     }
     /// The shader's override constants: the geometry is compiled into the pipeline.
     fn consts(&self) -> [(&'static str, f64); 9] {
-        [
-            ("HB", self.h_b as f64),
-            ("WB", self.w_b as f64),
-            ("C", self.c as f64),
-            ("HS", self.h_s as f64),
-            ("WS", self.w_s as f64),
-            ("K", self.k as f64),
-            ("STRIDE", self.stride as f64),
-            ("PAD_H", self.pad_h as f64),
-            ("PAD_W", self.pad_w as f64),
-        ]
+        self.consts_named(["HB", "WB", "C", "HS", "WS", "K", "STRIDE", "PAD_H", "PAD_W"])
+    }
+    /// The same under the names a shader gives them (h_b, w_b, c, h_s, w_s, k, stride,
+    /// pad_h, pad_w in that order).
+    fn consts_named(&self, names: [&'static str; 9]) -> [(&'static str, f64); 9] {
+        let v = [
+            self.h_b,
+            self.w_b,
+            self.c,
+            self.h_s,
+            self.w_s,
+            self.k,
+            self.stride,
+            self.pad_h,
+            self.pad_w,
+        ];
+        std::array::from_fn(|i| (names[i], v[i] as f64))
     }
     fn params(&self, frames: usize, src: &Tensor, out: &Tensor) -> Params {
         Params::new()
@@ -156,6 +162,123 @@ fn col2im(col: &Tensor, frames: usize, g: &Geom) -> Result<Tensor> {
         groups_1d(big.numel()),
     )?;
     Ok(big)
+}
+
+/// Longest K one workgroup of `conv_implicit` loops over: K / 8 iterations, well inside
+/// lavapipe's 65 535 per invocation.
+const IMPLICIT_MAX_K: usize = 1 << 18;
+/// Most partial-product floats a split weight gradient writes before they are summed.
+const IMPLICIT_PARTIALS: usize = 4 << 20;
+/// Rows of C one `conv_implicit` dispatch takes (its grid's y stays under 65 535).
+const IMPLICIT_MAX_ROWS: usize = 65535 * 32;
+
+/// The `implicit` variant's GEMM (`matmul_shuffle.wgsl`, `conv_implicit`): the patch matrix
+/// of `big` (F, h_b, w_b, C), (F·h_s·w_s, K·K·C), times `b`, without writing the patches;
+/// `trans`: its transpose times `b` (a weight gradient), split over K and summed. `b` is
+/// (K, N) contiguous; `bias` (N) is added in the store (not with `trans`). `None` when the
+/// product is too large for one dispatch (the caller takes the im2col path).
+fn implicit_gemm(
+    big: &Tensor,
+    g: &Geom,
+    b: &Tensor,
+    trans: bool,
+    bias: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    let gpu = big.gpu();
+    let q = big.shape()[0] * g.h_s * g.w_s;
+    let (m, k) = if trans {
+        (g.patch(), q)
+    } else {
+        (q, g.patch())
+    };
+    let n = b.shape()[1];
+    if b.shape() != [k, n] {
+        return Err(Error::Shape(format!(
+            "conv (implicit): B {:?} must be ({k}, N)",
+            b.shape()
+        )));
+    }
+    let rows = super::matmul::SHUFFLE_ROWS;
+    let wgy = m.div_ceil(rows).next_power_of_two().min(4);
+    let grid = n.div_ceil(32) * m.div_ceil(rows * wgy);
+    // Split K over workgroup z until the grid has ~32 workgroups (a weight gradient's
+    // (K·K·C, Cout) alone may be one), each at least 1 024 long and at most the loop limit.
+    let least = k.div_ceil(IMPLICIT_MAX_K);
+    let splits = if trans {
+        32usize
+            .div_ceil(grid)
+            .min(k.div_ceil(1024))
+            .min(IMPLICIT_PARTIALS / (m * n).max(1))
+            .max(least)
+    } else {
+        least
+    };
+    if m > IMPLICIT_MAX_ROWS
+        || splits > 65535
+        || (splits > 1 && (!trans || splits * m * n > IMPLICIT_PARTIALS))
+    {
+        return Ok(None);
+    }
+    let kper = k.div_ceil(splits);
+    let c = gpu.empty("conv implicit", &[splits, m, n], false)?;
+    let b4 = n.is_multiple_of(4) && b.off().is_multiple_of(4);
+    let s = super::matmul::Strided {
+        k,
+        batch: splits,
+        off_a: big.off(),
+        off_b: b.off(),
+        off_c: c.off(),
+        a_sb: kper,
+        b_sk: n,
+        b_sn: 1,
+        ..super::matmul::Strided::plain(m, n)
+    };
+    let bias = bias.filter(|_| !trans);
+    let (bias_buf, bias_off) = bias.map_or((big.buf(), 0), |t| (t.buf(), t.off()));
+    let mut consts = g
+        .consts_named([
+            "HB", "WB", "GC", "HS", "WS", "KS", "STRIDE", "PAD_H", "PAD_W",
+        ])
+        .to_vec();
+    consts.extend([
+        ("TRANS", f64::from(u8::from(trans))),
+        ("WGY", wgy as f64),
+        ("BIAS", f64::from(u8::from(bias.is_some()))),
+    ]);
+    gpu.dispatch(
+        "matmul_shuffle",
+        if b4 {
+            "conv_implicit_b4"
+        } else {
+            "conv_implicit"
+        },
+        &consts,
+        &[big.buf(), b.buf(), c.buf(), bias_buf],
+        &s.shuffle_params(bias_off),
+        [
+            n.div_ceil(32) as u32,
+            m.div_ceil(rows * wgy) as u32,
+            splits as u32,
+        ],
+    )?;
+    Ok(Some(if splits == 1 {
+        c.reshape(&[m, n])?
+    } else {
+        c.reshape(&[splits, m * n])?
+            .sum(0, false)?
+            .reshape(&[m, n])?
+    }))
+}
+
+/// Whether `variant` of the `conv` family is `implicit` (else `im2col`).
+fn is_implicit(variant: &str) -> Result<bool> {
+    match variant {
+        "implicit" => Ok(true),
+        "im2col" => Ok(false),
+        v => Err(Error::Invalid(format!(
+            "conv2d: no variant `{v}` (im2col, implicit)"
+        ))),
+    }
 }
 
 /// Joins per-chunk results along axis 0 (no copy for a single chunk).
@@ -245,6 +368,19 @@ fn check(
 /// Convolution: x (B, H, W, Cin), w (K, K, Cin, Cout), bias (Cout) → (B, Ho, Wo, Cout),
 /// Ho = (H + pad_top + pad_bottom − K)/s + 1.
 pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> Result<Tensor> {
+    let variant = x.gpu().variant("conv", "all")?;
+    conv2d_variant(x, w, bias, spec, variant)
+}
+
+/// `conv2d` with the named `conv` variant (for tuning).
+pub(crate) fn conv2d_variant(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    spec: ConvSpec,
+    variant: &str,
+) -> Result<Tensor> {
+    let implicit = is_implicit(variant)?;
     let s = check("conv2d", x, w, bias, &spec)?;
     let (ho, wo) = spec.out_size(s.h, s.w).ok_or_else(|| {
         Error::Shape(format!(
@@ -278,6 +414,17 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> 
     // (K·K·Cin, Cout): the patch matrix's columns are (kh, kw, c), the weights' leading axes.
     let w2 = w.detach().reshape(&[geom.patch(), s.cout])?;
     let y = gpu.no_grad(|| -> Result<Tensor> {
+        if implicit
+            && let Some(y) = implicit_gemm(
+                &x.detach(),
+                &geom,
+                &w2,
+                false,
+                bias.map(Tensor::detach).as_ref(),
+            )?
+        {
+            return y.reshape(&[s.b, ho, wo, s.cout]);
+        }
         let mut parts = Vec::with_capacity(chunks.len());
         for &(f0, fb) in &chunks {
             let col = im2col(&super::slice(&x.detach(), 0, f0, fb)?, &geom)?;
@@ -303,25 +450,38 @@ pub fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> 
         Box::new(move |g, needs| {
             let mut dx_parts = Vec::new();
             let mut dw_t: Option<Tensor> = None; // (Cout, K·K·Cin)
+            // implicit: (K·K·Cin, Cout) = patchesᵀ · dy in one product, no patches written.
+            let dw_implicit = match needs[1] && implicit {
+                true => implicit_gemm(
+                    &xd,
+                    &geom,
+                    &g.reshape(&[s.b * ho * wo, s.cout])?,
+                    true,
+                    None,
+                )?,
+                false => None,
+            };
             for &(f0, fb) in &chunks {
                 let gc = super::slice(g, 0, f0, fb)?.reshape(&[fb * ho * wo, s.cout])?;
                 if needs[0] {
                     let dcol = super::matmul(&gc, &w2, false, true)?;
                     dx_parts.push(col2im(&dcol, fb, &geom)?);
                 }
-                if needs[1] {
+                if needs[1] && dw_implicit.is_none() {
                     let col = im2col(&super::slice(&xd, 0, f0, fb)?, &geom)?;
                     dw_t = add_opt(dw_t, super::matmul(&gc, &col, true, false)?)?;
                 }
             }
-            let mut r = vec![
-                needs[0].then(|| join(dx_parts)).transpose()?,
-                dw_t.map(|d| {
-                    d.permute(&[1, 0])?
-                        .reshape(&[spec.k, spec.k, s.cin, s.cout])
-                })
-                .transpose()?,
-            ];
+            let dw = match dw_implicit {
+                Some(d) => Some(d.reshape(&[spec.k, spec.k, s.cin, s.cout])?),
+                None => dw_t
+                    .map(|d| {
+                        d.permute(&[1, 0])?
+                            .reshape(&[spec.k, spec.k, s.cin, s.cout])
+                    })
+                    .transpose()?,
+            };
+            let mut r = vec![needs[0].then(|| join(dx_parts)).transpose()?, dw];
             if has_bias {
                 r.push(needs[2].then(|| bias_grad(g, s.cout)).transpose()?);
             }
@@ -341,6 +501,19 @@ pub fn conv_transpose2d(
     stride: usize,
     pad: usize,
 ) -> Result<Tensor> {
+    let variant = x.gpu().variant("conv", "all")?;
+    conv_transpose2d_variant(x, w, bias, [k, stride, pad], variant)
+}
+
+/// `conv_transpose2d` (k, stride, pad) with the named `conv` variant (for tuning).
+pub(crate) fn conv_transpose2d_variant(
+    x: &Tensor,
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    [k, stride, pad]: [usize; 3],
+    variant: &str,
+) -> Result<Tensor> {
+    let implicit = is_implicit(variant)?;
     let spec = ConvSpec::new(k, stride, pad);
     let s = check("conv_transpose2d", x, w, bias, &spec)?;
     let (ho, wo) = match (
@@ -390,6 +563,7 @@ pub fn conv_transpose2d(
     let Some(y) = taped(x, w, bias, &y, "conv_transpose2d") else {
         return Ok(y);
     };
+    let wd = w.detach();
     let xd = x.detach();
     let has_bias = bias.is_some();
     let mut ins = vec![x.clone(), w.clone()];
@@ -398,6 +572,11 @@ pub fn conv_transpose2d(
         &y,
         ins,
         Box::new(move |g, needs| {
+            if implicit
+                && let Some(r) = conv_transpose_implicit_backward(g, &xd, &wd, &geom, &s, needs)?
+            {
+                return Ok(r);
+            }
             let mut dx_parts = Vec::new();
             let mut dw_t: Option<Tensor> = None; // (Cin, K·K·Cout)
             for &(f0, fb) in &chunks {
@@ -423,4 +602,38 @@ pub fn conv_transpose2d(
         }),
     );
     Ok(y)
+}
+
+/// The transposed convolution's gradients with the `implicit` variant: the patches of dy
+/// (over the output grid) are never written. dx (B·H·W, Cin) = patches(dy) · Wᵀ with Wᵀ
+/// (K·K·Cout, Cin); dW (K·K·Cout, Cin) = patches(dy)ᵀ · x. `None`: too large for one
+/// product, the caller takes the im2col path.
+fn conv_transpose_implicit_backward(
+    g: &Tensor,
+    x: &Tensor,
+    w: &Tensor,
+    geom: &Geom,
+    s: &Shapes,
+    needs: &[bool],
+) -> Result<Option<Vec<Option<Tensor>>>> {
+    let k = geom.k;
+    let mut r = vec![None, None];
+    if needs[0] {
+        let wt_t = w.permute(&[0, 1, 3, 2])?.reshape(&[geom.patch(), s.cin])?;
+        let Some(dx) = implicit_gemm(g, geom, &wt_t, false, None)? else {
+            return Ok(None);
+        };
+        r[0] = Some(dx.reshape(&[s.b, s.h, s.w, s.cin])?);
+    }
+    if needs[1] {
+        let xc = x.reshape(&[s.b * s.h * s.w, s.cin])?;
+        let Some(dw) = implicit_gemm(g, geom, &xc, true, None)? else {
+            return Ok(None);
+        };
+        r[1] = Some(dw.reshape(&[k, k, s.cout, s.cin])?.permute(&[0, 1, 3, 2])?);
+    }
+    if needs.len() > 2 {
+        r.push(needs[2].then(|| bias_grad(g, s.cout)).transpose()?);
+    }
+    Ok(Some(r))
 }

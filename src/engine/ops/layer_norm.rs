@@ -8,6 +8,17 @@ use crate::error::{Error, Result};
 
 /// x (…, C), gamma (C), beta (C) → (…, C). The model uses eps 1e-3 and 1e-6.
 pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
+    layer_norm_act(x, gamma, beta, eps, 0)
+}
+
+/// `silu(layer_norm(x, gamma, beta, eps))` in one dispatch (and one per gradient): the
+/// same f32 values as the two ops, one pass over the activations fewer each way.
+pub fn layer_norm_silu(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
+    layer_norm_act(x, gamma, beta, eps, 1)
+}
+
+/// The layer norm followed by activation `act` (the shader's ACT: 0 none, 1 SiLU).
+fn layer_norm_act(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, act: u32) -> Result<Tensor> {
     let cols = x.shape().last().copied().unwrap_or(0);
     if cols == 0 || gamma.shape() != [cols] || beta.shape() != [cols] {
         return Err(Error::Shape(format!(
@@ -43,16 +54,18 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
         .u(beta.off())
         .f(eps)
         .u(LOOP_CHUNK);
+    // The plain layer norm leaves ACT at its default: one pipeline key per kernel, as before.
+    let consts: &'static [(&'static str, f64)] = if act == 0 { &[] } else { &[("ACT", 1.0)] };
     gpu.dispatch(
         "layer_norm",
         "layer_norm_forward",
-        &[],
+        consts,
         &[x.buf(), gamma.buf(), beta.buf(), y.buf(), stats.buf()],
         &p,
         groups_1d(rows),
     )?;
     if y.requires_grad() {
-        let (xs, gs) = (x.detach(), gamma.detach());
+        let (xs, gs, bs) = (x.detach(), gamma.detach(), beta.detach());
         gpu.record(
             &y,
             vec![x.clone(), gamma.clone(), beta.clone()],
@@ -65,7 +78,7 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                     .u(0)
                     .u(g.off())
                     .u(gs.off())
-                    .u(0)
+                    .u(bs.off())
                     .f(eps)
                     .u(LOOP_CHUNK);
                 let mut r = vec![None, None, None];
@@ -74,8 +87,8 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                     gpu.dispatch(
                         "layer_norm",
                         "layer_norm_backward_x",
-                        &[],
-                        &[xs.buf(), gs.buf(), stats.buf(), g.buf(), dx.buf()],
+                        consts,
+                        &[xs.buf(), gs.buf(), stats.buf(), g.buf(), dx.buf(), bs.buf()],
                         &p,
                         groups_1d(rows),
                     )?;
@@ -87,8 +100,15 @@ pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result
                     gpu.dispatch(
                         "layer_norm",
                         "layer_norm_backward_params",
-                        &[],
-                        &[xs.buf(), stats.buf(), g.buf(), parts.buf()],
+                        consts,
+                        &[
+                            xs.buf(),
+                            stats.buf(),
+                            g.buf(),
+                            parts.buf(),
+                            gs.buf(),
+                            bs.buf(),
+                        ],
                         &p,
                         groups_1d(chunks * cols),
                     )?;

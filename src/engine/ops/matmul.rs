@@ -289,15 +289,7 @@ fn shuffle(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor, bias: Option<&Tensor
         s.m.div_ceil(SHUFFLE_ROWS * wgy) as u32,
         s.batch as u32,
     ];
-    let p = s
-        .params()
-        .u(bias_off)
-        .u(s.nb1)
-        .u(s.a_sb1)
-        .u(s.b_sb1)
-        .u(s.c_sb0)
-        .u(s.c_sb1)
-        .u(s.c_sm);
+    let p = s.shuffle_params(bias_off);
     a.gpu().dispatch(
         "matmul_shuffle",
         entry,
@@ -382,7 +374,7 @@ pub(crate) fn heads_in_place(
 }
 
 /// Rows of C per lane in `matmul_shuffle.wgsl` (its `R`).
-const SHUFFLE_ROWS: usize = 32;
+pub(super) const SHUFFLE_ROWS: usize = 32;
 /// f32 values in one uniform tile of `matmul_packed` (64 KiB).
 const TILE: usize = 16384;
 /// K tiles one `matmul_packed` dispatch binds.
@@ -390,33 +382,33 @@ const PACKED_KB: usize = 4;
 
 /// One product's shape and element strides, as the `Mm` block of the matmul kernels:
 /// C[b][i][j] = Σ_k A[off_a + b·a_sb + i·a_sm + k·a_sk] · B[off_b + b·b_sb + k·b_sk + j·b_sn].
-struct Strided {
-    m: usize,
-    n: usize,
-    k: usize,
-    batch: usize,
-    off_a: usize,
-    off_b: usize,
-    off_c: usize,
-    a_sb: usize,
-    a_sm: usize,
-    a_sk: usize,
-    b_sb: usize,
-    b_sk: usize,
-    b_sn: usize,
+pub(super) struct Strided {
+    pub(super) m: usize,
+    pub(super) n: usize,
+    pub(super) k: usize,
+    pub(super) batch: usize,
+    pub(super) off_a: usize,
+    pub(super) off_b: usize,
+    pub(super) off_c: usize,
+    pub(super) a_sb: usize,
+    pub(super) a_sm: usize,
+    pub(super) a_sk: usize,
+    pub(super) b_sb: usize,
+    pub(super) b_sk: usize,
+    pub(super) b_sn: usize,
     /// `shuffle` only: the batch as (batch / nb1, batch % nb1) with second strides, and C's
     /// strides (see `matmul_shuffle.wgsl`).
-    nb1: usize,
-    a_sb1: usize,
-    b_sb1: usize,
-    c_sb0: usize,
-    c_sb1: usize,
-    c_sm: usize,
+    pub(super) nb1: usize,
+    pub(super) a_sb1: usize,
+    pub(super) b_sb1: usize,
+    pub(super) c_sb0: usize,
+    pub(super) c_sb1: usize,
+    pub(super) c_sm: usize,
 }
 
 impl Strided {
     /// A contiguous (M, N) C per batch element and one batch level; the rest to be set.
-    fn plain(m: usize, n: usize) -> Strided {
+    pub(super) fn plain(m: usize, n: usize) -> Strided {
         Strided {
             m,
             n,
@@ -438,6 +430,18 @@ impl Strided {
             c_sb1: 0,
             c_sm: n,
         }
+    }
+
+    /// The whole `Mm` block as `matmul_shuffle.wgsl` reads it, the bias at `bias_off`.
+    pub(super) fn shuffle_params(&self, bias_off: usize) -> Params {
+        self.params()
+            .u(bias_off)
+            .u(self.nb1)
+            .u(self.a_sb1)
+            .u(self.b_sb1)
+            .u(self.c_sb0)
+            .u(self.c_sb1)
+            .u(self.c_sm)
     }
 
     fn params(&self) -> Params {

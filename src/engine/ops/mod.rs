@@ -6,7 +6,7 @@
 
 mod categorical;
 mod categorical_kl;
-mod conv2d;
+pub(crate) mod conv2d;
 mod elementwise;
 mod heads;
 mod index;
@@ -34,7 +34,7 @@ pub use elementwise::{
 pub use heads::{bernoulli_nll, multi_head_attention, twohot_mean};
 pub use index::{argmax, embedding, embedding_sum, one_hot};
 pub use kv_cache::kv_cache_append;
-pub use layer_norm::layer_norm;
+pub use layer_norm::{layer_norm, layer_norm_silu};
 pub use maskgit::{
     Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_train_counts,
     maskgit_train_mask,
