@@ -129,10 +129,82 @@ fn layer_norm_silu_matches_cpu_and_the_unfused_pair_bit_for_bit() {
 }
 
 #[test]
+fn add_layer_norm_matches_cpu_and_the_unfused_pair_bit_for_bit() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(42);
+    for (rows, cols) in [
+        (1, 1),
+        (1, 3),
+        (17, 3),
+        (3, 257),
+        (5, 17),
+        (1024, 96),
+        (16500, 16),
+    ] {
+        let eps = 1e-6f32;
+        let s = [rows, cols];
+        let xc = cpu_rand(&mut r, &s, -1.0, 1.0);
+        let rc = cpu_rand(&mut r, &s, -1.0, 1.0);
+        let gc = cpu_rand(&mut r, &[cols], 0.5, 1.5);
+        let bc = cpu_rand(&mut r, &[cols], -0.5, 0.5);
+        let w = cpu_rand(&mut r, &s, -1.0, 1.0);
+        let wt = g.upload("w", &s, &w.to_f32()).expect("w");
+        let run = |fused: bool| {
+            let [x, res, gm, bt] = [("x", &xc), ("r", &rc), ("gamma", &gc), ("beta", &bc)]
+                .map(|(n, c)| g.param(n, &c.shape, &c.to_f32()).expect("param"));
+            let tape = g.tape().expect("tape");
+            let y = if fused {
+                ops::add_layer_norm(&x, &res, &gm, &bt, eps).expect("add ln")
+            } else {
+                ops::layer_norm(&x.add(&res).expect("add"), &gm, &bt, eps).expect("ln")
+            };
+            tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s"))
+                .expect("backward");
+            let grads = [&x, &res, &gm, &bt].map(|t| read(&t.grad().expect("grad")));
+            (read(&y), grads)
+        };
+        let (y, grads) = run(true);
+        let (y2, grads2) = run(false);
+        let what = format!("add ln {s:?}");
+        assert_eq!(y, y2, "{what}: forward differs from add + layer_norm");
+        for (i, name) in ["dx", "dr", "dgamma", "dbeta"].iter().enumerate() {
+            assert_eq!(
+                grads[i], grads2[i],
+                "{what}: {name} differs from the pair's"
+            );
+        }
+        let sum = cpu::binary(&xc, &rc, ops::BinaryOp::Add);
+        let f = |x: &cpu::CpuTensor, res: &cpu::CpuTensor| {
+            cpu::layer_norm(
+                &cpu::binary(x, res, ops::BinaryOp::Add),
+                &gc,
+                &bc,
+                eps as f64,
+            )
+        };
+        assert_close(&what, &y, &f(&xc, &rc), 2e-5, 1e-5);
+        let (cdx, cdg, cdb) = cpu::layer_norm_backward(&sum, &gc, &w, eps as f64);
+        let big = 1e-5 * (1.0 + rows as f64 / 16.0);
+        if cols > 1 {
+            assert_close("add ln dx", &grads[0], &cdx, 1e-4, 1e-4);
+            assert_close("add ln dr", &grads[1], &cdx, 1e-4, 1e-4);
+        }
+        assert_close("add ln dgamma", &grads[2], &cdg, big, 1e-5);
+        assert_close("add ln dbeta", &grads[3], &cdb, big, 1e-5);
+        if rows * cols <= 64 && cols > 1 {
+            check_fd("add ln x", &xc, &cdx, |x| dot(&f(x, &rc), &w));
+            check_fd("add ln r", &rc, &cdx, |res| dot(&f(&xc, res), &w));
+        }
+    }
+}
+
+#[test]
 fn layer_norm_rejects_mismatched_parameters() {
     let Some(g) = gpu() else { return };
     let x = g.zeros(&[4, 8]).expect("x");
     let gm = g.zeros(&[7]).expect("g");
     let e = ops::layer_norm(&x, &gm, &gm, 1e-3).expect_err("mismatch");
     assert!(e.to_string().contains("shape [8]"), "{e}");
+    let e = ops::add_layer_norm(&x, &gm, &gm, &gm, 1e-3).expect_err("residual");
+    assert!(e.to_string().contains("one shape"), "{e}");
 }

@@ -182,12 +182,14 @@ fn matmul_backward(g: &emerald_wgpu::Gpu, variant: &str) {
 
 /// `ops::linear` (bias fused into the store where the variant can) against the CPU's
 /// matmul + bias, forward and every gradient, for every variant, on batched inputs with a
-/// shared weight and awkward widths.
+/// shared weight and awkward widths; `ops::linear_relu` the same through a ReLU (the
+/// gradient's mask taken from the GPU's own output, so that a pre-activation within
+/// rounding of 0 cannot flip it), and bit for bit against `linear` then `relu`.
 #[test]
 fn linear_with_bias_matches_cpu_for_every_variant() {
     let Some(g) = gpu() else { return };
     let mut r = rng(14);
-    for v in variants() {
+    for (v, relu) in variants().into_iter().flat_map(|v| [(v, false), (v, true)]) {
         g.force_kernels(&format!("matmul={v}")).expect("force");
         for (lead, inp, out) in [
             (vec![1], 1, 1),
@@ -209,14 +211,36 @@ fn linear_with_bias_matches_cpu_for_every_variant() {
                     want.data[i * out + j] += bc.data[j];
                 }
             }
-            let what = format!("{v}: linear {sx:?} · [{inp}, {out}] + b");
+            let what = format!("{v}: linear {sx:?} · [{inp}, {out}] + b, relu {relu}");
             let tape = g.tape().expect("tape");
-            let y = ops::linear(&x, &w, Some(&b)).expect("linear");
+            let y = if relu {
+                ops::linear_relu(&x, &w, &b).expect("linear relu")
+            } else {
+                ops::linear(&x, &w, Some(&b)).expect("linear")
+            };
             let mut sy = lead.clone();
             sy.push(out);
             assert_eq!(y.shape(), sy.as_slice());
-            assert_close(&what, &read(&y), &want, tol(inp), 1e-5);
-            let gw = cpu_rand(&mut r, &[rows, out], -1.0, 1.0);
+            let yv = read(&y);
+            if relu {
+                let pair = g
+                    .no_grad(|| ops::linear(&x, &w, Some(&b))?.relu())
+                    .expect("pair");
+                assert_eq!(yv, read(&pair), "{what}: differs from linear then relu");
+                for v in &mut want.data {
+                    *v = v.max(0.0);
+                }
+            }
+            assert_close(&what, &yv, &want, tol(inp), 1e-5);
+            let mut gw = cpu_rand(&mut r, &[rows, out], -1.0, 1.0);
+            let upstream = gw.clone();
+            if relu {
+                for (gv, y) in gw.data.iter_mut().zip(&yv) {
+                    if *y <= 0.0 {
+                        *gv = 0.0;
+                    }
+                }
+            }
             let (dx, dw) = cpu::matmul_backward(&x2, &wc, false, false, &gw);
             let mut dbias = vec![0f64; out];
             for row in gw.data.chunks(out) {
@@ -224,7 +248,7 @@ fn linear_with_bias_matches_cpu_for_every_variant() {
                     *d += x;
                 }
             }
-            let wt = g.upload("w", &sy, &gw.to_f32()).expect("w");
+            let wt = g.upload("w", &sy, &upstream.to_f32()).expect("w");
             tape.backward(&ops::sum_all(&y.mul(&wt).expect("mul")).expect("sum"))
                 .expect("backward");
             let t = tol(inp.max(rows).max(out));

@@ -6,6 +6,10 @@
 // are `elementwise.wgsl`'s, so the fused op computes the same f32 values as the pair.
 
 override ACT: u32 = 0u;
+// RES: the row normalised is x + r (a post-norm residual block's LN(x + f(x))), added as it
+// is read, so the sum is never written; the backward recomputes it the same way. Both
+// inputs' gradient is that of the sum.
+override RES: bool = false;
 
 // σ(v), split by sign so exp never overflows (as elementwise.wgsl's), without a branch.
 fn sig(v: f32) -> f32 {
@@ -35,6 +39,8 @@ struct Ln {
     off_beta: u32,
     eps: f32,
     chunk: u32,
+    // RES: element offset of the residual r, normalised as x + r.
+    off_res: u32,
 }
 
 // llvmpipe (lavapipe) ends every invocation's loops after 65535 iterations in total (its
@@ -54,21 +60,29 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
 // (rows, 2): mean, rstd.
 @group(0) @binding(5) var<storage, read_write> stats: array<f32>;
+// The residual under RES (the host binds x's buffer again without it).
+@group(0) @binding(6) var<storage, read> res: array<f32>;
+
+// Element i of the row input: x, or x + r under RES.
+fn x_in(i: u32) -> f32 {
+    if (RES) { return x[p.off_x + i] + res[p.off_res + i]; }
+    return x[p.off_x + i];
+}
 
 @compute @workgroup_size(256)
 fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= p.rows) { return; }
-    let xb = p.off_x + r * p.cols;
+    let xb = r * p.cols;
     var s = 0.0;
-    for (var c = 0u; c < p.cols; c = c + 1u) { s = s + x[xb + c]; }
+    for (var c = 0u; c < p.cols; c = c + 1u) { s = s + x_in(xb + c); }
     let mean = s / f32(p.cols);
     var v = 0.0;
-    for (var c = 0u; c < p.cols; c = c + 1u) { let d = x[xb + c] - mean; v = v + d * d; }
+    for (var c = 0u; c < p.cols; c = c + 1u) { let d = x_in(xb + c) - mean; v = v + d * d; }
     let rstd = inverseSqrt(v / f32(p.cols) + p.eps);
     let yb = p.off_y + r * p.cols;
     for (var c = 0u; c < p.cols; c = c + 1u) {
-        y[yb + c] = act((x[xb + c] - mean) * rstd * gamma[p.off_gamma + c] + beta[p.off_beta + c]);
+        y[yb + c] = act((x_in(xb + c) - mean) * rstd * gamma[p.off_gamma + c] + beta[p.off_beta + c]);
     }
     stats[2u * r] = mean;
     stats[2u * r + 1u] = rstd;
@@ -83,6 +97,12 @@ fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
 @group(0) @binding(5) var<storage, read_write> dx_out: array<f32>;
 // β, for y = x̂·γ + β under ACT (the host binds γ's buffer again without it).
 @group(0) @binding(6) var<storage, read> dx_beta: array<f32>;
+@group(0) @binding(7) var<storage, read> dx_res: array<f32>;
+
+fn dx_in(i: u32) -> f32 {
+    if (RES) { return dx_x[pd.off_x + i] + dx_res[pd.off_res + i]; }
+    return dx_x[pd.off_x + i];
+}
 
 // The gradient of y at (row r, column c) from the upstream one.
 fn dx_dy(r: u32, c: u32, xh: f32) -> f32 {
@@ -97,19 +117,19 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
     if (r >= pd.rows) { return; }
     let mean = dx_stats[2u * r];
     let rstd = dx_stats[2u * r + 1u];
-    let xb = pd.off_x + r * pd.cols;
+    let xb = r * pd.cols;
     var s1 = 0.0;
     var s2 = 0.0;
     for (var c = 0u; c < pd.cols; c = c + 1u) {
-        let xh = (dx_x[xb + c] - mean) * rstd;
-        let gh = dx_dy(r, c, xh) * dx_gamma[pd.off_gamma + c];
+        let xi = dx_in(xb + c);
+        let gh = dx_dy(r, c, (xi - mean) * rstd) * dx_gamma[pd.off_gamma + c];
         s1 = s1 + gh;
-        s2 = s2 + gh * (dx_x[xb + c] - mean) * rstd;
+        s2 = s2 + gh * (xi - mean) * rstd;
     }
     let m1 = s1 / f32(pd.cols);
     let m2 = s2 / f32(pd.cols);
     for (var c = 0u; c < pd.cols; c = c + 1u) {
-        let xh = (dx_x[xb + c] - mean) * rstd;
+        let xh = (dx_in(xb + c) - mean) * rstd;
         let gh = dx_dy(r, c, xh) * dx_gamma[pd.off_gamma + c];
         dx_out[r * pd.cols + c] = rstd * (gh - m1 - xh * m2);
     }
@@ -125,6 +145,7 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
 // γ and β, for y under ACT (the host binds x's buffer for both without it).
 @group(0) @binding(5) var<storage, read> dp_gamma: array<f32>;
 @group(0) @binding(6) var<storage, read> dp_beta: array<f32>;
+@group(0) @binding(7) var<storage, read> dp_res: array<f32>;
 
 @compute @workgroup_size(256)
 fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -136,7 +157,9 @@ fn layer_norm_backward_params(@builtin(global_invocation_id) gid: vec3<u32>, @bu
     var dg = 0.0;
     var db = 0.0;
     for (var r = ch * pp.chunk; r < min(pp.rows, ch * pp.chunk + pp.chunk); r = r + 1u) {
-        let xh = (dp_x[pp.off_x + r * pp.cols + c] - dp_stats[2u * r]) * dp_stats[2u * r + 1u];
+        var xi = dp_x[pp.off_x + r * pp.cols + c];
+        if (RES) { xi = xi + dp_res[pp.off_res + r * pp.cols + c]; }
+        let xh = (xi - dp_stats[2u * r]) * dp_stats[2u * r + 1u];
         var g = dp_g[pp.off_g + r * pp.cols + c];
         if (ACT != 0u) {
             g = act_back(g, xh * dp_gamma[pp.off_gamma + c] + dp_beta[pp.off_beta + c]);

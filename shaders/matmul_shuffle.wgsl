@@ -36,6 +36,8 @@ override WGY: u32 = 4u;
 // and a pass over C of its own (`ops::linear`). Without BIAS the host binds A here.
 override BIAS: bool = false;
 @group(0) @binding(4) var<storage, read> bias: array<f32>;
+// Then max(·, 0): a Linear layer followed by a ReLU (`ops::linear_relu`).
+override RELU: bool = false;
 
 // B's rows read as vec4s by `matmul_shuffle_b4` (B contiguous along N, N % 4 == 0, offsets
 // and strides multiples of 4: the host checks). Same buffer as `b`, other entry point.
@@ -91,7 +93,8 @@ fn store(row0: u32, col0: u32, z: u32) {
     for (var i = 0u; i < R; i = i + 1u) {
         let r = row0 + i;
         if (r < p.m) {
-            let v = acc[i] + bv;
+            var v = acc[i] + bv;
+            if (RELU) { v = max(v, vec4<f32>(0.0)); }
             for (var j = 0u; j < 4u; j = j + 1u) {
                 if (col0 + j < p.n) {
                     c[cbase + r * p.c_sm + col0 + j] = v[j];

@@ -128,6 +128,10 @@ pub struct RingMemory {
     pub blocks: Vec<BlockKv>,
     pub flags: Tensor,
     pub start: usize,
+    /// Each block's position projection of the sinusoid table (C + 1, W), made at the first
+    /// step: it depends on the parameters alone, which a rollout does not change, so the
+    /// steps after the first save a matmul per block.
+    pos: Vec<Tensor>,
 }
 
 impl Memory {
@@ -212,6 +216,7 @@ impl TemporalTransformer {
             blocks,
             flags,
             start: 0,
+            pos: Vec::new(),
         })
     }
 
@@ -239,13 +244,21 @@ impl TemporalTransformer {
         }
         let free = (ring.start + self.context) % s;
         ops::write_slice(&ring.flags, 1, free, flags)?;
-        let table = self.table(x.gpu(), s)?;
+        if ring.pos.is_empty() {
+            let table = self.table(x.gpu(), s)?;
+            ring.pos = x.gpu().no_grad(|| {
+                self.blocks
+                    .iter()
+                    .map(|blk| blk.pos_projection(p, &table))
+                    .collect::<Result<Vec<_>>>()
+            })?;
+        }
         let mut x = x.clone();
-        for (blk, kv) in self.blocks.iter().zip(&ring.blocks) {
+        for ((blk, kv), pos) in self.blocks.iter().zip(&ring.blocks).zip(&ring.pos) {
             let own = blk.kv(p, &x)?;
             ops::write_slice(&kv.k, 1, free, &own.k)?;
             ops::write_slice(&kv.v, 1, free, &own.v)?;
-            x = blk.forward_ring(p, &x, kv, &table, &ring.flags, shifted, ring.start)?;
+            x = blk.forward_ring(p, &x, kv, pos, &ring.flags, shifted, ring.start)?;
         }
         ring.start = (ring.start + 1) % s;
         Ok(x)

@@ -41,6 +41,13 @@ impl Linear {
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
         ops::linear(x, self.weight(p)?, self.bias(p)?)
     }
+    /// `relu(forward(x))`, the ReLU fused into the product's store where the bias is.
+    pub fn forward_relu(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
+        match self.bias(p)? {
+            Some(b) => ops::linear_relu(x, self.weight(p)?, b),
+            None => self.forward(p, x)?.relu(),
+        }
+    }
     /// The weight (in, out).
     pub fn weight<'a>(&self, p: &'a Params) -> Result<&'a Tensor> {
         p.get(&self.w)
@@ -68,6 +75,10 @@ impl LayerNorm {
     }
     pub fn forward(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
         ops::layer_norm(x, p.get(&self.gamma)?, p.get(&self.beta)?, self.eps)
+    }
+    /// `forward(x + r)` as one fused op (the same values): a post-norm residual.
+    pub fn forward_add(&self, p: &Params, x: &Tensor, r: &Tensor) -> Result<Tensor> {
+        ops::add_layer_norm(x, r, p.get(&self.gamma)?, p.get(&self.beta)?, self.eps)
     }
     /// `silu(forward(x))` as one fused op (the same values).
     pub fn forward_silu(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
@@ -321,40 +332,47 @@ impl RelTransformerBlock {
         shifted: bool,
         drop: Dropout,
     ) -> Result<Tensor> {
-        self.forward_with(p, x, kv, table, flags, shifted, drop, None)
+        let pos = self.pos.forward(p, table)?;
+        self.forward_with(p, x, kv, &pos, flags, shifted, drop, None)
+    }
+
+    /// The position projection of a sinusoid table (S, W) → (S, W), which `forward_ring`
+    /// takes made once per rollout.
+    pub fn pos_projection(&self, p: &Params, table: &Tensor) -> Result<Tensor> {
+        self.pos.forward(p, table)
     }
 
     /// `forward` over keys, values and flags kept as a ring rotated by `ring` rows (logical
     /// key j at row (j + ring) mod S; see `ops::rel_pos_attention_ring`), without gradient:
-    /// imagination's cache.
+    /// imagination's cache; `pos` is `pos_projection` of the table.
     #[allow(clippy::too_many_arguments)]
     pub fn forward_ring(
         &self,
         p: &Params,
         x: &Tensor,
         kv: &BlockKv,
-        table: &Tensor,
+        pos: &Tensor,
         flags: &Tensor,
         shifted: bool,
         ring: usize,
     ) -> Result<Tensor> {
-        self.forward_with(p, x, kv, table, flags, shifted, Dropout::OFF, Some(ring))
+        self.forward_with(p, x, kv, pos, flags, shifted, Dropout::OFF, Some(ring))
     }
 
+    /// The block over `pos`, the position projection of the sinusoid table (S, W).
     #[allow(clippy::too_many_arguments)]
     fn forward_with(
         &self,
         p: &Params,
         x: &Tensor,
         kv: &BlockKv,
-        table: &Tensor,
+        pos: &Tensor,
         flags: &Tensor,
         shifted: bool,
         drop: Dropout,
         ring: Option<usize>,
     ) -> Result<Tensor> {
         let q = self.q.forward(p, x)?;
-        let pos = self.pos.forward(p, table)?;
         let cfg = RelAttention {
             heads: self.heads,
             context: self.context,
@@ -365,14 +383,14 @@ impl RelTransformerBlock {
         };
         let (u, vb) = (p.get(&self.u)?, p.get(&self.vb)?);
         let a = match ring {
-            None => ops::rel_pos_attention(&q, &kv.k, &kv.v, &pos, u, vb, flags, &cfg)?,
-            Some(r) => ops::rel_pos_attention_ring(&q, &kv.k, &kv.v, &pos, u, vb, flags, &cfg, r)?,
+            None => ops::rel_pos_attention(&q, &kv.k, &kv.v, pos, u, vb, flags, &cfg)?,
+            Some(r) => ops::rel_pos_attention_ring(&q, &kv.k, &kv.v, pos, u, vb, flags, &cfg, r)?,
         };
         let a = drop.apply(&self.o.forward(p, &a)?, 1)?;
-        let x = self.n1.forward(p, &x.add(&a)?)?;
-        let f = self.ff2.forward(p, &self.ff1.forward(p, &x)?.relu()?)?;
+        let x = self.n1.forward_add(p, x, &a)?;
+        let f = self.ff2.forward(p, &self.ff1.forward_relu(p, &x)?)?;
         let f = drop.apply(&f, 2)?;
-        self.n2.forward(p, &x.add(&f)?)
+        self.n2.forward_add(p, &x, &f)
     }
 }
 
@@ -428,10 +446,10 @@ impl BiTransformerBlock {
             drop.stream.wrapping_mul(64).wrapping_add(3),
         )?;
         let a = drop.apply(&self.o.forward(p, &a)?, 1)?;
-        let x = self.n1.forward(p, &x.add(&a)?)?;
-        let f = self.ff2.forward(p, &self.ff1.forward(p, &x)?.relu()?)?;
+        let x = self.n1.forward_add(p, x, &a)?;
+        let f = self.ff2.forward(p, &self.ff1.forward_relu(p, &x)?)?;
         let f = drop.apply(&f, 2)?;
-        self.n2.forward(p, &x.add(&f)?)
+        self.n2.forward_add(p, &x, &f)
     }
 }
 

@@ -113,7 +113,7 @@ pub fn unary(x: &Tensor, op: UnaryOp) -> Result<Tensor> {
     Ok(y)
 }
 
-fn unary_backward(x: &Tensor, y: &Tensor, g: &Tensor, op: UnaryOp) -> Result<Tensor> {
+pub(super) fn unary_backward(x: &Tensor, y: &Tensor, g: &Tensor, op: UnaryOp) -> Result<Tensor> {
     let gpu = x.gpu();
     let dx = gpu.empty("unary grad", x.shape(), false)?;
     let (code, a, b) = op.code();

@@ -8,17 +8,45 @@ use crate::error::{Error, Result};
 
 /// x (…, C), gamma (C), beta (C) → (…, C). The model uses eps 1e-3 and 1e-6.
 pub fn layer_norm(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
-    layer_norm_act(x, gamma, beta, eps, 0)
+    layer_norm_fused(x, None, gamma, beta, eps, 0)
 }
 
 /// `silu(layer_norm(x, gamma, beta, eps))` in one dispatch (and one per gradient): the
 /// same f32 values as the two ops, one pass over the activations fewer each way.
 pub fn layer_norm_silu(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32) -> Result<Tensor> {
-    layer_norm_act(x, gamma, beta, eps, 1)
+    layer_norm_fused(x, None, gamma, beta, eps, 1)
 }
 
-/// The layer norm followed by activation `act` (the shader's ACT: 0 none, 1 SiLU).
-fn layer_norm_act(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, act: u32) -> Result<Tensor> {
+/// `layer_norm(x + r, gamma, beta, eps)` (a post-norm block's residual) in one dispatch:
+/// the sum is formed as the row is read, never written; the same f32 values as the two ops.
+pub fn add_layer_norm(
+    x: &Tensor,
+    r: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    eps: f32,
+) -> Result<Tensor> {
+    if r.shape() != x.shape() {
+        return Err(Error::Shape(format!(
+            "add_layer_norm: x {:?} and the residual {:?} must have one shape",
+            x.shape(),
+            r.shape()
+        )));
+    }
+    super::same_gpu("add_layer_norm", x, r)?;
+    layer_norm_fused(x, Some(r), gamma, beta, eps, 0)
+}
+
+/// The layer norm of x (+ `res`) followed by activation `act` (the shader's RES and ACT:
+/// 0 none, 1 SiLU).
+fn layer_norm_fused(
+    x: &Tensor,
+    res: Option<&Tensor>,
+    gamma: &Tensor,
+    beta: &Tensor,
+    eps: f32,
+    act: u32,
+) -> Result<Tensor> {
     let cols = x.shape().last().copied().unwrap_or(0);
     if cols == 0 || gamma.shape() != [cols] || beta.shape() != [cols] {
         return Err(Error::Shape(format!(
@@ -42,7 +70,11 @@ fn layer_norm_act(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, act: u32)
     }
     let rows = x.numel() / cols;
     let gpu = x.gpu();
-    let y = output(gpu, "layer_norm", x.shape(), &[x, gamma, beta])?;
+    let mut ins = vec![x, gamma, beta];
+    ins.extend(res);
+    let y = output(gpu, "layer_norm", x.shape(), &ins)?;
+    // Without a residual the residual binding is x's buffer again (read-only, unread).
+    let rs = res.unwrap_or(x).detach();
     let stats = gpu.empty("layer_norm stats", &[rows, 2], false)?;
     let p = Params::new()
         .u(rows)
@@ -53,22 +85,37 @@ fn layer_norm_act(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, act: u32)
         .u(gamma.off())
         .u(beta.off())
         .f(eps)
-        .u(LOOP_CHUNK);
-    // The plain layer norm leaves ACT at its default: one pipeline key per kernel, as before.
-    let consts: &'static [(&'static str, f64)] = if act == 0 { &[] } else { &[("ACT", 1.0)] };
+        .u(LOOP_CHUNK)
+        .u(rs.off());
+    // The plain layer norm leaves the constants at their defaults: one pipeline per kernel.
+    let consts: &'static [(&'static str, f64)] = match (act, res.is_some()) {
+        (0, false) => &[],
+        (_, false) => &[("ACT", 1.0)],
+        (0, true) => &[("RES", 1.0)],
+        (_, true) => &[("ACT", 1.0), ("RES", 1.0)],
+    };
     gpu.dispatch(
         "layer_norm",
         "layer_norm_forward",
         consts,
-        &[x.buf(), gamma.buf(), beta.buf(), y.buf(), stats.buf()],
+        &[
+            x.buf(),
+            gamma.buf(),
+            beta.buf(),
+            y.buf(),
+            stats.buf(),
+            rs.buf(),
+        ],
         &p,
         groups_1d(rows),
     )?;
     if y.requires_grad() {
         let (xs, gs, bs) = (x.detach(), gamma.detach(), beta.detach());
+        let mut inputs = vec![x.clone(), gamma.clone(), beta.clone()];
+        inputs.extend(res.cloned());
         gpu.record(
             &y,
-            vec![x.clone(), gamma.clone(), beta.clone()],
+            inputs,
             Box::new(move |g, needs| {
                 let gpu = g.gpu();
                 let p = Params::new()
@@ -80,19 +127,34 @@ fn layer_norm_act(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, act: u32)
                     .u(gs.off())
                     .u(bs.off())
                     .f(eps)
-                    .u(LOOP_CHUNK);
-                let mut r = vec![None, None, None];
-                if needs[0] {
+                    .u(LOOP_CHUNK)
+                    .u(rs.off());
+                let mut r = vec![None; needs.len()];
+                if needs[0] || (needs.len() > 3 && needs[3]) {
                     let dx = gpu.empty("layer_norm dx", xs.shape(), false)?;
                     gpu.dispatch(
                         "layer_norm",
                         "layer_norm_backward_x",
                         consts,
-                        &[xs.buf(), gs.buf(), stats.buf(), g.buf(), dx.buf(), bs.buf()],
+                        &[
+                            xs.buf(),
+                            gs.buf(),
+                            stats.buf(),
+                            g.buf(),
+                            dx.buf(),
+                            bs.buf(),
+                            rs.buf(),
+                        ],
                         &p,
                         groups_1d(rows),
                     )?;
-                    r[0] = Some(dx);
+                    // The sum's gradient is each addend's.
+                    if needs.len() > 3 && needs[3] {
+                        r[3] = Some(dx.clone());
+                    }
+                    if needs[0] {
+                        r[0] = Some(dx);
+                    }
                 }
                 if needs[1] || needs[2] {
                     let chunks = rows.div_ceil(LOOP_CHUNK);
@@ -108,6 +170,7 @@ fn layer_norm_act(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f32, act: u32)
                             parts.buf(),
                             gs.buf(),
                             bs.buf(),
+                            rs.buf(),
                         ],
                         &p,
                         groups_1d(chunks * cols),

@@ -89,11 +89,12 @@ pub(crate) fn mm_variant(
     tb: bool,
     variant: Option<&'static str>,
 ) -> Result<Tensor> {
-    Ok(mm_inner(a, b, ta, tb, variant, None)?.0)
+    Ok(mm_inner(a, b, ta, tb, variant, None, false)?.0)
 }
 
 /// `mm_variant` that adds `bias` (N) to every row in the kernel's store where the variant
-/// can (`shuffle`); the flag says whether it did (else the caller adds it).
+/// can (`shuffle`), then with `relu` takes max(·, 0) there too; the flag says whether it
+/// did (else the caller adds the bias and applies the ReLU).
 fn mm_inner(
     a: &Tensor,
     b: &Tensor,
@@ -101,6 +102,7 @@ fn mm_inner(
     tb: bool,
     variant: Option<&'static str>,
     bias: Option<&Tensor>,
+    relu: bool,
 ) -> Result<(Tensor, bool)> {
     let d = dims(a, b, ta, tb)?;
     let (m, k, n) = (d.m, d.k, d.n);
@@ -108,7 +110,7 @@ fn mm_inner(
     if d.batch_b.is_empty() && !d.batch_a.is_empty() && !ta {
         let rows: usize = d.batch_a.iter().product::<usize>() * m;
         let a2 = super::reshape(&a.detach(), &[rows, k])?;
-        let (c, fused) = mm_inner(&a2, b, false, tb, variant, bias)?;
+        let (c, fused) = mm_inner(&a2, b, false, tb, variant, bias, relu)?;
         let mut out = d.batch_a.clone();
         out.extend([m, n]);
         return Ok((super::reshape(&c, &out)?, fused));
@@ -189,7 +191,7 @@ fn mm_inner(
     }
     if variant == "shuffle" || variant == "packed" {
         let bias = bias.filter(|t| t.shape() == [n] && batch == 1);
-        shuffle(&strided, a, b, &c, bias)?;
+        shuffle(&strided, a, b, &c, bias, relu && bias.is_some())?;
         return Ok((c, bias.is_some()));
     }
     // vec4 loads: A rows along K and B along N (or K when transposed) in whole quads.
@@ -268,8 +270,16 @@ fn mm_inner(
     Ok((c, false))
 }
 
-/// Records `matmul_shuffle` for `s` (+ `bias` (N) in the store when given).
-fn shuffle(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor, bias: Option<&Tensor>) -> Result<()> {
+/// Records `matmul_shuffle` for `s` (+ `bias` (N) in the store when given, then max(·, 0)
+/// with `relu`).
+fn shuffle(
+    s: &Strided,
+    a: &Tensor,
+    b: &Tensor,
+    c: &Tensor,
+    bias: Option<&Tensor>,
+    relu: bool,
+) -> Result<()> {
     let wgy = s.m.div_ceil(SHUFFLE_ROWS).next_power_of_two().min(4);
     // Without a bias the binding still needs a buffer: A's (read-only, like the bias).
     let (bias_buf, bias_off) = bias.map_or((a.buf(), 0), |t| (t.buf(), t.off()));
@@ -290,13 +300,18 @@ fn shuffle(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor, bias: Option<&Tensor
         s.batch as u32,
     ];
     let p = s.shuffle_params(bias_off);
+    let mut consts = vec![
+        ("WGY", wgy as f64),
+        ("BIAS", f64::from(u8::from(bias.is_some()))),
+    ];
+    // Only a fused ReLU names RELU: the other pipelines keep their keys.
+    if relu {
+        consts.push(("RELU", 1.0));
+    }
     a.gpu().dispatch(
         "matmul_shuffle",
         entry,
-        &[
-            ("WGY", wgy as f64),
-            ("BIAS", f64::from(u8::from(bias.is_some()))),
-        ],
+        &consts,
         &[a.buf(), b.buf(), c.buf(), bias_buf],
         &p,
         groups,
@@ -345,7 +360,7 @@ pub(crate) fn heads_in_place(
         c_sb1: t * s,
         ..Strided::plain(t, s)
     };
-    shuffle(&sq, q, k, &scores, None)?;
+    shuffle(&sq, q, k, &scores, None, false)?;
     let a = probs(&scores)?; // (B, H, T, S), contiguous
     // out (B, T, H·D): head h's columns h·D.. of each row
     let out = gpu.empty("attention", &[b, t, hd], false)?;
@@ -369,7 +384,7 @@ pub(crate) fn heads_in_place(
         c_sm: hd,
         ..Strided::plain(t, d)
     };
-    shuffle(&so, &a, v, &out, None)?;
+    shuffle(&so, &a, v, &out, None, false)?;
     Ok(Some(out))
 }
 
@@ -655,6 +670,16 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
     let Some(b) = b else {
         return matmul(x, w, false, false);
     };
+    linear_act(x, w, b, false)
+}
+
+/// `relu(linear(x, w, b))` (a feed-forward block's first layer), the ReLU in the product's
+/// store where the bias is: the same f32 values as the two ops, one pass fewer.
+pub fn linear_relu(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    linear_act(x, w, b, true)
+}
+
+fn linear_act(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
     same_gpu("linear", x, w)?;
     same_gpu("linear", x, b)?;
     let fits = w.rank() == 2
@@ -663,14 +688,18 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
         && b.shape() == [w.shape()[1]];
     if !fits {
         // The unfused ops name what is wrong with the shapes.
-        return matmul(x, w, false, false)?.add(b);
+        let y = matmul(x, w, false, false)?.add(b)?;
+        return if relu { y.relu() } else { Ok(y) };
     }
     let gpu = x.gpu();
-    let (c0, fused) = mm_inner(x, w, false, false, None, Some(b))?;
+    let (c0, fused) = mm_inner(x, w, false, false, None, Some(b), relu)?;
     let c0 = if fused {
         c0
     } else {
-        gpu.no_grad(|| super::add(&c0, &b.detach()))?
+        gpu.no_grad(|| {
+            let y = super::add(&c0, &b.detach())?;
+            if relu { y.relu() } else { Ok(y) }
+        })?
     };
     if !gpu.wants_grad(&[x, w, b]) {
         return Ok(c0);
@@ -682,14 +711,20 @@ pub fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Tensor> {
         c0.shape().to_vec(),
         true,
     );
-    let (xd, wd) = (x.detach(), w.detach());
+    let (xd, wd, yd) = (x.detach(), w.detach(), c0.detach());
     let (inp, out) = (w.shape()[0], w.shape()[1]);
     gpu.record(
         &y,
         vec![x.clone(), w.clone(), b.clone()],
         Box::new(move |g, needs| {
             let rows = xd.numel() / inp;
-            let g2 = super::reshape(g, &[rows, out])?;
+            // Through the ReLU: g·[y > 0], which is g·[x·w + b > 0].
+            let g = if relu {
+                super::elementwise::unary_backward(&yd, &yd, g, super::UnaryOp::Relu)?
+            } else {
+                g.clone()
+            };
+            let g2 = super::reshape(&g, &[rows, out])?;
             let mut r = vec![None, None, None];
             if needs[0] {
                 r[0] = Some(super::reshape(&mm_raw(&g2, &wd, false, true)?, xd.shape())?);

@@ -7,7 +7,7 @@
 mod categorical;
 mod categorical_kl;
 pub(crate) mod conv2d;
-mod elementwise;
+pub(crate) mod elementwise;
 mod heads;
 mod index;
 mod kv_cache;
@@ -34,12 +34,12 @@ pub use elementwise::{
 pub use heads::{bernoulli_nll, multi_head_attention, twohot_mean};
 pub use index::{argmax, embedding, embedding_sum, one_hot};
 pub use kv_cache::kv_cache_append;
-pub use layer_norm::{layer_norm, layer_norm_silu};
+pub use layer_norm::{add_layer_norm, layer_norm, layer_norm_silu};
 pub use maskgit::{
     Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_train_counts,
     maskgit_train_mask,
 };
-pub use matmul::{linear, matmul, shape_class as matmul_shape_class};
+pub use matmul::{linear, linear_relu, matmul, shape_class as matmul_shape_class};
 pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
 pub use rel_pos_attention::{
