@@ -278,6 +278,70 @@ fn linear_with_bias_matches_cpu_for_every_variant() {
     }
 }
 
+/// `ops::linear_stack`: layers laid out one after the other in a parameter group (as a
+/// block's query, key and value) in one dispatch, bit for bit each `linear`; refused (None)
+/// when their layout is uneven, and under a gradient.
+#[test]
+fn linear_stack_is_each_linear_bit_for_bit_in_one_dispatch() {
+    use emerald_wgpu::engine::optim::{ParamGroup, ParamInit};
+    let Some(g) = gpu() else { return };
+    let mut r = rng(15);
+    for (rows, inp, out) in [(1, 3, 5), (17, 33, 68), (64, 512, 512), (257, 64, 130)] {
+        let shapes = [vec![inp, out], vec![out]];
+        let mut inits = Vec::new();
+        let names = ["q.w", "q.b", "k.w", "k.b", "v.w", "v.b", "odd"];
+        for (i, name) in names.iter().enumerate() {
+            let shape: &[usize] = if i == 6 { &[3] } else { &shapes[i % 2] };
+            let n: usize = shape.iter().product();
+            inits.push(ParamInit {
+                name,
+                shape,
+                values: rand_vec(&mut r, n, -1.0, 1.0),
+            });
+        }
+        // The same layers with a 3-value parameter between the second and the third.
+        let mut uneven: Vec<ParamInit> = inits[..4].to_vec();
+        uneven.push(ParamInit {
+            name: "gap",
+            shape: &[3],
+            values: vec![0.5; 3],
+        });
+        uneven.extend(inits[4..6].iter().cloned());
+        let group = ParamGroup::new(&g, "stack", inits).expect("group");
+        let gap = ParamGroup::new(&g, "uneven", uneven).expect("group");
+        let x = g
+            .upload("x", &[rows, inp], &rand_vec(&mut r, rows * inp, -1.0, 1.0))
+            .expect("x");
+        let ps = group.params();
+        let layers = [(&ps[0], &ps[1]), (&ps[2], &ps[3]), (&ps[4], &ps[5])];
+        let before = g.exec_stats().dispatches;
+        let stacked = g
+            .no_grad(|| ops::linear_stack(&x, &layers))
+            .expect("stack")
+            .expect("an even layout on shuffle is stacked");
+        assert_eq!(g.exec_stats().dispatches - before, 1, "one dispatch");
+        for (i, &(w, b)) in layers.iter().enumerate() {
+            let one = g.no_grad(|| ops::linear(&x, w, Some(b))).expect("linear");
+            assert_eq!(
+                read(&stacked[i]),
+                read(&one),
+                "layer {i} of {rows}×{inp}·{inp}×{out}"
+            );
+        }
+        let qs = gap.params();
+        let uneven = [(&qs[0], &qs[1]), (&qs[2], &qs[3]), (&qs[5], &qs[6])];
+        assert!(
+            g.no_grad(|| ops::linear_stack(&x, &uneven))
+                .expect("uneven")
+                .is_none()
+        );
+        // Parameters that want a gradient: the caller runs each layer on the tape.
+        let tape = g.tape().expect("tape");
+        assert!(ops::linear_stack(&x, &layers).expect("taped").is_none());
+        drop(tape);
+    }
+}
+
 #[test]
 fn matmul_shape_errors_name_the_operands() {
     let Some(g) = gpu() else { return };

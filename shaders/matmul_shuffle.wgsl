@@ -87,7 +87,7 @@ fn store(row0: u32, col0: u32, z: u32) {
     let cbase = p.off_c + (z / p.nb1) * p.c_sb0 + (z % p.nb1) * p.c_sb1;
     var bv = vec4<f32>(0.0);
     if (BIAS) {
-        let cc = min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) + p.off_bias;
+        let cc = min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) + p.off_bias + (z / p.nb1) * p.bias_sb;
         bv = vec4<f32>(bias[cc.x], bias[cc.y], bias[cc.z], bias[cc.w]);
     }
     for (var i = 0u; i < R; i = i + 1u) {

@@ -27,4 +27,6 @@ struct Mm {
     c_sb0: u32,
     c_sb1: u32,
     c_sm: u32,
+    // The bias of batch element z at off_bias + (z / nb1)·bias_sb (0: one bias for all).
+    bias_sb: u32,
 }

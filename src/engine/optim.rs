@@ -57,6 +57,7 @@ pub struct ParamGroup {
 }
 
 /// One parameter's name, shape and initial values.
+#[derive(Clone)]
 pub struct ParamInit<'a> {
     pub name: &'a str,
     pub shape: &'a [usize],

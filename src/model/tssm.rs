@@ -255,10 +255,10 @@ impl TemporalTransformer {
         }
         let mut x = x.clone();
         for ((blk, kv), pos) in self.blocks.iter().zip(&ring.blocks).zip(&ring.pos) {
-            let own = blk.kv(p, &x)?;
+            let (q, own) = blk.qkv(p, &x)?;
             ops::write_slice(&kv.k, 1, free, &own.k)?;
             ops::write_slice(&kv.v, 1, free, &own.v)?;
-            x = blk.forward_ring(p, &x, kv, pos, &ring.flags, shifted, ring.start)?;
+            x = blk.forward_ring(p, &x, &q, kv, pos, &ring.flags, shifted, ring.start)?;
         }
         ring.start = (ring.start + 1) % s;
         Ok(x)

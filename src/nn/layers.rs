@@ -311,6 +311,13 @@ impl RelTransformerBlock {
         })
     }
 
+    /// The step's query and its keys and values (B, T, W), in one product where it can:
+    /// imagination's step, which appends the keys and values to its ring.
+    pub fn qkv(&self, p: &Params, x: &Tensor) -> Result<(Tensor, BlockKv)> {
+        let (q, k, v) = query_key_value(p, x, [&self.q, &self.k, &self.v])?;
+        Ok((q, BlockKv { k, v }))
+    }
+
     /// The segment's keys and values (B, T, W), to append to a memory.
     pub fn kv(&self, p: &Params, x: &Tensor) -> Result<BlockKv> {
         Ok(BlockKv {
@@ -333,7 +340,7 @@ impl RelTransformerBlock {
         drop: Dropout,
     ) -> Result<Tensor> {
         let pos = self.pos.forward(p, table)?;
-        self.forward_with(p, x, kv, &pos, flags, shifted, drop, None)
+        self.forward_with(p, x, None, kv, &pos, flags, shifted, drop, None)
     }
 
     /// The position projection of a sinusoid table (S, W) → (S, W), which `forward_ring`
@@ -344,27 +351,31 @@ impl RelTransformerBlock {
 
     /// `forward` over keys, values and flags kept as a ring rotated by `ring` rows (logical
     /// key j at row (j + ring) mod S; see `ops::rel_pos_attention_ring`), without gradient:
-    /// imagination's cache; `pos` is `pos_projection` of the table.
+    /// imagination's cache; `q` is the step's query (`qkv`), `pos` is `pos_projection` of
+    /// the table.
     #[allow(clippy::too_many_arguments)]
     pub fn forward_ring(
         &self,
         p: &Params,
         x: &Tensor,
+        q: &Tensor,
         kv: &BlockKv,
         pos: &Tensor,
         flags: &Tensor,
         shifted: bool,
         ring: usize,
     ) -> Result<Tensor> {
-        self.forward_with(p, x, kv, pos, flags, shifted, Dropout::OFF, Some(ring))
+        self.forward_with(p, x, Some(q), kv, pos, flags, shifted, Dropout::OFF, Some(ring))
     }
 
-    /// The block over `pos`, the position projection of the sinusoid table (S, W).
+    /// The block over `pos`, the position projection of the sinusoid table (S, W), with
+    /// the query `q` of x when it is made already.
     #[allow(clippy::too_many_arguments)]
     fn forward_with(
         &self,
         p: &Params,
         x: &Tensor,
+        q: Option<&Tensor>,
         kv: &BlockKv,
         pos: &Tensor,
         flags: &Tensor,
@@ -372,7 +383,10 @@ impl RelTransformerBlock {
         drop: Dropout,
         ring: Option<usize>,
     ) -> Result<Tensor> {
-        let q = self.q.forward(p, x)?;
+        let q = match q {
+            Some(q) => q.clone(),
+            None => self.q.forward(p, x)?,
+        };
         let cfg = RelAttention {
             heads: self.heads,
             context: self.context,
@@ -392,6 +406,37 @@ impl RelTransformerBlock {
         let f = drop.apply(&f, 2)?;
         self.n2.forward_add(p, &x, &f)
     }
+}
+
+/// The query, key and value layers of x in one product where `ops::linear_stack` can (no
+/// gradient, the three laid out evenly in one parameter buffer), else one each.
+fn query_key_value(
+    p: &Params,
+    x: &Tensor,
+    layers: [&Linear; 3],
+) -> Result<(Tensor, Tensor, Tensor)> {
+    let mut wb = Vec::with_capacity(3);
+    for l in layers {
+        if let Some(b) = l.bias(p)? {
+            wb.push((l.weight(p)?, b));
+        }
+    }
+    if wb.len() == 3
+        && let Some(mut out) = ops::linear_stack(x, &wb)?
+        && out.len() == 3
+    {
+        let v = out.pop();
+        let k = out.pop();
+        let q = out.pop();
+        if let (Some(q), Some(k), Some(v)) = (q, k, v) {
+            return Ok((q, k, v));
+        }
+    }
+    Ok((
+        layers[0].forward(p, x)?,
+        layers[1].forward(p, x)?,
+        layers[2].forward(p, x)?,
+    ))
 }
 
 /// Post-norm bidirectional transformer block (the MaskGIT predictor's, spec §5):
@@ -431,11 +476,7 @@ impl BiTransformerBlock {
 
     /// x (B, T, W) → (B, T, W).
     pub fn forward(&self, p: &Params, x: &Tensor, drop: Dropout) -> Result<Tensor> {
-        let (q, k, v) = (
-            self.q.forward(p, x)?,
-            self.k.forward(p, x)?,
-            self.v.forward(p, x)?,
-        );
+        let (q, k, v) = query_key_value(p, x, [&self.q, &self.k, &self.v])?;
         let a = ops::multi_head_attention(
             &q,
             &k,

@@ -419,6 +419,8 @@ pub(super) struct Strided {
     pub(super) c_sb0: usize,
     pub(super) c_sb1: usize,
     pub(super) c_sm: usize,
+    /// `shuffle` only: the bias of batch element z at `off_bias + (z / nb1)·bias_sb`.
+    pub(super) bias_sb: usize,
 }
 
 impl Strided {
@@ -444,6 +446,7 @@ impl Strided {
             c_sb0: m * n,
             c_sb1: 0,
             c_sm: n,
+            bias_sb: 0,
         }
     }
 
@@ -457,6 +460,7 @@ impl Strided {
             .u(self.c_sb0)
             .u(self.c_sb1)
             .u(self.c_sm)
+            .u(self.bias_sb)
     }
 
     fn params(&self) -> Params {
@@ -740,6 +744,72 @@ fn linear_act(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> 
         }),
     );
     Ok(y)
+}
+
+/// Several Linear layers of one input, x (…, in) → [x·w_i + b_i] (…, out) each, as one
+/// `shuffle` dispatch over a batch of products when the layers' weights and biases lie
+/// evenly strided in one buffer (a parameter group declares a block's query, key and value
+/// layers one after the other: `optim::ParamGroup`), without gradient, and the device
+/// chooses `shuffle` for one such product; `None` otherwise (the caller runs each layer).
+/// The same f32 values as each `linear`.
+pub fn linear_stack(x: &Tensor, layers: &[(&Tensor, &Tensor)]) -> Result<Option<Vec<Tensor>>> {
+    let Some(&(w0, b0)) = layers.first() else {
+        return Ok(Some(Vec::new()));
+    };
+    let gpu = x.gpu();
+    let (inp, out) = match w0.shape() {
+        &[i, o] => (i, o),
+        _ => return Ok(None),
+    };
+    // Layer i's weight and bias at i·stride past the first's, in the first's buffers.
+    let stride = match layers.get(1) {
+        Some(&(w1, _)) => w1.off().saturating_sub(w0.off()),
+        None => 0,
+    };
+    let even = layers.iter().enumerate().all(|(i, &(w, b))| {
+        w.same_buffer(w0)
+            && b.same_buffer(b0)
+            && w.shape() == [inp, out]
+            && b.shape() == [out]
+            && w.off() == w0.off() + i * stride
+            && b.off() == b0.off() + i * stride
+    }) && (layers.len() == 1 || stride > 0);
+    let rows = x.numel() / inp.max(1);
+    if !even
+        || x.rank() < 2
+        || x.shape()[x.rank() - 1] != inp
+        || gpu.wants_grad(&[x])
+        || layers.iter().any(|&(w, b)| gpu.wants_grad(&[w, b]))
+        || layers.len() > 65535
+        || gpu.variant("matmul", shape_class(1, rows, inp, out))? != "shuffle"
+    {
+        return Ok(None);
+    }
+    let st = stride;
+    let n_l = layers.len();
+    let c = gpu.empty("linear stack", &[n_l, rows, out], false)?;
+    let s = Strided {
+        k: inp,
+        batch: n_l,
+        off_a: x.off(),
+        off_b: w0.off(),
+        off_c: c.off(),
+        a_sm: inp,
+        a_sk: 1,
+        b_sb: st,
+        b_sk: out,
+        b_sn: 1,
+        bias_sb: st,
+        ..Strided::plain(rows, out)
+    };
+    shuffle(&s, x, w0, &c, Some(b0), false)?;
+    let mut shape = x.shape().to_vec();
+    *shape.last_mut().unwrap_or(&mut 0) = out;
+    Ok(Some(
+        (0..n_l)
+            .map(|i| c.view("linear stack", i * rows * out, &shape))
+            .collect(),
+    ))
 }
 
 /// Sums a per-batch gradient over the batch when the operand had no batch dimensions.

@@ -39,7 +39,7 @@ pub use maskgit::{
     Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_train_counts,
     maskgit_train_mask,
 };
-pub use matmul::{linear, linear_relu, matmul, shape_class as matmul_shape_class};
+pub use matmul::{linear, linear_relu, linear_stack, matmul, shape_class as matmul_shape_class};
 pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
 pub use rel_pos_attention::{
