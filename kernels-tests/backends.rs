@@ -406,7 +406,7 @@ fn what_the_engine_needs_against_webgpu_default_and_downlevel_limits() {
     assert_eq!(
         low,
         vec![
-            "max_storage_buffers_per_shader_stage: needs 6, the adapter offers 4".to_string(),
+            "max_storage_buffers_per_shader_stage: needs 7, the adapter offers 4".to_string(),
             "attention (no variant fits; wg256): max_storage_buffers_per_shader_stage: \
              needs 8, the adapter offers 4"
                 .to_string(),

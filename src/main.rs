@@ -790,6 +790,7 @@ fn measure(adapter: Option<&str>, name: &str) -> emerald_wgpu::Result<()> {
     };
     let before = gpu.pool_stats().peak_live_bytes;
     eprintln!("running one training step …");
+    let dispatches = gpu.exec_stats().dispatches;
     let t0 = std::time::Instant::now();
     let adam = AdamConfig {
         lr: 1e-4,
@@ -801,8 +802,10 @@ fn measure(adapter: Option<&str>, name: &str) -> emerald_wgpu::Result<()> {
     let secs = t0.elapsed().as_secs_f64();
     let peak = gpu.pool_stats().peak_live_bytes;
     println!(
-        "one step of `{name}` at B {b}, T {t}: {secs:.1} s ({:.1} frames/s), total loss {:.3}",
+        "one step of `{name}` at B {b}, T {t}: {secs:.1} s ({:.1} frames/s, {} dispatches), \
+         total loss {:.3}",
         n as f64 / secs,
+        gpu.exec_stats().dispatches - dispatches,
         losses.total
     );
     println!(

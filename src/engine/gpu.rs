@@ -296,7 +296,9 @@ impl Gpu {
                 .create(true)
                 .append(true)
                 .open(log)
-                .and_then(|mut f| writeln!(f, "{key}"))
+                // One write of the whole line: appends from test threads and processes
+                // never interleave (`writeln!` wrote the key and the newline apart).
+                .and_then(|mut f| f.write_all(format!("{key}\n").as_bytes()))
                 .map_err(|e| {
                     Error::Invalid(format!(
                         "{PIPELINE_LOG_ENV}={}: cannot append to it: {e}",

@@ -108,7 +108,8 @@ impl Needs {
 /// this equal to the maximum it reflects from the shaders.
 pub const BASELINE: Needs = Needs {
     workgroup_bytes: 8192,
-    ..Needs::basic(6, 256)
+    // layer_norm's backward with its residual and SiLU inputs (shaders/layer_norm.wgsl).
+    ..Needs::basic(7, 256)
 };
 
 /// Bytes of one uniform tile of `matmul_packed`.

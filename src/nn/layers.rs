@@ -365,7 +365,17 @@ impl RelTransformerBlock {
         shifted: bool,
         ring: usize,
     ) -> Result<Tensor> {
-        self.forward_with(p, x, Some(q), kv, pos, flags, shifted, Dropout::OFF, Some(ring))
+        self.forward_with(
+            p,
+            x,
+            Some(q),
+            kv,
+            pos,
+            flags,
+            shifted,
+            Dropout::OFF,
+            Some(ring),
+        )
     }
 
     /// The block over `pos`, the position projection of the sinusoid table (S, W), with
