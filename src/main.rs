@@ -38,6 +38,10 @@ enum Command {
         /// time and peak memory (minutes for `paper` on a CPU adapter).
         #[arg(long, requires = "preset")]
         measure_step: bool,
+        /// With --measure-step: also print the wall time and dispatches of each kernel
+        /// (the device waits after every dispatch: slower, but each time is its own).
+        #[arg(long, requires = "measure_step")]
+        profile: bool,
     },
     /// Train EMERALD on Crafter, Atari or a learning task: acting, replay, world-model and actor-critic
     /// updates, progress, metrics.jsonl, checkpoints (every `checkpoint_every` updates and on
@@ -203,13 +207,14 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             all,
             preset,
             measure_step,
+            profile,
         } => {
             if let Some(name) = &preset {
                 print_preset(name)?;
             }
             info(cli.adapter.as_deref(), all)?;
             match preset {
-                Some(name) if measure_step => measure(cli.adapter.as_deref(), &name),
+                Some(name) if measure_step => measure(cli.adapter.as_deref(), &name, profile),
                 _ => Ok(()),
             }
         }
@@ -766,7 +771,7 @@ fn preset_config(name: &str) -> emerald_wgpu::Result<emerald_wgpu::model::WmConf
 }
 
 /// One world-model step at B 16, T 64 on the adapter: time and the pool's peak bytes.
-fn measure(adapter: Option<&str>, name: &str) -> emerald_wgpu::Result<()> {
+fn measure(adapter: Option<&str>, name: &str, profile: bool) -> emerald_wgpu::Result<()> {
     use emerald_wgpu::engine::ops;
     use emerald_wgpu::engine::optim::AdamConfig;
     use emerald_wgpu::model::{Batch, WorldModel};
@@ -790,6 +795,9 @@ fn measure(adapter: Option<&str>, name: &str) -> emerald_wgpu::Result<()> {
     };
     let before = gpu.pool_stats().peak_live_bytes;
     eprintln!("running one training step …");
+    if profile {
+        gpu.profile_start()?;
+    }
     let dispatches = gpu.exec_stats().dispatches;
     let t0 = std::time::Instant::now();
     let adam = AdamConfig {
@@ -801,6 +809,20 @@ fn measure(adapter: Option<&str>, name: &str) -> emerald_wgpu::Result<()> {
     let (losses, _) = wm.train_step(&batch, None, &adam, 0, 0)?;
     let secs = t0.elapsed().as_secs_f64();
     let peak = gpu.pool_stats().peak_live_bytes;
+    if profile {
+        let prof = gpu.profile_take();
+        let total: f64 = prof.iter().map(|k| k.seconds).sum();
+        println!("profile: {total:.1} s in dispatches");
+        for k in &prof {
+            println!(
+                "  {:<40} {:>7} dispatches {:>9.3} s {:>5.1} %",
+                k.kernel,
+                k.dispatches,
+                k.seconds,
+                100.0 * k.seconds / total.max(1e-12)
+            );
+        }
+    }
     println!(
         "one step of `{name}` at B {b}, T {t}: {secs:.1} s ({:.1} frames/s, {} dispatches), \
          total loss {:.3}",

@@ -2,12 +2,16 @@
 //! emerald.md §3). Layouts: x (B, H, W, Cin), weights (K, K, Cin, Cout), bias (Cout); NHWC
 //! suits the 4×4×1024 latent read as tokens. A 1×1 convolution runs as a matmul.
 //!
-//! Each convolution is im2col + the matmul (the variant its shape class selects, see
-//! `engine::variants`), over chunks of frames whose patch matrix fits
-//! [`DEFAULT_CHUNK_FLOATS`]; a transposed convolution is the matmul then col2im. One tape
-//! node per call: the backward rebuilds the patches chunk by chunk instead of keeping them,
-//! so a 1024-frame batch holds one chunk of patches at a time, not K²/s² copies of every
-//! activation.
+//! Two variants (the `conv` family, `engine::variants`). `implicit`: the patch matrix is
+//! never written — `matmul_shuffle.wgsl`'s `conv_implicit` addresses A's loads into the
+//! image — for the forward pass (bias in the store), both weight gradients (the transposed
+//! patch matrix, K split over workgroups) and the transposed convolution's input gradient.
+//! `im2col`: im2col + the matmul (the variant its shape class selects), over chunks of
+//! frames whose patch matrix fits [`DEFAULT_CHUNK_FLOATS`]. In both, a convolution's input
+//! gradient and a transposed convolution's forward pass are the matmul then col2im (its
+//! gather form would multiply by zero in 3 of 4 taps at stride 2). One tape node per call:
+//! the backward rebuilds what it needs instead of keeping patches, so a 1024-frame batch
+//! holds at most one chunk of patches at a time, not K²/s² copies of every activation.
 
 use super::{LOOP_CHUNK, same_gpu};
 use crate::engine::gpu::groups_1d;
@@ -213,7 +217,10 @@ fn implicit_gemm(
     } else {
         least
     };
-    if m > IMPLICIT_MAX_ROWS
+    if m == 0
+        || n == 0
+        || k == 0
+        || m > IMPLICIT_MAX_ROWS
         || splits > 65535
         || (splits > 1 && (!trans || splits * m * n > IMPLICIT_PARTIALS))
     {
