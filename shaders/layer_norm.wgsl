@@ -95,7 +95,8 @@ fn layer_norm_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
 @group(0) @binding(3) var<storage, read> dx_stats: array<f32>;
 @group(0) @binding(4) var<storage, read> dx_g: array<f32>;
 @group(0) @binding(5) var<storage, read_write> dx_out: array<f32>;
-// β, for y = x̂·γ + β under ACT (the host binds γ's buffer again without it).
+// β, for y = x̂·γ + β under ACT, and the residual under RES (both always bound: x's
+// buffer stands in for the residual without RES).
 @group(0) @binding(6) var<storage, read> dx_beta: array<f32>;
 @group(0) @binding(7) var<storage, read> dx_res: array<f32>;
 
@@ -142,7 +143,7 @@ fn layer_norm_backward_x(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
 @group(0) @binding(2) var<storage, read> dp_stats: array<f32>;
 @group(0) @binding(3) var<storage, read> dp_g: array<f32>;
 @group(0) @binding(4) var<storage, read_write> dp_out: array<f32>;
-// γ and β, for y under ACT (the host binds x's buffer for both without it).
+// γ and β, for y under ACT, and the residual under RES (always bound, as above).
 @group(0) @binding(5) var<storage, read> dp_gamma: array<f32>;
 @group(0) @binding(6) var<storage, read> dp_beta: array<f32>;
 @group(0) @binding(7) var<storage, read> dp_res: array<f32>;
