@@ -64,6 +64,30 @@ fn b4_row(kk: u32, cb: u32) -> vec4<f32> {
     return b4[(min(kk, p.k - 1u) * p.b_sk + cb) / 4u];
 }
 
+// The 8 k steps from k0 over B's rows (scalar loads / vec4 rows), each lane's A value of
+// step c shared from lane c: written out so that every shuffle index is a literal.
+fn mac8(k0: u32, cb: vec4<u32>) {
+    mac(b_row(k0, cb), 0u);
+    mac(b_row(k0 + 1u, cb), 1u);
+    mac(b_row(k0 + 2u, cb), 2u);
+    mac(b_row(k0 + 3u, cb), 3u);
+    mac(b_row(k0 + 4u, cb), 4u);
+    mac(b_row(k0 + 5u, cb), 5u);
+    mac(b_row(k0 + 6u, cb), 6u);
+    mac(b_row(k0 + 7u, cb), 7u);
+}
+
+fn mac8_b4(k0: u32, cb: u32) {
+    mac(b4_row(k0, cb), 0u);
+    mac(b4_row(k0 + 1u, cb), 1u);
+    mac(b4_row(k0 + 2u, cb), 2u);
+    mac(b4_row(k0 + 3u, cb), 3u);
+    mac(b4_row(k0 + 4u, cb), 4u);
+    mac(b4_row(k0 + 5u, cb), 5u);
+    mac(b4_row(k0 + 6u, cb), 6u);
+    mac(b4_row(k0 + 7u, cb), 7u);
+}
+
 // Rows of A this lane's SIMD group computes, from `row0`: clamped offsets; zeroes acc.
 fn a_rows(row0: u32, ab: u32) -> array<u32, R> {
     var ra: array<u32, R>;
@@ -115,14 +139,7 @@ fn matmul_shuffle(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
     let cb = vec4<u32>(bb) + min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) * p.b_sn;
     for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
         a_group(ra, k0, l);
-        mac(b_row(k0, cb), 0u);
-        mac(b_row(k0 + 1u, cb), 1u);
-        mac(b_row(k0 + 2u, cb), 2u);
-        mac(b_row(k0 + 3u, cb), 3u);
-        mac(b_row(k0 + 4u, cb), 4u);
-        mac(b_row(k0 + 5u, cb), 5u);
-        mac(b_row(k0 + 6u, cb), 6u);
-        mac(b_row(k0 + 7u, cb), 7u);
+        mac8(k0, cb);
     }
     store(row0, col0, wg.z);
 }
@@ -136,14 +153,7 @@ fn matmul_shuffle_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoca
     let cb = b_base(wg.z) + min(col0, p.n - 4u);
     for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
         a_group(ra, k0, l);
-        mac(b4_row(k0, cb), 0u);
-        mac(b4_row(k0 + 1u, cb), 1u);
-        mac(b4_row(k0 + 2u, cb), 2u);
-        mac(b4_row(k0 + 3u, cb), 3u);
-        mac(b4_row(k0 + 4u, cb), 4u);
-        mac(b4_row(k0 + 5u, cb), 5u);
-        mac(b4_row(k0 + 6u, cb), 6u);
-        mac(b4_row(k0 + 7u, cb), 7u);
+        mac8_b4(k0, cb);
     }
     store(row0, col0, wg.z);
 }
@@ -369,14 +379,7 @@ fn conv_implicit(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation
     let kend = min(kbeg + p.a_sb, p.k);
     for (var k0 = kbeg; k0 < kend; k0 = k0 + 8u) {
         conv_group(k0, kend, l);
-        mac(b_row(k0, cb), 0u);
-        mac(b_row(k0 + 1u, cb), 1u);
-        mac(b_row(k0 + 2u, cb), 2u);
-        mac(b_row(k0 + 3u, cb), 3u);
-        mac(b_row(k0 + 4u, cb), 4u);
-        mac(b_row(k0 + 5u, cb), 5u);
-        mac(b_row(k0 + 6u, cb), 6u);
-        mac(b_row(k0 + 7u, cb), 7u);
+        mac8(k0, cb);
     }
     store(row0, col0, wg.z);
 }
@@ -393,14 +396,7 @@ fn conv_implicit_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocat
     let kend = min(kbeg + p.a_sb, p.k);
     for (var k0 = kbeg; k0 < kend; k0 = k0 + 8u) {
         conv_group(k0, kend, l);
-        mac(b4_row(k0, cb), 0u);
-        mac(b4_row(k0 + 1u, cb), 1u);
-        mac(b4_row(k0 + 2u, cb), 2u);
-        mac(b4_row(k0 + 3u, cb), 3u);
-        mac(b4_row(k0 + 4u, cb), 4u);
-        mac(b4_row(k0 + 5u, cb), 5u);
-        mac(b4_row(k0 + 6u, cb), 6u);
-        mac(b4_row(k0 + 7u, cb), 7u);
+        mac8_b4(k0, cb);
     }
     store(row0, col0, wg.z);
 }
