@@ -58,7 +58,7 @@ fn main() -> emerald_wgpu::Result<()> {
         };
         let kind = if transposed { "convT" } else { "conv" };
         let mut line = format!("{kind} {side}×{side}×{cin} → {cout} k{k} s{s}:");
-        for v in ["im2col", "implicit"] {
+        for v in ["im2col", "implicit", "packed"] {
             if let Some(why) = g.variant_unsupported("conv", v) {
                 line += &format!("  {v}: cannot run here ({why})");
                 continue;

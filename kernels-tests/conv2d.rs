@@ -10,11 +10,11 @@ use common::*;
 use emerald_wgpu::cpu;
 use emerald_wgpu::engine::ops::{self, ConvSpec};
 
-/// The `conv` variants this adapter runs, each forced in turn (both on lavapipe; a test run
-/// under `CI=true` must have both).
+/// The `conv` variants this adapter runs, each forced in turn (all three on lavapipe; a test
+/// run under `CI=true` must have them all).
 fn variants(g: &emerald_wgpu::engine::Gpu) -> Vec<&'static str> {
     let mut out = Vec::new();
-    for v in ["im2col", "implicit"] {
+    for v in ["im2col", "implicit", "packed"] {
         match g.variant_unsupported("conv", v) {
             None => out.push(v),
             Some(why) if std::env::var("CI").is_ok_and(|c| c == "true") => {
@@ -205,16 +205,18 @@ fn conv_transpose2d_matches_cpu_forward_and_backward() {
 fn encoder_sized_conv_with_more_positions_than_one_chunk() {
     let Some(g) = gpu() else { return };
     let mut r = rng(122);
-    // 8 frames of 64×64×3 → 32×32×8: 8192 output positions, the weight gradient's GEMM
+    // 8 frames of 64×64×3 → 32×32×40: 8192 output positions, the weight gradient's GEMM
     // reduces over them in one piece; 20 frames: 20480 positions, split at the matmul's K
-    // limit of 8192 (im2col), over 20 workgroups of 1 024 positions each (implicit).
+    // limit of 8192 (im2col), over 20 workgroups of 1 024 positions each (implicit), over
+    // 160 K tiles in 40 dispatches of `matmul_packed` added into one C (packed; 40 output
+    // channels, above the 32 up to which packed takes implicit).
     for (v, frames) in variants(&g)
         .into_iter()
         .flat_map(|v| [8, 20].map(move |f| (v, f)))
     {
         g.force_kernels(&format!("conv={v}")).expect("force");
         let (x, xc) = param_pair(&g, &mut r, &[frames, 64, 64, 3], -0.5, 0.5);
-        let (wt, wc) = param_pair(&g, &mut r, &[4, 4, 3, 8], -0.5, 0.5);
+        let (wt, wc) = param_pair(&g, &mut r, &[4, 4, 3, 40], -0.5, 0.5);
         let tape = g.tape().expect("tape");
         let y = ops::conv2d(&x, &wt, None, ConvSpec::new(4, 2, 1)).expect("conv");
         let want = cpu::conv2d(&xc, &wc, None, 4, 2, [1; 4]);

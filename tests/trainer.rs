@@ -630,8 +630,8 @@ fn runs_record_their_kernel_variants_and_resume_with_them() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let want = "kernels = \"matmul.small=tiled,matmul.thin=tiled,matmul.large=tiled,conv.all=im2col,\
-         attention.all=wg64\"";
+    let want = "kernels = \"matmul.small=tiled,matmul.thin=tiled,matmul.large=tiled,matmul.big=tiled,\
+         conv.all=im2col,attention.all=wg64\"";
     let cfg = std::fs::read_to_string(d.join("config.toml")).expect("config");
     assert!(cfg.contains(want), "{cfg}");
     let bytes = std::fs::read(d.join("checkpoint.safetensors")).expect("checkpoint");

@@ -64,15 +64,16 @@ run_preset() { # preset kernels args...
     fi
 }
 
-# The GPU rule convolves by im2col (the `implicit` conv needs llvmpipe's 8-lane subgroups).
+# The GPU rule convolves by im2col (`implicit` and `packed` need llvmpipe's 8-lane subgroups).
 for kernels in "" "matmul=tiled_vec4,attention=wg64,conv=im2col" "matmul=tiled" "matmul=general" \
     "matmul=fast" "matmul=packed"; do
     run_preset tiny "$kernels" --steps 40
     run_preset small "$kernels" --steps 80 --set prefill=64
 done
-# The learning tasks' preset: its own widths (8, 8, 16, 16 stages), under both conv variants.
+# The learning tasks' preset: its own widths (8, 8, 16, 16 stages), under every conv variant.
 run_preset learn "" --steps 40 --set prefill=32
 run_preset learn "conv=im2col" --steps 40 --set prefill=32
+run_preset learn "conv=implicit" --steps 40 --set prefill=32
 # paper under the CPU rule only: its pipelines differ from small's by the convolution
 # geometry, which the kernels' choice does not change (under the GPU rule one paper update
 # took over 5 minutes here).

@@ -384,7 +384,12 @@ fn matmul(g: &Gpu, acc: &mut Acc) -> Result<()> {
 fn conv2d(g: &Gpu, acc: &mut Acc) -> Result<()> {
     let mut r = Seeded::new(6);
     let tol = |k: usize| 1e-5 * (1.0 + k as f64 / 64.0);
-    for (b, h, cin, cout, k, s, p) in [(2, 9, 3, 5, 4, 2, 1), (1, 7, 4, 3, 3, 1, 1)] {
+    // The third has 40 output channels: `conv=packed` runs its own path above 32.
+    for (b, h, cin, cout, k, s, p) in [
+        (2, 9, 3, 5, 4, 2, 1),
+        (1, 7, 4, 3, 3, 1, 1),
+        (1, 6, 5, 40, 3, 1, 1),
+    ] {
         let (x, xc) = r.pair(g, &[b, h, h, cin], -1.0, 1.0, true)?;
         let (wt, wc) = r.pair(g, &[k, k, cin, cout], -1.0, 1.0, true)?;
         let spec = ops::ConvSpec::new(k, s, p);
@@ -410,7 +415,8 @@ fn conv2d(g: &Gpu, acc: &mut Acc) -> Result<()> {
             1e-5,
         );
     }
-    let (b, h, cin, cout, k, s, p) = (2, 5, 4, 3, 4, 2, 1);
+    // 36 input channels: the input gradient's product has 36 columns (`packed`'s own path).
+    let (b, h, cin, cout, k, s, p) = (2, 5, 36, 3, 4, 2, 1);
     let (x, xc) = r.pair(g, &[b, h, h, cin], -1.0, 1.0, true)?;
     let (wt, wc) = r.pair(g, &[k, k, cin, cout], -1.0, 1.0, true)?;
     let want = cpu::conv_transpose2d(&xc, &wc, None, k, s, p);
@@ -418,7 +424,7 @@ fn conv2d(g: &Gpu, acc: &mut Acc) -> Result<()> {
     backprop(g, &up, || ops::conv_transpose2d(&x, &wt, None, k, s, p))?;
     let y = g.no_grad(|| ops::conv_transpose2d(&x, &wt, None, k, s, p))?;
     let (dx, dw, _) = cpu::conv_transpose2d_backward(&xc, &wc, &up, k, s, p);
-    let what = "conv_transpose2d x[2, 5, 5, 4] k4 s2";
+    let what = &format!("conv_transpose2d x{:?} k{k} s{s}", xc.shape);
     acc.check(what, &read(&y)?, &want, tol(k * k * cin), 1e-5);
     acc.check(
         &format!("dx {what}"),

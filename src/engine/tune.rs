@@ -299,7 +299,7 @@ impl Gpu {
     /// applied and why, for the caller to say.
     pub fn apply_recorded_kernels(&self, text: &str) -> Result<Vec<String>> {
         let mut notes = Vec::new();
-        for c in variants::parse_choices(text, "the run's recorded `kernels`")? {
+        for c in variants::parse_recorded(text, "the run's recorded `kernels`")? {
             let forced = self.0.selection.borrow().forced(c.family, c.class);
             if let Some(f) = forced.filter(|f| *f != c.variant) {
                 notes.push(format!(
@@ -488,6 +488,22 @@ pub const MATMUL_TUNE_SHAPES: &[(&str, &str, usize, usize, usize, bool)] = &[
     ),
     (
         "large",
+        "qkv of 64 imagined starts 64×512·512×1536",
+        64,
+        512,
+        1536,
+        false,
+    ),
+    (
+        "large",
+        "small-preset qkv 64×128·128×384",
+        64,
+        128,
+        384,
+        false,
+    ),
+    (
+        "big",
         "MaskGIT linear 1024×256·256×768",
         1024,
         256,
@@ -495,7 +511,7 @@ pub const MATMUL_TUNE_SHAPES: &[(&str, &str, usize, usize, usize, bool)] = &[
         false,
     ),
     (
-        "large",
+        "big",
         "backward-shaped 512×512·(512×512)ᵀ",
         512,
         512,

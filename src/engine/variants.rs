@@ -202,6 +202,16 @@ const SHUFFLE: Needs = Needs {
     subgroup_lanes: 8,
 };
 
+/// `matmul_pack.wgsl` + `matmul_packed`: 8 tiles and the parameters in uniform bindings.
+const PACKED: Needs = Needs {
+    storage_buffers: 2,
+    uniform_buffers: 9,
+    workgroup_bytes: 0,
+    invocations: 64,
+    subgroups: true,
+    subgroup_lanes: 8,
+};
+
 /// Every family with variants. Adding a variant: its entry here, its dispatch in the op,
 /// its rule below if it should ever be the default, and it is tuned and tested by name.
 /// This table is the one place that says which variant needs which adapter feature and
@@ -210,8 +220,10 @@ pub const FAMILIES: &[Family] = &[
     Family {
         name: "matmul",
         // small: < 2^18 multiply-adds or a side under 16; thin: a side under 64 (im2col of
-        // 3-channel convolutions, per-head products); large: the rest.
-        classes: &["small", "thin", "large"],
+        // 3-channel convolutions, per-head products); big: M, N ≥ 128, K ≥ 32 and 2^23
+        // multiply-adds (ops::matmul::shape_class); large: the rest. `big` was split
+        // out of `large` (issue 25): a run recorded before takes large's choice for it.
+        classes: &["small", "thin", "large", "big"],
         variants: &[
             Variant {
                 name: "general",
@@ -252,14 +264,7 @@ pub const FAMILIES: &[Family] = &[
             },
             Variant {
                 name: "packed",
-                needs: Needs {
-                    storage_buffers: 2,
-                    uniform_buffers: 9,
-                    workgroup_bytes: 0,
-                    invocations: 64,
-                    subgroups: true,
-                    subgroup_lanes: 8,
-                },
+                needs: PACKED,
                 kernels: &[
                     k("matmul_pack", "matmul_pack"),
                     k("matmul_shuffle", "matmul_packed"),
@@ -290,6 +295,18 @@ pub const FAMILIES: &[Family] = &[
                 about: "llvmpipe-shaped: shuffle's GEMM with A's loads addressed into the image \
                         (forward, weight gradients, the transposed convolution's input gradient): \
                         no patch matrix, bias in the store",
+            },
+            Variant {
+                name: "packed",
+                needs: PACKED,
+                kernels: &[
+                    k("matmul_pack", "conv_pack"),
+                    k("matmul_pack", "matmul_pack"),
+                    k("matmul_shuffle", "matmul_packed"),
+                ],
+                about: "llvmpipe-shaped: implicit's products on packed's core: each chunk's patches \
+                        packed straight from the image into 64 KiB uniform tiles (no patch matrix \
+                        written), then matmul_packed; implicit where the tiles would not fit",
             },
         ],
     },
@@ -439,14 +456,17 @@ pub fn unsupported(
 pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> &'static str {
     let prefs: &[&'static str] = match (family, class, cpu) {
         // CPU adapters: measured on lavapipe 2026-12-16 (BENCHMARKS.md, issue 14): shuffle
-        // 1.6–5× fast on the model's shapes; packed gains ~5 % on big squares only and loses
-        // on the model's (a dispatch per block: a small world-model update 2.22 s with
-        // packed, 1.99 s with shuffle), so it is left to tuning and forcing.
+        // 1.6–5× fast on the model's shapes; packed loses on the small preset's (a dispatch
+        // per block: a small world-model update 2.22 s with packed, 1.99 s with shuffle)
+        // but is 1.8–3.3× shuffle on `big` products (2026-12-18, issue 25).
         ("matmul", "small", true) => &["shuffle", "general"],
+        ("matmul", "big", true) => &["packed", "shuffle", "fast", "general"],
         ("matmul", _, true) => &["shuffle", "fast", "general"],
         ("matmul", "small", false) => &["general"],
         ("matmul", _, false) => &["tiled_vec4", "tiled", "general"],
-        ("conv", _, true) => &["implicit", "im2col"],
+        // 1.48× implicit and 1.29× im2col over the paper model's convolutions forward +
+        // backward (examples/conv_variants, 64 frames, 2026-12-18).
+        ("conv", _, true) => &["packed", "implicit", "im2col"],
         ("conv", _, false) => &["im2col"],
         ("attention", _, true) => &["wg256"],
         ("attention", _, false) => &["wg64", "wg256"],
@@ -526,6 +546,28 @@ pub fn parse_choices(text: &str, what: &str) -> Result<Vec<Choice>> {
                 class,
                 variant: v.name,
             });
+        }
+    }
+    Ok(out)
+}
+
+/// Shape classes split out of another since runs began recording their kernels:
+/// (family, new class, the class its shapes belonged to).
+const SPLIT_CLASSES: &[(&str, &str, &str)] = &[("matmul", "big", "large")];
+
+/// A run's recorded choices (`parse_choices`), where a record from before a class was split
+/// out of another gives the new class the old one's variant: the products it names ran
+/// with that variant, so the resumed run computes them as before.
+pub fn parse_recorded(text: &str, what: &str) -> Result<Vec<Choice>> {
+    let mut out = parse_choices(text, what)?;
+    for &(fam, new, old) in SPLIT_CLASSES {
+        let has = |class: &str| {
+            out.iter()
+                .find(|c| c.family == fam && c.class == class)
+                .cloned()
+        };
+        if let (None, Some(from)) = (has(new), has(old)) {
+            out.push(Choice { class: new, ..from });
         }
     }
     Ok(out)
@@ -658,9 +700,33 @@ mod tests {
         let s = format_choices(&c);
         assert_eq!(
             s,
-            "matmul.thin=tiled,matmul.large=tiled,attention.all=wg64,matmul.small=general"
+            "matmul.thin=tiled,matmul.large=tiled,matmul.big=tiled,attention.all=wg64,\
+             matmul.small=general"
         );
         assert_eq!(parse_choices(&s, "again").expect("again"), c);
+    }
+
+    #[test]
+    fn a_record_from_before_a_split_gives_the_new_class_the_old_ones_choice() {
+        let old = "matmul.small=shuffle,matmul.thin=shuffle,matmul.large=fast,conv.all=im2col";
+        let c = parse_recorded(old, "test").expect("parse");
+        assert!(c.contains(&Choice {
+            family: "matmul",
+            class: "big",
+            variant: "fast"
+        }));
+        // A record that names the class keeps its own choice.
+        let c = parse_recorded("matmul.large=fast,matmul.big=packed", "test").expect("parse");
+        let big: Vec<_> = c.iter().filter(|c| c.class == "big").collect();
+        assert_eq!(big.len(), 1);
+        assert_eq!(big[0].variant, "packed");
+        // Nothing is made up for a family the record does not name.
+        assert!(
+            parse_recorded("attention=wg64", "test")
+                .expect("parse")
+                .len()
+                == 1
+        );
     }
 
     #[test]
@@ -704,6 +770,8 @@ mod tests {
         assert_eq!(rule("matmul", "large", false, ok), "general");
         assert_eq!(rule("matmul", "large", false, |_| true), "tiled_vec4");
         assert_eq!(rule("matmul", "large", true, |_| true), "shuffle");
+        assert_eq!(rule("matmul", "big", true, |_| true), "packed");
+        assert_eq!(rule("matmul", "big", false, |_| true), "tiled_vec4");
         assert_eq!(rule("matmul", "small", true, |_| true), "shuffle");
         // Without subgroups of 8 lanes (a GPU, or an adapter lacking the feature) the CPU
         // rule falls back to the kernels that need none.
@@ -717,6 +785,7 @@ mod tests {
             )
         };
         assert_eq!(rule("matmul", "large", true, gpu_like), "fast");
+        assert_eq!(rule("matmul", "big", true, gpu_like), "fast");
         assert_eq!(rule("matmul", "thin", true, gpu_like), "fast");
         assert_eq!(rule("matmul", "small", true, gpu_like), "general");
         let shuffle = family("matmul").expect("matmul").variants[4];
@@ -774,6 +843,7 @@ mod tests {
             )
         };
         assert_eq!(rule("matmul", "large", true, on_gl), "fast");
+        assert_eq!(rule("matmul", "big", true, on_gl), "fast");
         assert_eq!(rule("matmul", "small", true, on_gl), "general");
         assert_eq!(rule("attention", "all", false, |_| true), "wg64");
         assert!(

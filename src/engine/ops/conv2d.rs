@@ -2,10 +2,12 @@
 //! emerald.md §3). Layouts: x (B, H, W, Cin), weights (K, K, Cin, Cout), bias (Cout); NHWC
 //! suits the 4×4×1024 latent read as tokens. A 1×1 convolution runs as a matmul.
 //!
-//! Two variants (the `conv` family, `engine::variants`). `implicit`: the patch matrix is
+//! Three variants (the `conv` family, `engine::variants`). `implicit`: the patch matrix is
 //! never written — `matmul_shuffle.wgsl`'s `conv_implicit` addresses A's loads into the
 //! image — for the forward pass (bias in the store), both weight gradients (the transposed
 //! patch matrix, K split over workgroups) and the transposed convolution's input gradient.
+//! `packed`: the same products on `matmul_packed`'s core, each chunk's patches packed
+//! straight from the image into its uniform tiles (`matmul_pack.wgsl`'s `conv_pack`).
 //! `im2col`: im2col + the matmul (the variant its shape class selects), over chunks of
 //! frames whose patch matrix fits [`DEFAULT_CHUNK_FLOATS`]. In both, a convolution's input
 //! gradient and a transposed convolution's forward pass are the matmul then col2im (its
@@ -277,14 +279,155 @@ fn implicit_gemm(
     }))
 }
 
-/// Whether `variant` of the `conv` family is `implicit` (else `im2col`).
-fn is_implicit(variant: &str) -> Result<bool> {
+/// How a convolution's patch-matrix products run: the `conv` family's variants.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Path {
+    Im2col,
+    Implicit,
+    Packed,
+}
+
+fn conv_path(variant: &str) -> Result<Path> {
     match variant {
-        "implicit" => Ok(true),
-        "im2col" => Ok(false),
+        "implicit" => Ok(Path::Implicit),
+        "packed" => Ok(Path::Packed),
+        "im2col" => Ok(Path::Im2col),
         v => Err(Error::Invalid(format!(
-            "conv2d: no variant `{v}` (im2col, implicit)"
+            "conv2d: no variant `{v}` (im2col, implicit, packed)"
         ))),
+    }
+}
+
+/// The patch matrix of `big` (or its transpose, `trans`) times `b` without writing the
+/// patches, by `path`: `implicit_gemm` or `packed_gemm`. `packed` takes `implicit_gemm`
+/// for products of at most 32 columns — the 32-channel convolutions, where a workgroup of
+/// `matmul_packed` is one 8-lane SIMD group and implicit was 1.1–1.25× faster on lavapipe
+/// (examples/conv_variants, BENCHMARKS.md issue 25) — and where its tiles would not fit.
+/// `None`: the caller takes the im2col path.
+fn patch_gemm(
+    path: Path,
+    big: &Tensor,
+    g: &Geom,
+    b: &Tensor,
+    trans: bool,
+    bias: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    match path {
+        Path::Im2col => Ok(None),
+        Path::Packed if b.shape().get(1).is_some_and(|&n| n > PACKED_MIN_N) => {
+            match packed_gemm(big, g, b, trans, bias)? {
+                Some(c) => Ok(Some(c)),
+                None => implicit_gemm(big, g, b, trans, bias),
+            }
+        }
+        Path::Packed | Path::Implicit => implicit_gemm(big, g, b, trans, bias),
+    }
+}
+
+/// Columns of C up to which `packed` takes `implicit_gemm` (see `patch_gemm`).
+const PACKED_MIN_N: usize = 32;
+
+/// The `packed` variant's GEMM: `implicit_gemm`'s product on `matmul_packed`'s core. Per
+/// chunk of frames (patches within the im2col chunk budget), `conv_pack` packs the chunk's
+/// patch matrix (or its transpose) straight from the image into the uniform tiles that
+/// `matmul_packed` reads; B is packed by `matmul_pack` (the weights once; a weight
+/// gradient's dy per chunk, the chunks' products added into C). `bias` (N) is added after
+/// (not with `trans`). `None` when a chunk's tiles would exceed the largest binding.
+fn packed_gemm(
+    big: &Tensor,
+    g: &Geom,
+    b: &Tensor,
+    trans: bool,
+    bias: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    use super::matmul::{PackSrc, PackedTiles, pack_operand, packed_blocks};
+    let gpu = big.gpu();
+    let frames = big.shape()[0];
+    let per = g.h_s * g.w_s;
+    let q = frames * per;
+    let (m, k) = if trans {
+        (g.patch(), q)
+    } else {
+        (q, g.patch())
+    };
+    let n = b.shape()[1];
+    if b.shape() != [k, n] {
+        return Err(Error::Shape(format!(
+            "conv (packed): B {:?} must be ({k}, N)",
+            b.shape()
+        )));
+    }
+    if m == 0 || n == 0 || k == 0 {
+        return Ok(None);
+    }
+    let chunks = frame_chunks(frames, per * g.patch());
+    // (rows of C, K) of one chunk's product, and its tiling.
+    let part = |fb: usize| {
+        let (mc, kc) = if trans { (m, fb * per) } else { (fb * per, k) };
+        (mc, kc, PackedTiles::new(mc, kc, n))
+    };
+    let limit = gpu.max_tensor_bytes().0 as usize;
+    if chunks.iter().any(|&(_, fb)| {
+        let (fa, fbf) = part(fb).2.floats(1, 1);
+        fa.max(fbf) * 4 > limit
+    }) {
+        return Ok(None);
+    }
+    let c = gpu.empty("conv packed", &[m, n], false)?;
+    let mut consts = g
+        .consts_named([
+            "HB", "WB", "GC", "HS", "WS", "KS", "STRIDE", "PAD_H", "PAD_W",
+        ])
+        .to_vec();
+    consts.push(("TRANS", f64::from(u8::from(trans))));
+    let frame_len = g.h_b * g.w_b * g.c;
+    // B's rows of one chunk: its dy (trans) or the weights, whose tiles depend on K and N
+    // only and are packed once for every chunk.
+    let pack_b = |f0: usize, rows_k: usize, t: &PackedTiles| -> Result<_> {
+        let buf = gpu.alloc("conv packed B", t.floats(1, 1).1, false)?;
+        let rows = PackSrc {
+            rows: rows_k,
+            cols: n,
+            off: b.off() + if trans { f0 * per * n } else { 0 },
+            sb: 0,
+            sr: n,
+            sc: 1,
+            batch: 1,
+        };
+        pack_operand("matmul_pack", &[], b, &buf, &rows, t, false)?;
+        Ok(buf)
+    };
+    let weights = match (trans, chunks.first()) {
+        (false, Some(&(_, fb))) => Some(pack_b(0, k, &part(fb).2)?),
+        _ => None,
+    };
+    for (i, &(f0, fb)) in chunks.iter().enumerate() {
+        let (mc, kc, t) = part(fb);
+        let pa = gpu.alloc("conv packed A", t.floats(1, 1).0, false)?;
+        let patches = PackSrc {
+            rows: mc,
+            cols: kc,
+            off: big.off() + f0 * frame_len,
+            sb: 0,
+            sr: 0,
+            sc: 0,
+            batch: 1,
+        };
+        pack_operand("conv_pack", &consts, big, &pa, &patches, &t, true)?;
+        let fresh;
+        let pb = match &weights {
+            Some(w) => w,
+            None => {
+                fresh = pack_b(f0, kc, &t)?;
+                &fresh
+            }
+        };
+        let off_c = c.off() + if trans { 0 } else { f0 * per * n };
+        packed_blocks(&pa, 0, pb, 0, &c, off_c, (mc, n), &t, trans && i > 0)?;
+    }
+    match bias.filter(|_| !trans) {
+        Some(bias) => Ok(Some(c.add(bias)?)),
+        None => Ok(Some(c)),
     }
 }
 
@@ -387,7 +530,7 @@ pub(crate) fn conv2d_variant(
     spec: ConvSpec,
     variant: &str,
 ) -> Result<Tensor> {
-    let implicit = is_implicit(variant)?;
+    let path = conv_path(variant)?;
     let s = check("conv2d", x, w, bias, &spec)?;
     let (ho, wo) = spec.out_size(s.h, s.w).ok_or_else(|| {
         Error::Shape(format!(
@@ -421,15 +564,14 @@ pub(crate) fn conv2d_variant(
     // (K·K·Cin, Cout): the patch matrix's columns are (kh, kw, c), the weights' leading axes.
     let w2 = w.detach().reshape(&[geom.patch(), s.cout])?;
     let y = gpu.no_grad(|| -> Result<Tensor> {
-        if implicit
-            && let Some(y) = implicit_gemm(
-                &x.detach(),
-                &geom,
-                &w2,
-                false,
-                bias.map(Tensor::detach).as_ref(),
-            )?
-        {
+        if let Some(y) = patch_gemm(
+            path,
+            &x.detach(),
+            &geom,
+            &w2,
+            false,
+            bias.map(Tensor::detach).as_ref(),
+        )? {
             return y.reshape(&[s.b, ho, wo, s.cout]);
         }
         let mut parts = Vec::with_capacity(chunks.len());
@@ -457,9 +599,10 @@ pub(crate) fn conv2d_variant(
         Box::new(move |g, needs| {
             let mut dx_parts = Vec::new();
             let mut dw_t: Option<Tensor> = None; // (Cout, K·K·Cin)
-            // implicit: (K·K·Cin, Cout) = patchesᵀ · dy in one product, no patches written.
-            let dw_implicit = match needs[1] && implicit {
-                true => implicit_gemm(
+            // implicit, packed: (K·K·Cin, Cout) = patchesᵀ · dy, no patches written.
+            let dw_implicit = match needs[1] {
+                true => patch_gemm(
+                    path,
                     &xd,
                     &geom,
                     &g.reshape(&[s.b * ho * wo, s.cout])?,
@@ -520,7 +663,7 @@ pub(crate) fn conv_transpose2d_variant(
     [k, stride, pad]: [usize; 3],
     variant: &str,
 ) -> Result<Tensor> {
-    let implicit = is_implicit(variant)?;
+    let path = conv_path(variant)?;
     let spec = ConvSpec::new(k, stride, pad);
     let s = check("conv_transpose2d", x, w, bias, &spec)?;
     let (ho, wo) = match (
@@ -579,8 +722,9 @@ pub(crate) fn conv_transpose2d_variant(
         &y,
         ins,
         Box::new(move |g, needs| {
-            if implicit
-                && let Some(r) = conv_transpose_implicit_backward(g, &xd, &wd, &geom, &s, needs)?
+            if path != Path::Im2col
+                && let Some(r) =
+                    conv_transpose_implicit_backward(path, g, &xd, &wd, &geom, &s, needs)?
             {
                 return Ok(r);
             }
@@ -616,6 +760,7 @@ pub(crate) fn conv_transpose2d_variant(
 /// (K·K·Cout, Cin); dW (K·K·Cout, Cin) = patches(dy)ᵀ · x. `None`: too large for one
 /// product, the caller takes the im2col path.
 fn conv_transpose_implicit_backward(
+    path: Path,
     g: &Tensor,
     x: &Tensor,
     w: &Tensor,
@@ -627,14 +772,14 @@ fn conv_transpose_implicit_backward(
     let mut r = vec![None, None];
     if needs[0] {
         let wt_t = w.permute(&[0, 1, 3, 2])?.reshape(&[geom.patch(), s.cin])?;
-        let Some(dx) = implicit_gemm(g, geom, &wt_t, false, None)? else {
+        let Some(dx) = patch_gemm(path, g, geom, &wt_t, false, None)? else {
             return Ok(None);
         };
         r[0] = Some(dx.reshape(&[s.b, s.h, s.w, s.cin])?);
     }
     if needs[1] {
         let xc = x.reshape(&[s.b * s.h * s.w, s.cin])?;
-        let Some(dw) = implicit_gemm(g, geom, &xc, true, None)? else {
+        let Some(dw) = patch_gemm(path, g, geom, &xc, true, None)? else {
             return Ok(None);
         };
         r[1] = Some(dw.reshape(&[k, k, s.cout, s.cin])?.permute(&[0, 1, 3, 2])?);

@@ -6,6 +6,7 @@
 use super::same_gpu;
 use crate::engine::gpu::Binding;
 use crate::engine::params::Params;
+use crate::engine::pool::GpuBuffer;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 
@@ -70,10 +71,22 @@ pub fn shape_class(batch: usize, m: usize, k: usize, n: usize) -> &'static str {
         "small"
     } else if m < 64 || n < 64 {
         "thin"
+    } else if m >= BIG_SIDE && n >= BIG_SIDE && k >= BIG_K && batch * m * n * k >= BIG_MACS {
+        "big"
     } else {
         "large"
     }
 }
+
+/// The `big` class's bounds: M and N at least 128, K at least 32, 2^23 multiply-adds.
+/// Measured on lavapipe (examples/matmul_variants, BENCHMARKS.md issue 25): `packed` is
+/// 1.3× `shuffle` at 1024×64·64×192, 1.6× at 128×512·512×512, 1.9–2.2× on the
+/// convolutions' GEMMs and 2.6–3.3× on the paper model's transformer and MaskGIT products,
+/// but only 0.94–1.08× with 64 rows (qkv of 64 imagined starts, the small preset's
+/// B 4 × T 16 rows), where its extra dispatches and unfused bias cost what it gains.
+const BIG_SIDE: usize = 128;
+const BIG_K: usize = 32;
+const BIG_MACS: usize = 1 << 23;
 
 /// C = op(A)·op(B) with no tape; output (batch…, M, N), with the device's `matmul` variant
 /// for the shape class.
@@ -481,23 +494,174 @@ impl Strided {
     }
 }
 
-/// Tiles of `matmul_packed` for an (M, K)·(K, N) product: (MT, KC, NT). NT is 32, 64 or 128
-/// (as narrow as N allows), KC at most 128 and a multiple of 8, and MT a multiple of 16
-/// rows with MT · KC within one 64 KiB tile (336 rows at K = 48: fewer dispatches for the
-/// thin im2col products).
-fn packed_tiles(m: usize, k: usize, n: usize) -> (usize, usize, usize) {
-    let nt = if n <= 32 {
-        32
-    } else if n <= 64 {
-        64
+/// The tiling of one `packed` product (M, K)·(K, N): MT × KC tiles of A, KC × NT of B, and
+/// the blocks along M, K and N. NT is 32, 64 or 128 (as narrow as N allows), KC at most 128
+/// and a multiple of 8, and MT a multiple of 32 rows with MT · KC within one 64 KiB tile
+/// (336 rows at K = 48: fewer dispatches for thin products).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct PackedTiles {
+    pub(super) mt: usize,
+    pub(super) kc: usize,
+    pub(super) nt: usize,
+    pub(super) nbm: usize,
+    pub(super) nbk: usize,
+    pub(super) nbn: usize,
+}
+
+impl PackedTiles {
+    pub(super) fn new(m: usize, k: usize, n: usize) -> PackedTiles {
+        let nt = if n <= 32 {
+            32
+        } else if n <= 64 {
+            64
+        } else {
+            128
+        };
+        let kc = k.next_multiple_of(8).min(128);
+        let groups = (TILE / (kc * SHUFFLE_ROWS))
+            .min(m.div_ceil(SHUFFLE_ROWS))
+            .max(1);
+        let mt = groups * SHUFFLE_ROWS;
+        PackedTiles {
+            mt,
+            kc,
+            nt,
+            nbm: m.div_ceil(mt),
+            nbk: k.div_ceil(kc),
+            nbn: n.div_ceil(nt),
+        }
+    }
+    /// Tiles of packed A and of packed B (one batch element).
+    pub(super) fn a_tiles(&self) -> usize {
+        self.nbm * self.nbk
+    }
+    pub(super) fn b_tiles(&self) -> usize {
+        self.nbn * self.nbk
+    }
+    /// Floats of the two packed operands' buffers for `batch_a` / `batch_b` elements.
+    pub(super) fn floats(&self, batch_a: usize, batch_b: usize) -> (usize, usize) {
+        (
+            batch_a * self.a_tiles() * TILE,
+            batch_b * self.b_tiles() * TILE,
+        )
+    }
+}
+
+/// One operand for `matmul_pack` / `conv_pack`: a (rows, cols) matrix at `off` with batch,
+/// row and column strides (`conv_pack` addresses by its geometry instead).
+pub(super) struct PackSrc {
+    pub(super) rows: usize,
+    pub(super) cols: usize,
+    pub(super) off: usize,
+    pub(super) sb: usize,
+    pub(super) sr: usize,
+    pub(super) sc: usize,
+    pub(super) batch: usize,
+}
+
+/// Packs `src` as op(A) (`is_a`: MT × KC tiles, row-block-major) or op(B) (KC × NT tiles,
+/// column-block-major) of the tiling `t` into `dst`, with the kernel `entry` of
+/// `matmul_pack.wgsl` and its override constants.
+pub(super) fn pack_operand(
+    entry: &str,
+    consts: &[(&str, f64)],
+    src: &Tensor,
+    dst: &GpuBuffer,
+    m: &PackSrc,
+    t: &PackedTiles,
+    is_a: bool,
+) -> Result<()> {
+    // (tile rows, tile cols, tiles along columns, tiles per batch element, block strides)
+    let (tr, tc, nbc, blocks, bs_r, bs_c) = if is_a {
+        (t.mt, t.kc, t.nbk, t.a_tiles(), t.nbk, 1)
     } else {
-        128
+        (t.kc, t.nt, t.nbn, t.b_tiles(), 1, t.nbk)
     };
-    let kc = k.next_multiple_of(8).min(128);
-    let groups = (TILE / (kc * SHUFFLE_ROWS))
-        .min(m.div_ceil(SHUFFLE_ROWS))
-        .max(1);
-    (groups * SHUFFLE_ROWS, kc, nt)
+    let p = Params::new()
+        .u(m.rows)
+        .u(m.cols)
+        .u(m.off)
+        .u(m.sb)
+        .u(m.sr)
+        .u(m.sc)
+        .u(tr)
+        .u(tc)
+        .u(nbc)
+        .u(blocks)
+        .u(bs_r)
+        .u(bs_c);
+    let groups = [
+        (tr * tc / 4).div_ceil(64) as u32,
+        blocks as u32,
+        m.batch as u32,
+    ];
+    src.gpu()
+        .dispatch("matmul_pack", entry, consts, &[src.buf(), dst], &p, groups)
+}
+
+/// `matmul_packed` over every block of one (M, N) product: A's tiles from tile `ta0` of
+/// `pa`, B's from `tb0` of `pb`, C row-major at `off_c` of `c`, added into C when `accum`
+/// (else the first K group overwrites it).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn packed_blocks(
+    pa: &GpuBuffer,
+    ta0: usize,
+    pb: &GpuBuffer,
+    tb0: usize,
+    c: &Tensor,
+    off_c: usize,
+    (m, n): (usize, usize),
+    t: &PackedTiles,
+    accum: bool,
+) -> Result<()> {
+    let gpu = c.gpu();
+    let tile_at = |buf, i: usize| Binding {
+        buf,
+        offset: (i * TILE * 4) as u64,
+        size: Some((TILE * 4) as u64),
+    };
+    let consts = [("CG", (t.nt / 32) as f64)];
+    for mb in 0..t.nbm {
+        for nb in 0..t.nbn {
+            for kg in (0..t.nbk).step_by(PACKED_KB) {
+                let nk = PACKED_KB.min(t.nbk - kg);
+                let mut binds = Vec::with_capacity(2 * PACKED_KB + 1);
+                // Unused bindings repeat the group's first tile (the kernel skips them).
+                for j in 0..PACKED_KB {
+                    let kb = kg + if j < nk { j } else { 0 };
+                    binds.push(tile_at(pa, ta0 + mb * t.nbk + kb));
+                }
+                for j in 0..PACKED_KB {
+                    let kb = kg + if j < nk { j } else { 0 };
+                    binds.push(tile_at(pb, tb0 + nb * t.nbk + kb));
+                }
+                binds.push(Binding {
+                    buf: c.buf(),
+                    offset: 0,
+                    size: None,
+                });
+                let p = Params::new()
+                    .u(m)
+                    .u(n)
+                    .u(t.kc)
+                    .u(nk)
+                    .u(usize::from(accum || kg > 0))
+                    .u(off_c)
+                    .u(mb * t.mt)
+                    .u(nb * t.nt);
+                let groups = [(t.mt / SHUFFLE_ROWS) as u32, 1, 1];
+                gpu.dispatch_bindings(
+                    "matmul_shuffle",
+                    "matmul_packed",
+                    &consts,
+                    &binds,
+                    &p,
+                    groups,
+                )?;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The `packed` matmul: op(A) and op(B) packed on the device into zero-padded uniform tiles
@@ -506,105 +670,41 @@ fn packed_tiles(m: usize, k: usize, n: usize) -> (usize, usize, usize) {
 /// largest binding (the caller then runs `shuffle`).
 fn packed(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor) -> Result<bool> {
     let gpu = a.gpu();
-    let (mt, kc, nt) = packed_tiles(s.m, s.k, s.n);
-    let (nbm, nbk, nbn) = (s.m.div_ceil(mt), s.k.div_ceil(kc), s.n.div_ceil(nt));
+    let t = PackedTiles::new(s.m, s.k, s.n);
     // An operand shared over the batch (batch stride 0) is packed once.
     let batch_a = if s.a_sb == 0 { 1 } else { s.batch };
     let batch_b = if s.b_sb == 0 { 1 } else { s.batch };
-    let (tiles_a, tiles_b) = (nbm * nbk, nbn * nbk);
-    let limit = gpu.max_tensor_bytes().0 as usize;
-    if (batch_a * tiles_a).max(batch_b * tiles_b) * TILE * 4 > limit {
+    let (fa, fb) = t.floats(batch_a, batch_b);
+    if fa.max(fb) * 4 > gpu.max_tensor_bytes().0 as usize {
         return Ok(false);
     }
-    let pa = gpu.alloc("matmul packed A", batch_a * tiles_a * TILE, false)?;
-    let pb = gpu.alloc("matmul packed B", batch_b * tiles_b * TILE, false)?;
-    // (src, dst, rows, cols, off, batch stride, row stride, col stride, tile rows, tile
-    //  cols, tiles along columns, tiles per batch element, block strides, batch)
-    let packs = [
-        (
-            a, &pa, s.m, s.k, s.off_a, s.a_sb, s.a_sm, s.a_sk, mt, kc, nbk, tiles_a, nbk, 1,
-            batch_a,
-        ),
-        (
-            b, &pb, s.k, s.n, s.off_b, s.b_sb, s.b_sk, s.b_sn, kc, nt, nbn, tiles_b, 1, nbk,
-            batch_b,
-        ),
-    ];
-    for (src, dst, rows, cols, off, sb, sr, sc, tr, tc, nbc, blocks, bs_r, bs_c, nb) in packs {
-        let p = Params::new()
-            .u(rows)
-            .u(cols)
-            .u(off)
-            .u(sb)
-            .u(sr)
-            .u(sc)
-            .u(tr)
-            .u(tc)
-            .u(nbc)
-            .u(blocks)
-            .u(bs_r)
-            .u(bs_c);
-        let groups = [(tr * tc / 4).div_ceil(64) as u32, blocks as u32, nb as u32];
-        gpu.dispatch(
-            "matmul_pack",
-            "matmul_pack",
-            &[],
-            &[src.buf(), dst],
-            &p,
-            groups,
-        )?;
-    }
-    let tile_at = |buf, t: usize| Binding {
-        buf,
-        offset: (t * TILE * 4) as u64,
-        size: Some((TILE * 4) as u64),
+    let pa = gpu.alloc("matmul packed A", fa, false)?;
+    let pb = gpu.alloc("matmul packed B", fb, false)?;
+    let src_a = PackSrc {
+        rows: s.m,
+        cols: s.k,
+        off: s.off_a,
+        sb: s.a_sb,
+        sr: s.a_sm,
+        sc: s.a_sk,
+        batch: batch_a,
     };
-    let consts = [("CG", (nt / 32) as f64)];
+    let src_b = PackSrc {
+        rows: s.k,
+        cols: s.n,
+        off: s.off_b,
+        sb: s.b_sb,
+        sr: s.b_sk,
+        sc: s.b_sn,
+        batch: batch_b,
+    };
+    pack_operand("matmul_pack", &[], a, &pa, &src_a, &t, true)?;
+    pack_operand("matmul_pack", &[], b, &pb, &src_b, &t, false)?;
     for bi in 0..s.batch {
-        let (ta0, tb0) = (
-            if batch_a == 1 { 0 } else { bi * tiles_a },
-            if batch_b == 1 { 0 } else { bi * tiles_b },
-        );
-        for mb in 0..nbm {
-            for nb in 0..nbn {
-                for kg in (0..nbk).step_by(PACKED_KB) {
-                    let nk = PACKED_KB.min(nbk - kg);
-                    let mut binds = Vec::with_capacity(2 * PACKED_KB + 1);
-                    // Unused bindings repeat the group's first tile (the kernel skips them).
-                    for j in 0..PACKED_KB {
-                        let kb = kg + if j < nk { j } else { 0 };
-                        binds.push(tile_at(&pa, ta0 + mb * nbk + kb));
-                    }
-                    for j in 0..PACKED_KB {
-                        let kb = kg + if j < nk { j } else { 0 };
-                        binds.push(tile_at(&pb, tb0 + nb * nbk + kb));
-                    }
-                    binds.push(Binding {
-                        buf: c.buf(),
-                        offset: 0,
-                        size: None,
-                    });
-                    let p = Params::new()
-                        .u(s.m)
-                        .u(s.n)
-                        .u(kc)
-                        .u(nk)
-                        .u(usize::from(kg > 0))
-                        .u(s.off_c + bi * s.m * s.n)
-                        .u(mb * mt)
-                        .u(nb * nt);
-                    let groups = [(mt / SHUFFLE_ROWS) as u32, 1, 1];
-                    gpu.dispatch_bindings(
-                        "matmul_shuffle",
-                        "matmul_packed",
-                        &consts,
-                        &binds,
-                        &p,
-                        groups,
-                    )?;
-                }
-            }
-        }
+        let ta0 = if batch_a == 1 { 0 } else { bi * t.a_tiles() };
+        let tb0 = if batch_b == 1 { 0 } else { bi * t.b_tiles() };
+        let off_c = s.off_c + bi * s.m * s.n;
+        packed_blocks(&pa, ta0, &pb, tb0, c, off_c, (s.m, s.n), &t, false)?;
     }
     Ok(true)
 }
@@ -818,4 +918,30 @@ fn fold_batch(d: &Tensor, shape: &[usize]) -> Result<Tensor> {
         return Ok(d.clone());
     }
     super::sum_to(d, shape)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::shape_class;
+
+    #[test]
+    fn shape_classes_put_big_products_in_big_and_64_row_ones_not() {
+        // (batch, M, K, N) → class
+        for (s, want) in [
+            ((8, 16, 64, 16), "small"),
+            ((1, 4096, 48, 32), "thin"),
+            ((1, 64, 512, 1536), "large"),  // qkv of 64 imagined starts
+            ((1, 64, 128, 384), "large"),   // the small preset's qkv (B 4 × T 16 rows)
+            ((1, 1024, 64, 192), "big"),    // the small preset's MaskGIT linear
+            ((1, 1024, 256, 768), "big"),   // paper MaskGIT linear
+            ((1, 1024, 512, 1536), "big"),  // paper qkv of a B16 × T64 batch
+            ((1, 16384, 64, 512), "big"),   // a convolution's input-gradient GEMM
+            ((1, 128, 512, 128), "big"),    // the smallest sides, 2^23 multiply-adds
+            ((1, 128, 511, 128), "large"),  // under 2^23
+            ((1, 4096, 31, 4096), "large"), // K under the bound
+            ((1, 127, 1024, 1024), "large"),
+        ] {
+            assert_eq!(shape_class(s.0, s.1, s.2, s.3), want, "{s:?}");
+        }
+    }
 }
