@@ -151,13 +151,16 @@ fn every_pipeline_translates_for_every_back_end() {
         );
         report(&counts);
         failures.extend(f);
-        // Every target translated something, and the subgroup kernels were left out on GL only.
+        // Every target translated something, and only a target without subgroups or f16
+        // (GL; f16 also HLSL below SM 6.2) left kernels out.
         for (t, done, skipped) in &counts {
             assert!(*done > 0, "nothing translated for {t}");
-            if t.possible_features().contains(wgpu::Features::SUBGROUP) {
+            if t.possible_features()
+                .contains(wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16)
+            {
                 assert_eq!(
                     *skipped, 0,
-                    "{t} has subgroups, yet pipelines were left out"
+                    "{t} has subgroups and f16, yet pipelines were left out"
                 );
             }
         }
@@ -175,12 +178,12 @@ fn the_subgroup_kernels_are_never_selected_on_gl() {
     let gl = Target::GlslEs { version: 310 };
     let mut left_out = Vec::new();
     for p in catalogue() {
-        let subgroups = variants::owner(&p.shader, &p.entry, &p.constant_refs())
-            .is_some_and(|(_, v)| v.needs.subgroups);
+        let needs = variants::owner(&p.shader, &p.entry, &p.constant_refs()).map(|(_, v)| v.needs);
+        let subgroups = needs.is_some_and(|n| n.subgroups || n.shader_f16);
         assert_eq!(
             never_selected(&p, gl).is_some(),
             subgroups,
-            "{}: left out on GL exactly when it needs subgroups",
+            "{}: left out on GL exactly when it needs subgroups or f16",
             p.to_key()
         );
         if subgroups {
@@ -320,12 +323,13 @@ fn declared_needs_match_the_shaders() {
             .pipeline(&p.entry, &p.constant_refs())
             .and_then(|s| s.needs())
             .unwrap_or_else(|e| panic!("{e}"));
-        match variants::owner(&p.shader, &p.entry, &p.constant_refs()) {
-            Some((f, v)) => {
-                let e = per_variant.entry((f.name, v.name)).or_default();
-                *e = e.max(n);
-            }
-            None => baseline = baseline.max(n),
+        let users = variants::users(&p.shader, &p.entry, &p.constant_refs());
+        if users.is_empty() {
+            baseline = baseline.max(n);
+        }
+        for (f, v) in users {
+            let e = per_variant.entry((f.name, v.name)).or_default();
+            *e = e.max(n);
         }
     }
     let mut wrong = Vec::new();
@@ -434,7 +438,7 @@ fn what_the_engine_needs_against_webgpu_default_and_downlevel_limits() {
                     v,
                     wgpu::Backend::Vulkan,
                     &limits,
-                    wgpu::Features::SUBGROUP,
+                    wgpu::Features::SUBGROUP | wgpu::Features::SHADER_F16,
                     (8, 8),
                 );
                 assert_eq!(

@@ -357,3 +357,146 @@ fn matmul_shape_errors_name_the_operands() {
     let e = ops::matmul(&x, &y, false, false).expect_err("batch mismatch");
     assert!(e.to_string().contains("batch"), "{e}");
 }
+
+/// `tiled_f16` inside a half-precision scope: f16 operands, f32 accumulation.
+///
+/// Tolerances: against `cpu::matmul_f16` (operands rounded to nearest even, as LLVM's
+/// fptrunc on lavapipe does) only f32 accumulation differs: `tol(k)`. Against the exact f32
+/// product, rounding each of a, b ∈ [−1, 1] to f16 moves a product by at most
+/// (2u + u²)·|a||b| with u = 2⁻¹¹ (half an f16 ulp), so a K-term sum by at most K·(2u + u²)
+/// on top of `tol(k)`; and on K ≥ 64 the f16 path must be visibly not f32 (some element off
+/// by more than `tol(k)`), so the test cannot pass on the f32 kernels.
+#[test]
+fn tiled_f16_in_a_half_precision_scope_matches_the_f16_reference() {
+    let Some(g) = gpu() else { return };
+    if let Some(why) = g.variant_unsupported("matmul", "tiled_f16") {
+        assert!(
+            std::env::var("CI").map_or(true, |c| c != "true"),
+            "CI=true: matmul=tiled_f16 cannot run here: it {why}"
+        );
+        eprintln!("SKIPPED tiled_f16: it {why}");
+        return;
+    }
+    g.force_kernels("matmul=tiled_f16").expect("force");
+    let mut r = rng(13);
+    let u = 2f64.powi(-11);
+    let mut visibly_f16 = false;
+    for (ba, bb, m, k, n) in cases() {
+        for (ta, tb) in [(false, false), (false, true), (true, false), (true, true)] {
+            let sa = if ta {
+                shape(&ba, k, m)
+            } else {
+                shape(&ba, m, k)
+            };
+            let sb = if tb {
+                shape(&bb, n, k)
+            } else {
+                shape(&bb, k, n)
+            };
+            let (a, ac) = pair(&g, &mut r, &sa, -1.0, 1.0);
+            // B a parameter (the weights' case, cached) or not, alternately.
+            let (b, bc) = if (m + n) % 2 == 0 {
+                param_pair(&g, &mut r, &sb, -1.0, 1.0)
+            } else {
+                pair(&g, &mut r, &sb, -1.0, 1.0)
+            };
+            let c = g
+                .half_precision(|| g.no_grad(|| ops::matmul(&a, &b, ta, tb)))
+                .expect("matmul");
+            let got = read(&c);
+            let what = format!("tiled_f16: {sa:?}{ta} · {sb:?}{tb}");
+            assert_close(
+                &what,
+                &got,
+                &cpu::matmul_f16(&ac, &bc, ta, tb),
+                tol(k),
+                1e-5,
+            );
+            let exact = cpu::matmul(&ac, &bc, ta, tb);
+            let bound = tol(k) + k as f64 * (2.0 * u + u * u);
+            assert_close(&format!("{what} vs f32"), &got, &exact, bound, 0.0);
+            if k >= 64 {
+                visibly_f16 |= got
+                    .iter()
+                    .zip(&exact.data)
+                    .any(|(x, y)| (f64::from(*x) - y).abs() > tol(k) + 1e-5 * y.abs());
+            }
+        }
+    }
+    assert!(
+        visibly_f16,
+        "no product differed from f32: the f16 path did not run"
+    );
+}
+
+#[test]
+fn tiled_f16_keeps_training_f32_and_never_reads_a_stale_weight_copy() {
+    let Some(g) = gpu() else { return };
+    if let Some(why) = g.variant_unsupported("matmul", "tiled_f16") {
+        assert!(
+            std::env::var("CI").map_or(true, |c| c != "true"),
+            "CI=true: matmul=tiled_f16 cannot run here: it {why}"
+        );
+        eprintln!("SKIPPED tiled_f16: it {why}");
+        return;
+    }
+    let mut r = rng(14);
+    let (x, xc) = pair(&g, &mut r, &[70, 96], -1.0, 1.0);
+    let (w, wc) = param_pair(&g, &mut r, &[96, 68], -1.0, 1.0);
+    g.force_kernels("matmul=tiled_vec4").expect("force");
+    let f32_result = read(&ops::matmul(&x, &w, false, false).expect("f32"));
+    g.force_kernels("matmul=tiled_f16").expect("force");
+    // Outside a scope, and recorded on a tape inside one: tiled_vec4's f32 values exactly.
+    assert_eq!(
+        read(&ops::matmul(&x, &w, false, false).expect("out")),
+        f32_result
+    );
+    let tape = g.tape().expect("tape");
+    let y = g
+        .half_precision(|| ops::matmul(&x, &w, false, false))
+        .expect("recorded");
+    assert_eq!(
+        read(&y),
+        f32_result,
+        "a recorded product inside a scope is f32"
+    );
+    tape.backward(&ops::sum_all(&y).expect("sum"))
+        .expect("backward");
+    // Inside a scope: one copy of the weight serves both products, dropped at the end.
+    let (c1, c2, copies) = g.half_precision(|| {
+        g.no_grad(|| {
+            let c1 = read(&ops::matmul(&x, &w, false, false).expect("c1"));
+            let c2 = read(&ops::matmul(&x, &w, false, false).expect("c2"));
+            (c1, c2, g.half_copies())
+        })
+    });
+    assert_eq!(copies, 1, "one f16 copy of the weight");
+    assert_eq!(c1, c2);
+    assert_close(
+        "f16",
+        &c1,
+        &cpu::matmul_f16(&xc, &wc, false, false),
+        tol(96),
+        1e-5,
+    );
+    assert_eq!(g.half_copies(), 0, "copies dropped with the scope");
+    // The weight changes between scopes (an update): the next scope reads the new values.
+    let w2c = cpu_rand(&mut r, &[96, 68], -1.0, 1.0);
+    w.overwrite(&w2c.to_f32()).expect("overwrite");
+    let c3 =
+        g.half_precision(|| g.no_grad(|| read(&ops::matmul(&x, &w, false, false).expect("c3"))));
+    assert_close(
+        "f16 after an update",
+        &c3,
+        &cpu::matmul_f16(&xc, &w2c, false, false),
+        tol(96),
+        1e-5,
+    );
+    // Beyond f16's range: clamped to ±65504, never infinite.
+    let big = g.upload("big", &[1, 1], &[1.0e6]).expect("big");
+    let one = g.param("one", &[1, 1], &[1.0]).expect("one");
+    let v = g.half_precision(|| {
+        g.no_grad(|| read(&ops::matmul(&big, &one, false, false).expect("big")))
+    });
+    assert_eq!(v, vec![65504.0]);
+}

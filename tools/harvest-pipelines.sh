@@ -11,7 +11,7 @@
 #   2. `selftest` (every family and variant this adapter runs);
 #   3. one or two updates of `tiny` and `small`, `dream` and (tiny) a greedy `eval` episode,
 #      under the CPU rule, under the GPU rule (tiled_vec4 + wg64 + im2col) and with each other
-#      matmul variant forced; `learn` under both conv variants; `paper` under the CPU rule, shrunk to B 1, T 16 (the kernels and their
+#      matmul variant forced; `learn` under every conv variant; `paper` under the CPU rule, shrunk to B 1, T 16 (the kernels and their
 #      constants do not depend on the batch; one full paper update takes minutes here).
 # About 20 minutes on a 2-core CPU adapter.
 #

@@ -226,7 +226,9 @@ pub fn imagine(
 /// cache (no dropout, the shifted flags), z_{k+1} = MaskGIT decoding of h_{k+1} with S passes,
 /// the cache slid to its C entries. Only the actor's forward may be recorded (when a tape is
 /// open); the world model runs without one. `chunk` keys the random streams of this group
-/// of starts.
+/// of starts. The rollout is a half-precision scope (engine/half.rs): with the `tiled_f16`
+/// matmul (GPUs with SHADER_F16) its unrecorded products take f16 operands, each weight
+/// converted once per rollout; every other variant computes exactly as without it.
 #[allow(clippy::too_many_arguments)]
 pub fn imagine_with(
     wm: &WorldModel,
@@ -238,42 +240,45 @@ pub fn imagine_with(
     chunk: usize,
     mut on_step: impl FnMut(ImaginedStep) -> Result<()>,
 ) -> Result<()> {
-    let n = starts.len();
-    let (w, a_n) = (wm.cfg.width, wm.cfg.actions);
-    let p = &wm.params;
     let gpu = starts.z.gpu().clone();
-    let no_flags = gpu.zeros(&[n, 1])?;
-    // The cache as a ring: each step overwrites one row per block instead of
-    // re-concatenating (n, C + 1, W) keys and values (BENCHMARKS.md, issue 14).
-    let mut ring = gpu.no_grad(|| wm.transformer.ring_from(&starts.memory))?;
-    let (mut z, mut h) = (starts.z.clone(), starts.h.clone());
-    for k in 0..cfg.horizon {
-        let logits = ac.policy_logits(&z, &h)?;
-        let stream = |purpose: u32| imagine_stream(step, chunk, k, purpose);
-        let (nz, nh, action) = gpu.no_grad(|| -> Result<_> {
-            let action = ops::categorical_sample(&logits.detach(), cfg.unimix, seed, stream(0))?;
-            let e = wm.proj.forward(p, &z)?.reshape(&[n, 1, w])?;
-            let x = wm.mixer.forward(p, &e, &action.reshape(&[n, 1, a_n])?)?;
-            let hn = wm
-                .transformer
-                .step_ring(p, &x, &no_flags, &mut ring, true)?;
-            let hn = hn.reshape(&[n, w])?;
-            let c = wm.maskgit.latent(p, &hn)?;
-            let (_, zn) =
-                wm.maskgit
-                    .decode(p, &c, cfg.mask_steps, cfg.unimix, seed, |s, kind| {
-                        stream(1 + 2 * s as u32 + kind)
-                    })?;
-            Ok((zn, hn, action))
-        })?;
-        on_step(ImaginedStep {
-            k,
-            policy_logits: logits,
-            action,
-            z: nz.clone(),
-            h: nh.clone(),
-        })?;
-        (z, h) = (nz, nh);
-    }
-    Ok(())
+    gpu.clone().half_precision(|| -> Result<()> {
+        let n = starts.len();
+        let (w, a_n) = (wm.cfg.width, wm.cfg.actions);
+        let p = &wm.params;
+        let no_flags = gpu.zeros(&[n, 1])?;
+        // The cache as a ring: each step overwrites one row per block instead of
+        // re-concatenating (n, C + 1, W) keys and values (BENCHMARKS.md, issue 14).
+        let mut ring = gpu.no_grad(|| wm.transformer.ring_from(&starts.memory))?;
+        let (mut z, mut h) = (starts.z.clone(), starts.h.clone());
+        for k in 0..cfg.horizon {
+            let logits = ac.policy_logits(&z, &h)?;
+            let stream = |purpose: u32| imagine_stream(step, chunk, k, purpose);
+            let (nz, nh, action) = gpu.no_grad(|| -> Result<_> {
+                let action =
+                    ops::categorical_sample(&logits.detach(), cfg.unimix, seed, stream(0))?;
+                let e = wm.proj.forward(p, &z)?.reshape(&[n, 1, w])?;
+                let x = wm.mixer.forward(p, &e, &action.reshape(&[n, 1, a_n])?)?;
+                let hn = wm
+                    .transformer
+                    .step_ring(p, &x, &no_flags, &mut ring, true)?;
+                let hn = hn.reshape(&[n, w])?;
+                let c = wm.maskgit.latent(p, &hn)?;
+                let (_, zn) =
+                    wm.maskgit
+                        .decode(p, &c, cfg.mask_steps, cfg.unimix, seed, |s, kind| {
+                            stream(1 + 2 * s as u32 + kind)
+                        })?;
+                Ok((zn, hn, action))
+            })?;
+            on_step(ImaginedStep {
+                k,
+                policy_logits: logits,
+                action,
+                z: nz.clone(),
+                h: nh.clone(),
+            })?;
+            (z, h) = (nz, nh);
+        }
+        Ok(())
+    })
 }

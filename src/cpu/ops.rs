@@ -242,6 +242,22 @@ pub fn matmul(a: &CpuTensor, b: &CpuTensor, ta: bool, tb: bool) -> CpuTensor {
     c
 }
 
+/// The `tiled_f16` matmul's reference: `matmul` of the operands rounded to f16 (each value
+/// as the f32 the device holds, clamped to ±65504, rounded to nearest even), the exact
+/// products summed in f64. A device may round f32 → f16 either way (Vulkan leaves the mode
+/// to the implementation), which the tests' tolerance allows for.
+pub fn matmul_f16(a: &CpuTensor, b: &CpuTensor, ta: bool, tb: bool) -> CpuTensor {
+    let round = |t: &CpuTensor| CpuTensor {
+        shape: t.shape.clone(),
+        data: t
+            .data
+            .iter()
+            .map(|&x| f64::from(half::f16::from_f32((x as f32).clamp(-65504.0, 65504.0))))
+            .collect(),
+    };
+    matmul(&round(a), &round(b), ta, tb)
+}
+
 /// (d a, d b) of C = op(a)·op(b), in the stored layouts of a and b.
 pub fn matmul_backward(
     a: &CpuTensor,

@@ -38,6 +38,10 @@ pub const TARGETS: &[Target] = &[
     Target::Hlsl {
         shader_model: hlsl::ShaderModel::V6_0,
     },
+    // The first shader model with 16-bit types: wgpu offers SHADER_F16 on DX12 from here.
+    Target::Hlsl {
+        shader_model: hlsl::ShaderModel::V6_2,
+    },
     Target::GlslEs { version: 310 },
 ];
 
@@ -54,28 +58,38 @@ impl Target {
 
     /// The features wgpu 30 can offer a device that is given this target: subgroups need
     /// Vulkan 1.1 (SPIR-V 1.3), DXIL wave operations (SM 6.0) or Metal's SIMD-group
-    /// functions, and wgpu's GL back end never offers them.
+    /// functions; f16 needs Vulkan's 16-bit storage and float16 extensions, SM 6.2 or Metal
+    /// (half is core); wgpu's GL back end offers neither.
     pub fn possible_features(self) -> wgpu::Features {
-        let subgroups = match self {
-            Target::Spirv { version } => version >= (1, 3),
-            Target::Msl { version } => version >= (2, 1),
-            Target::Hlsl { .. } => true,
-            Target::GlslEs { .. } => false,
+        let (subgroups, f16) = match self {
+            Target::Spirv { version } => (version >= (1, 3), true),
+            Target::Msl { version } => (version >= (2, 1), true),
+            Target::Hlsl { shader_model } => (true, shader_model >= hlsl::ShaderModel::V6_2),
+            Target::GlslEs { .. } => (false, false),
         };
+        let mut f = wgpu::Features::empty();
         if subgroups {
-            wgpu::Features::SUBGROUP
-        } else {
-            wgpu::Features::empty()
+            f |= wgpu::Features::SUBGROUP;
         }
+        if f16 {
+            f |= wgpu::Features::SHADER_F16;
+        }
+        f
     }
 
     /// What naga may accept for this target: what wgpu-core validates a module against
     /// (the device's features, here the most this target's devices can have) and what
     /// naga's writer for it supports.
     pub fn capabilities(self) -> Capabilities {
-        let mut caps = without_subgroups();
+        let mut caps = without_subgroups() - Capabilities::SHADER_FLOAT16;
         if self.possible_features().contains(wgpu::Features::SUBGROUP) {
             caps |= Capabilities::SUBGROUP | Capabilities::SUBGROUP_BARRIER;
+        }
+        if self
+            .possible_features()
+            .contains(wgpu::Features::SHADER_F16)
+        {
+            caps |= Capabilities::SHADER_FLOAT16;
         }
         caps & match self {
             Target::Spirv { .. } => spv::supported_capabilities(),
@@ -314,10 +328,16 @@ impl Specialised<'_> {
                 _ => {}
             }
         }
-        // It needs subgroups exactly when it does not validate without them.
+        // It needs subgroups (f16) exactly when it does not validate without them.
         n.subgroups = Validator::new(ValidationFlags::all(), without_subgroups())
             .validate(m)
             .is_err();
+        n.shader_f16 = Validator::new(
+            ValidationFlags::all(),
+            Capabilities::all() - Capabilities::SHADER_FLOAT16,
+        )
+        .validate(m)
+        .is_err();
         Ok(n)
     }
 
@@ -370,6 +390,12 @@ impl Specialised<'_> {
                         spv::Capability::GroupNonUniformShuffleRelative,
                         spv::Capability::GroupNonUniformQuad,
                     ]);
+                }
+                if target
+                    .possible_features()
+                    .contains(wgpu::Features::SHADER_F16)
+                {
+                    capabilities.insert(spv::Capability::Float16);
                 }
                 let options = spv::Options {
                     lang_version: version,

@@ -80,6 +80,8 @@ pub(crate) struct GpuInner {
     pub(crate) epoch: Cell<u64>,
     errors: Arc<Mutex<Vec<String>>>,
     pub(crate) tape: RefCell<TapeState>,
+    /// Half-precision scopes and their parameters' f16 copies (`half`).
+    pub(crate) half: RefCell<super::half::HalfState>,
     pub(crate) next_id: Cell<u64>,
     /// Per-kernel wall time while profiling (see `profile_start`).
     profile: RefCell<Option<HashMap<String, (u64, f64)>>>,
@@ -155,6 +157,7 @@ impl Gpu {
             epoch: Cell::new(1),
             errors,
             tape: RefCell::default(),
+            half: RefCell::default(),
             next_id: Cell::new(1),
             profile: RefCell::default(),
             selection: RefCell::new(selection),

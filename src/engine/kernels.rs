@@ -21,6 +21,7 @@ pub const SHADERS: &[(&str, &str)] = &[
         "matmul_pack",
         include_str!("../../shaders/matmul_pack.wgsl"),
     ),
+    ("matmul_f16", include_str!("../../shaders/matmul_f16.wgsl")),
     (
         "strided_copy",
         include_str!("../../shaders/strided_copy.wgsl"),

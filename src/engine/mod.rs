@@ -4,6 +4,7 @@ pub mod backends;
 pub mod check;
 pub mod device;
 pub mod gpu;
+pub mod half;
 pub mod kernels;
 pub mod ops;
 pub mod optim;

@@ -374,6 +374,24 @@ fn matmul(g: &Gpu, acc: &mut Acc) -> Result<()> {
             acc.check(&what, &read(&y)?, &want, tol(k), 1e-5);
             acc.check(&format!("da {what}"), &grad(&a)?, &da, tol(big), 1e-5);
             acc.check(&format!("db {what}"), &grad(&b)?, &db, tol(big), 1e-5);
+            // In a half-precision scope (imagination): `tiled_f16` rounds its operands to
+            // f16, every other variant is unchanged; against the reference with the same
+            // rounding, only f32 accumulation differs (the kernel tests' tolerance).
+            let yh = g.half_precision(|| g.no_grad(|| ops::matmul(&a, &b, ta, tb)))?;
+            let half_ref = match g.variant(
+                "matmul",
+                ops::matmul_shape_class(batch.iter().product(), m, k, n),
+            )? {
+                "tiled_f16" => cpu::matmul_f16(&ac, &bc, ta, tb),
+                _ => want,
+            };
+            acc.check(
+                &format!("half-precision scope {what}"),
+                &read(&yh)?,
+                &half_ref,
+                tol(k),
+                1e-5,
+            );
         }
     }
     Ok(())

@@ -531,8 +531,11 @@ fn tune_matmul(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
         };
         for &v in runnable {
             let s = time_it(gpu, || {
-                gpu.no_grad(|| ops::matmul::mm_variant(&a, &b, false, tb, Some(v)))
-                    .map(drop)
+                // In a half-precision scope: `tiled_f16` is timed as imagination runs it.
+                gpu.half_precision(|| {
+                    gpu.no_grad(|| ops::matmul::mm_variant(&a, &b, false, tb, Some(v)))
+                })
+                .map(drop)
             })?;
             out.push(Timing {
                 family: "matmul".into(),

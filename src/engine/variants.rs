@@ -45,6 +45,8 @@ pub struct Needs {
     /// Subgroups of exactly this many lanes, made of consecutive `local_invocation_id.x`
     /// (0: any size). llvmpipe's are 8; a GPU's 32 or 64. Not visible in a shader: declared.
     pub subgroup_lanes: u32,
+    /// `wgpu::Features::SHADER_F16` (`enable f16;`).
+    pub shader_f16: bool,
 }
 
 impl Needs {
@@ -56,6 +58,7 @@ impl Needs {
             invocations,
             subgroups: false,
             subgroup_lanes: 0,
+            shader_f16: false,
         }
     }
 
@@ -68,6 +71,7 @@ impl Needs {
             invocations: self.invocations.max(o.invocations),
             subgroups: self.subgroups || o.subgroups,
             subgroup_lanes: self.subgroup_lanes.max(o.subgroup_lanes),
+            shader_f16: self.shader_f16 || o.shader_f16,
         }
     }
 
@@ -190,6 +194,7 @@ const TILES: Needs = Needs {
     invocations: 256,
     subgroups: false,
     subgroup_lanes: 0,
+    shader_f16: false,
 };
 
 /// `matmul_shuffle.wgsl`'s kernels: 8 lanes × up to 4 SIMD groups, shuffles of 8 lanes.
@@ -200,6 +205,7 @@ const SHUFFLE: Needs = Needs {
     invocations: 32,
     subgroups: true,
     subgroup_lanes: 8,
+    shader_f16: false,
 };
 
 /// `matmul_pack.wgsl` + `matmul_packed`: 8 tiles and the parameters in uniform bindings.
@@ -210,6 +216,7 @@ const PACKED: Needs = Needs {
     invocations: 64,
     subgroups: true,
     subgroup_lanes: 8,
+    shader_f16: false,
 };
 
 /// Every family with variants. Adding a variant: its entry here, its dispatch in the op,
@@ -271,6 +278,26 @@ pub const FAMILIES: &[Family] = &[
                 ],
                 about: "llvmpipe-shaped: both operands packed on the device into 64 KiB uniform tiles \
                         (branch-free loads) + shuffle; a dispatch per block of C (up to 128×128) and 4 K tiles",
+            },
+            Variant {
+                name: "tiled_f16",
+                needs: Needs {
+                    storage_buffers: 3,
+                    uniform_buffers: 1,
+                    workgroup_bytes: 8192,
+                    invocations: 256,
+                    subgroups: false,
+                    subgroup_lanes: 0,
+                    shader_f16: true,
+                },
+                kernels: &[
+                    k("matmul_f16", "to_f16"),
+                    k("matmul_f16", "matmul_tiled_f16"),
+                ],
+                about: "GPU-shaped, for imagination: tiled with f16 operands (A rounded into f16 tiles, \
+                        a parameter B read from an f16 copy made once per half-precision scope) and \
+                        f32 accumulation, in products no gradient flows through inside \
+                        Gpu::half_precision; tiled_vec4 (or general) everywhere else",
             },
         ],
     },
@@ -371,22 +398,32 @@ pub fn owner(
     entry: &str,
     constants: &[(&str, f64)],
 ) -> Option<(&'static Family, &'static Variant)> {
-    FAMILIES.iter().find_map(|f| {
-        f.variants
-            .iter()
-            .find(|v| {
-                v.kernels.iter().any(|kr| {
-                    // A pipeline that leaves the telling constant at its default is the
-                    // first variant's (whose value is the shader's default).
-                    kr.shader == shader
-                        && kr.entry == entry
-                        && kr.constant.is_none_or(|c| {
-                            constants.contains(&c) || !constants.iter().any(|(n, _)| *n == c.0)
-                        })
-                })
+    users(shader, entry, constants).into_iter().next()
+}
+
+/// Every variant whose kernels include the pipeline, `owner` first: a kernel may serve
+/// variants of two families (conv `packed` runs matmul `packed`'s GEMM).
+pub fn users(
+    shader: &str,
+    entry: &str,
+    constants: &[(&str, f64)],
+) -> Vec<(&'static Family, &'static Variant)> {
+    let mut out = Vec::new();
+    for f in FAMILIES {
+        let first = f.variants.iter().find(|v| {
+            v.kernels.iter().any(|kr| {
+                // A pipeline that leaves the telling constant at its default is the first
+                // variant's (whose value is the shader's default).
+                kr.shader == shader
+                    && kr.entry == entry
+                    && kr.constant.is_none_or(|c| {
+                        constants.contains(&c) || !constants.iter().any(|(n, _)| *n == c.0)
+                    })
             })
-            .map(|v| (f, v))
-    })
+        });
+        out.extend(first.map(|v| (f, v)));
+    }
+    out
 }
 
 /// The family named `name`.
@@ -427,6 +464,13 @@ pub fn unsupported(
     if n.subgroups && backend == wgpu::Backend::Gl {
         return Some("needs subgroup operations, which wgpu's GL back end does not have".into());
     }
+    // naga's GLSL writer has no f16; wgpu's GL back end never offers SHADER_F16.
+    if n.shader_f16 && backend == wgpu::Backend::Gl {
+        return Some("needs f16 in shaders, which wgpu's GL back end does not have".into());
+    }
+    if n.shader_f16 && !features.contains(wgpu::Features::SHADER_F16) {
+        return Some("needs f16 in shaders (SHADER_F16), which the adapter lacks".into());
+    }
     if n.subgroups && !features.contains(wgpu::Features::SUBGROUP) {
         return Some("needs subgroup operations, which the adapter lacks".into());
     }
@@ -463,6 +507,9 @@ pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> 
         ("matmul", "big", true) => &["packed", "shuffle", "fast", "general"],
         ("matmul", _, true) => &["shuffle", "fast", "general"],
         ("matmul", "small", false) => &["general"],
+        // GPUs: f16 operands for imagination's products where the adapter has SHADER_F16
+        // (the training products of these classes run tiled_vec4's f32 kernels).
+        ("matmul", "large" | "big", false) => &["tiled_f16", "tiled_vec4", "tiled", "general"],
         ("matmul", _, false) => &["tiled_vec4", "tiled", "general"],
         // 1.48× implicit and 1.29× im2col over the paper model's convolutions forward +
         // backward (examples/conv_variants, 64 frames, 2026-12-18).
@@ -768,10 +815,39 @@ mod tests {
             )
         };
         assert_eq!(rule("matmul", "large", false, ok), "general");
-        assert_eq!(rule("matmul", "large", false, |_| true), "tiled_vec4");
+        // GPUs: f16 for imagination where the adapter has it, tiled_vec4 where not.
+        assert_eq!(rule("matmul", "large", false, |_| true), "tiled_f16");
+        assert_eq!(rule("matmul", "big", false, |_| true), "tiled_f16");
+        assert_eq!(rule("matmul", "thin", false, |_| true), "tiled_vec4");
+        let no_f16 = |v: &str| {
+            matmul_selectable(
+                v,
+                wgpu::Backend::Vulkan,
+                &wgpu::Limits::default(),
+                wgpu::Features::SUBGROUP,
+                (32, 64),
+            )
+        };
+        assert_eq!(rule("matmul", "large", false, no_f16), "tiled_vec4");
+        let why = unsupported(
+            &family("matmul").expect("matmul").variants[6],
+            wgpu::Backend::Vulkan,
+            &wgpu::Limits::default(),
+            wgpu::Features::SUBGROUP,
+            (32, 64),
+        )
+        .expect("refused");
+        assert!(why.contains("SHADER_F16"), "{why}");
+        // The CPU rule never takes f16, whatever the adapter offers.
+        for class in family("matmul").expect("matmul").classes {
+            assert_ne!(
+                rule("matmul", class, true, |_| true),
+                "tiled_f16",
+                "{class}"
+            );
+        }
         assert_eq!(rule("matmul", "large", true, |_| true), "shuffle");
         assert_eq!(rule("matmul", "big", true, |_| true), "packed");
-        assert_eq!(rule("matmul", "big", false, |_| true), "tiled_vec4");
         assert_eq!(rule("matmul", "small", true, |_| true), "shuffle");
         // Without subgroups of 8 lanes (a GPU, or an adapter lacking the feature) the CPU
         // rule falls back to the kernels that need none.

@@ -90,11 +90,13 @@ const BIG_MACS: usize = 1 << 23;
 
 /// C = op(A)·op(B) with no tape; output (batch…, M, N), with the device's `matmul` variant
 /// for the shape class.
+/// Always f32: backward products call it (training stays f32, engine/half.rs).
 fn mm_raw(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
-    mm_variant(a, b, ta, tb, None)
+    Ok(mm_inner(a, b, ta, tb, None, None, false, false)?.0)
 }
 
 /// `mm_raw` with a named `matmul` variant (`None`: the device's choice); tuning times each.
+/// Inside a half-precision scope an unrecorded product may use f16 (`tiled_f16`).
 pub(crate) fn mm_variant(
     a: &Tensor,
     b: &Tensor,
@@ -102,12 +104,22 @@ pub(crate) fn mm_variant(
     tb: bool,
     variant: Option<&'static str>,
 ) -> Result<Tensor> {
-    Ok(mm_inner(a, b, ta, tb, variant, None, false)?.0)
+    Ok(mm_inner(a, b, ta, tb, variant, None, false, half_ok(&[a, b]))?.0)
+}
+
+/// Whether a product of `inputs` may take f16 operands: inside `Gpu::half_precision` and
+/// not recorded (no gradient flows through it).
+fn half_ok(inputs: &[&Tensor]) -> bool {
+    inputs
+        .first()
+        .is_some_and(|t| t.gpu().half_active() && !t.gpu().wants_grad(inputs))
 }
 
 /// `mm_variant` that adds `bias` (N) to every row in the kernel's store where the variant
 /// can (`shuffle`), then with `relu` takes max(·, 0) there too; the flag says whether it
-/// did (else the caller adds the bias and applies the ReLU).
+/// did (else the caller adds the bias and applies the ReLU). `half`: the caller's
+/// `half_ok` — f16 operands where the variant is `tiled_f16`.
+#[allow(clippy::too_many_arguments)]
 fn mm_inner(
     a: &Tensor,
     b: &Tensor,
@@ -116,6 +128,7 @@ fn mm_inner(
     variant: Option<&'static str>,
     bias: Option<&Tensor>,
     relu: bool,
+    half: bool,
 ) -> Result<(Tensor, bool)> {
     let d = dims(a, b, ta, tb)?;
     let (m, k, n) = (d.m, d.k, d.n);
@@ -123,7 +136,7 @@ fn mm_inner(
     if d.batch_b.is_empty() && !d.batch_a.is_empty() && !ta {
         let rows: usize = d.batch_a.iter().product::<usize>() * m;
         let a2 = super::reshape(&a.detach(), &[rows, k])?;
-        let (c, fused) = mm_inner(&a2, b, false, tb, variant, bias, relu)?;
+        let (c, fused) = mm_inner(&a2, b, false, tb, variant, bias, relu, half)?;
         let mut out = d.batch_a.clone();
         out.extend([m, n]);
         return Ok((super::reshape(&c, &out)?, fused));
@@ -163,7 +176,7 @@ fn mm_inner(
             let len = MAX_K.min(k - start);
             let ap = super::slice(&a.detach(), ka, start, len)?;
             let bp = super::slice(&b.detach(), kb, start, len)?;
-            let part = mm_variant(&ap, &bp, ta, tb, variant)?;
+            let part = mm_inner(&ap, &bp, ta, tb, variant, None, false, half)?.0;
             acc = Some(match acc {
                 None => part,
                 Some(c) => super::add(&c, &part)?,
@@ -175,7 +188,7 @@ fn mm_inner(
             false,
         ));
     }
-    let variant = match variant {
+    let mut variant = match variant {
         Some(v) => v,
         None => gpu.variant("matmul", shape_class(batch, m, k, n))?,
     };
@@ -201,6 +214,17 @@ fn mm_inner(
     };
     if variant == "packed" && packed(&strided, a, b, &c)? {
         return Ok((c, false));
+    }
+    if variant == "tiled_f16" {
+        if half {
+            tiled_f16(&strided, a, b, &c)?;
+            return Ok((c, false));
+        }
+        // f32 everywhere else: tiled_vec4's kernels, or general's where the adapter lacks them.
+        variant = match gpu.variant_unsupported("matmul", "tiled_vec4") {
+            None => "tiled_vec4",
+            Some(_) => "general",
+        };
     }
     if variant == "shuffle" || variant == "packed" {
         let bias = bias.filter(|t| t.shape() == [n] && batch == 1);
@@ -664,6 +688,45 @@ pub(super) fn packed_blocks(
     Ok(())
 }
 
+/// The `tiled_f16` product (half-precision scopes only, engine/half.rs): op(B) as a
+/// contiguous f16 copy (a parameter's cached for the scope), op(A) rounded to f16 as the
+/// kernel loads it, f32 accumulation; C contiguous.
+fn tiled_f16(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor) -> Result<()> {
+    let batch_b = if s.b_sb == 0 { 1 } else { s.batch };
+    let b16 = crate::engine::half::f16_operand(
+        b,
+        [s.k, s.n, batch_b],
+        [s.off_b, s.b_sb, s.b_sk, s.b_sn],
+    )?;
+    let p = Params::new()
+        .u(s.m)
+        .u(s.n)
+        .u(s.k)
+        .u(s.batch)
+        .u(s.off_a)
+        .u(0)
+        .u(s.off_c)
+        .u(s.a_sb)
+        .u(s.a_sm)
+        .u(s.a_sk)
+        .u(if batch_b == 1 { 0 } else { s.k * s.n })
+        .u(s.n)
+        .u(1);
+    let groups = [
+        s.n.div_ceil(64) as u32,
+        s.m.div_ceil(64) as u32,
+        s.batch as u32,
+    ];
+    a.gpu().dispatch(
+        "matmul_f16",
+        "matmul_tiled_f16",
+        &[],
+        &[a.buf(), &b16, c.buf()],
+        &p,
+        groups,
+    )
+}
+
 /// The `packed` matmul: op(A) and op(B) packed on the device into zero-padded uniform tiles
 /// (`matmul_pack`), then a dispatch of `matmul_packed` per (batch, MT × NT block of C, 4 K
 /// tiles). Returns false, recording nothing, when the packed operands would exceed the
@@ -714,7 +777,7 @@ fn packed(s: &Strided, a: &Tensor, b: &Tensor, c: &Tensor) -> Result<bool> {
 /// equal, or absent on one side (shared over the other's batch).
 pub fn matmul(a: &Tensor, b: &Tensor, ta: bool, tb: bool) -> Result<Tensor> {
     same_gpu("matmul", a, b)?;
-    let c0 = mm_raw(a, b, ta, tb)?;
+    let c0 = mm_inner(a, b, ta, tb, None, None, false, half_ok(&[a, b]))?.0;
     let gpu = a.gpu();
     if !gpu.wants_grad(&[a, b]) {
         return Ok(c0);
@@ -796,7 +859,8 @@ fn linear_act(x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> 
         return if relu { y.relu() } else { Ok(y) };
     }
     let gpu = x.gpu();
-    let (c0, fused) = mm_inner(x, w, false, false, None, Some(b), relu)?;
+    let half = half_ok(&[x, w, b]);
+    let (c0, fused) = mm_inner(x, w, false, false, None, Some(b), relu, half)?;
     let c0 = if fused {
         c0
     } else {
