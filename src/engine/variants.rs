@@ -295,9 +295,9 @@ pub const FAMILIES: &[Family] = &[
                     k("matmul_f16", "matmul_tiled_f16"),
                 ],
                 about: "GPU-shaped, for imagination: tiled with f16 operands (A rounded into f16 tiles, \
-                        a parameter B read from an f16 copy made once per half-precision scope) and \
-                        f32 accumulation, in products no gradient flows through inside \
-                        Gpu::half_precision; tiled_vec4 (or general) everywhere else",
+                        B read from an f16 copy, a parameter's made once per half-precision scope) \
+                        and f32 accumulation, in products no gradient flows through inside \
+                        Gpu::half_precision; tiled_vec4's kernels (or general's) everywhere else",
             },
         ],
     },
@@ -333,7 +333,8 @@ pub const FAMILIES: &[Family] = &[
                 ],
                 about: "llvmpipe-shaped: implicit's products on packed's core: each chunk's patches \
                         packed straight from the image into 64 KiB uniform tiles (no patch matrix \
-                        written), then matmul_packed; implicit where the tiles would not fit",
+                        written), then matmul_packed; implicit for products of at most 32 columns \
+                        and where the tiles would not fit",
             },
         ],
     },
