@@ -529,13 +529,15 @@ fn tune_matmul(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
         } else {
             ops::uniform(gpu, &[k, n], 7, 2)?
         };
+        // B a parameter, timed in one half-precision scope: `tiled_f16` as imagination runs
+        // it (the weight's f16 copy made by the untimed first run, then reused).
+        let b = b.into_leaf();
         for &v in runnable {
-            let s = time_it(gpu, || {
-                // In a half-precision scope: `tiled_f16` is timed as imagination runs it.
-                gpu.half_precision(|| {
+            let s = gpu.half_precision(|| {
+                time_it(gpu, || {
                     gpu.no_grad(|| ops::matmul::mm_variant(&a, &b, false, tb, Some(v)))
+                        .map(drop)
                 })
-                .map(drop)
             })?;
             out.push(Timing {
                 family: "matmul".into(),
