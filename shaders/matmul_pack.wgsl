@@ -61,16 +61,7 @@ fn matmul_pack(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_i
 // (frame, qi·STRIDE − PAD_H + kh, qj·STRIDE − PAD_W + kw, c), 0 outside (conv2d.wgsl's
 // im2col). TRANS packs its transpose (rows pc, columns q: a weight gradient's A). `rows` and
 // `cols` bound the packed matrix; the strides of `Pack` are unused.
-override HB: u32 = 1u;
-override WB: u32 = 1u;
-override GC: u32 = 1u;
-override HS: u32 = 1u;
-override WS: u32 = 1u;
-override KS: u32 = 1u;
-override STRIDE: u32 = 1u;
-override PAD_H: u32 = 0u;
-override PAD_W: u32 = 0u;
-override TRANS: bool = false;
+//! include conv_geometry
 
 // The patch matrix's element (q, pc), q and pc in range; loaded at a clamped address and
 // zeroed outside the image (no branch around the load).

@@ -299,16 +299,7 @@ fn matmul_packed(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation
 // Each element is the sum of a row part and a column part, so a lane keeps R row parts and
 // decodes its own k once per 8 k: (offset, y, x) with the pixel at offset_q + offset_pc when
 // 0 ≤ y_q + kh < HB and 0 ≤ x_q + kw < WB.
-override HB: u32 = 1u;
-override WB: u32 = 1u;
-override GC: u32 = 1u;
-override HS: u32 = 1u;
-override WS: u32 = 1u;
-override KS: u32 = 1u;
-override STRIDE: u32 = 1u;
-override PAD_H: u32 = 0u;
-override PAD_W: u32 = 0u;
-override TRANS: bool = false;
+//! include conv_geometry
 
 // A patch row's part (q: its top-left pixel, possibly outside) or a column's (pc: kh, kw).
 struct Part {

@@ -65,6 +65,10 @@ pub const INCLUDES: &[(&str, &str)] = &[
         "matmul_params",
         include_str!("../../shaders/include/matmul_params.wgsl"),
     ),
+    (
+        "conv_geometry",
+        include_str!("../../shaders/include/conv_geometry.wgsl"),
+    ),
 ];
 
 /// Environment variable: a directory whose `NAME.wgsl` files replace the built-in kernel

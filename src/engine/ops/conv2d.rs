@@ -102,6 +102,29 @@ impl Geom {
     fn patch(&self) -> usize {
         self.k * self.k * self.c
     }
+    /// (M, K, N) of the patch matrix of `big` (F, h_b, w_b, C) — (F·h_s·w_s, K·K·C), or its
+    /// transpose with `trans` — times `b`, which must be (K, N).
+    fn product(
+        &self,
+        big: &Tensor,
+        b: &Tensor,
+        trans: bool,
+        variant: &str,
+    ) -> Result<(usize, usize, usize)> {
+        let q = big.shape()[0] * self.h_s * self.w_s;
+        let (m, k) = if trans {
+            (self.patch(), q)
+        } else {
+            (q, self.patch())
+        };
+        match *b.shape() {
+            [bk, n] if bk == k => Ok((m, k, n)),
+            _ => Err(Error::Shape(format!(
+                "conv ({variant}): B {:?} must be ({k}, N)",
+                b.shape()
+            ))),
+        }
+    }
     /// The shader's override constants: the geometry is compiled into the pipeline.
     fn consts(&self) -> [(&'static str, f64); 9] {
         self.consts_named(["HB", "WB", "C", "HS", "WS", "K", "STRIDE", "PAD_H", "PAD_W"])
@@ -191,19 +214,7 @@ fn implicit_gemm(
     bias: Option<&Tensor>,
 ) -> Result<Option<Tensor>> {
     let gpu = big.gpu();
-    let q = big.shape()[0] * g.h_s * g.w_s;
-    let (m, k) = if trans {
-        (g.patch(), q)
-    } else {
-        (q, g.patch())
-    };
-    let n = b.shape()[1];
-    if b.shape() != [k, n] {
-        return Err(Error::Shape(format!(
-            "conv (implicit): B {:?} must be ({k}, N)",
-            b.shape()
-        )));
-    }
+    let (m, k, n) = g.product(big, b, trans, "implicit")?;
     let rows = super::matmul::SHUFFLE_ROWS;
     let wgy = m.div_ceil(rows).next_power_of_two().min(4);
     let grid = n.div_ceil(32) * m.div_ceil(rows * wgy);
@@ -344,19 +355,7 @@ fn packed_gemm(
     let gpu = big.gpu();
     let frames = big.shape()[0];
     let per = g.h_s * g.w_s;
-    let q = frames * per;
-    let (m, k) = if trans {
-        (g.patch(), q)
-    } else {
-        (q, g.patch())
-    };
-    let n = b.shape()[1];
-    if b.shape() != [k, n] {
-        return Err(Error::Shape(format!(
-            "conv (packed): B {:?} must be ({k}, N)",
-            b.shape()
-        )));
-    }
+    let (m, k, n) = g.product(big, b, trans, "packed")?;
     if m == 0 || n == 0 || k == 0 {
         return Ok(None);
     }
