@@ -42,6 +42,11 @@ fn cases() -> Vec<(usize, usize, usize, usize, usize, ConvSpec)> {
         // 99 output rows and 40 columns: partial row groups and two column groups.
         (1, 9, 11, 6, 40, ConvSpec::new(3, 1, 1)),
         (2, 6, 6, 17, 33, ConvSpec::new(4, 2, 1)),
+        // Stride 1: the input gradient is a convolution with the flipped kernel, here over
+        // 36 output columns (packed's own path) ...
+        (2, 5, 6, 36, 8, ConvSpec::new(3, 1, 1)),
+        // ... and not where the padding reaches the kernel's size (K − 1 − p < 0).
+        (1, 3, 4, 2, 3, ConvSpec::new(1, 1, 1)),
         (
             1,
             6,

@@ -18,14 +18,14 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// The binary with `args` and `envs`, the tuning policy and forced kernels cleared unless
-/// given, and its own autotune cache in `cache`.
+/// The binary with `args` and `envs`: selection by rule (`EMERALD_TUNE=off`) and no
+/// forced kernels unless given, and its own autotune cache in `cache`.
 fn run(args: &[&str], envs: &[(&str, &str)], cache: &Path) -> Output {
     let mut c = Command::new(BIN);
     c.args(args)
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .env("EMERALD_CACHE_DIR", cache)
-        .env_remove("EMERALD_TUNE")
+        .env("EMERALD_TUNE", "off")
         .env_remove("EMERALD_KERNELS")
         .env_remove("EMERALD_SHADERS_DIR");
     for (k, v) in envs {
@@ -197,7 +197,7 @@ fn autotune_cache_is_written_reused_and_ignored_when_the_driver_changes() {
         Some(2),
         "{cache3}"
     );
-    // By rule (the default on a CPU adapter, and what tests and CI use): no tuning at all.
+    // By rule (what tests and CI use): no tuning at all.
     let rule = run(&["kernels"], &[("EMERALD_TUNE", "off")], &tmp("rule"));
     let (so4, se4) = text(&rule);
     assert!(
@@ -325,7 +325,7 @@ fn gpu_check_quick_runs_end_to_end() {
         .env("TRAIN_S", "8")
         .env("COLD_S", "8")
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
-        .env_remove("EMERALD_TUNE")
+        .env("EMERALD_TUNE", "off")
         .env_remove("EMERALD_KERNELS")
         .output()
         .expect("run gpu-check.sh");

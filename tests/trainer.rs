@@ -603,7 +603,7 @@ fn runs_record_their_kernel_variants_and_resume_with_them() {
         let mut c = Command::new(BIN);
         c.args(args)
             .env("XDG_RUNTIME_DIR", std::env::temp_dir())
-            .env_remove("EMERALD_TUNE")
+            .env("EMERALD_TUNE", "off")
             .env_remove("EMERALD_KERNELS");
         if let Some(k) = kernels {
             c.env("EMERALD_KERNELS", k);

@@ -27,7 +27,7 @@ pub fn run(adapter: Option<&str>, tune: bool, clear_cache: bool) -> Result<()> {
     println!(
         "tuning: {TUNE_ENV}={} → {}; cache {}",
         std::env::var(TUNE_ENV).unwrap_or_else(|_| "auto".into()),
-        if policy.tunes(i.device_type == wgpu::DeviceType::Cpu) {
+        if policy.tunes() {
             "tuned on first use"
         } else {
             "selected by rule"

@@ -194,7 +194,7 @@ impl Gpu {
         }
         let (forced, tunes, cpu) = {
             let s = self.0.selection.borrow();
-            (s.forced(family, class), s.policy.tunes(s.cpu), s.cpu)
+            (s.forced(family, class), s.policy.tunes(), s.cpu)
         };
         if let Some(v) = forced {
             self.set_choice(family, class, v, Source::Forced)?;
@@ -353,7 +353,16 @@ impl Gpu {
                 return Ok(Vec::new());
             }
         }
-        let runnable = self.runnable(family);
+        let cpu = self.0.selection.borrow().cpu;
+        let mut runnable = self.runnable(family);
+        // On a CPU adapter only the variants shaped for it (the rule's candidates per class).
+        if cpu {
+            runnable.retain(|v| {
+                f.classes
+                    .iter()
+                    .any(|c| variants::candidates(family, c, true).contains(v))
+            });
+        }
         eprintln!(
             "tuning `{family}` kernels on {} (once per adapter and driver; cached in {}): \
              timing {} …",
@@ -373,7 +382,8 @@ impl Gpu {
         for class in f.classes {
             // The variant with the least total time over the class's shapes.
             let mut best: Option<(&'static str, f64)> = None;
-            for v in &runnable {
+            let shaped = |v: &str| !cpu || variants::candidates(family, class, true).contains(&v);
+            for v in runnable.iter().filter(|v| shaped(v)) {
                 let total: f64 = timings
                     .iter()
                     .filter(|t| t.class == *class && t.variant == *v)
@@ -383,7 +393,6 @@ impl Gpu {
                     best = Some((v, total));
                 }
             }
-            let cpu = self.0.selection.borrow().cpu;
             let v = best
                 .map(|(v, _)| v)
                 .unwrap_or_else(|| variants::rule(family, class, cpu, |v| runnable.contains(&v)));

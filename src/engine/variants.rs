@@ -497,9 +497,24 @@ pub fn unsupported(
 }
 
 /// The rule: the variant of (family, class) on an adapter of this kind, among those it can
-/// run (`ok`). Tests and CI select by this rule, never by timing.
+/// run (`ok`). Tests and CI select by this rule, never by timing (`tools/test.sh` and
+/// `.cargo/config.toml` set `EMERALD_TUNE=off`).
 pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> &'static str {
-    let prefs: &[&'static str] = match (family, class, cpu) {
+    let fallback = family_first(family);
+    candidates(family, class, cpu)
+        .iter()
+        .copied()
+        .find(|v| ok(v))
+        .unwrap_or(fallback)
+}
+
+/// The variants shaped for (family, class) on an adapter of this kind, the rule's first.
+/// On CPU adapters the tuner times only these: which of `packed` and `shuffle` wins the
+/// `big` products (and `packed` or `implicit` the convolutions) depends on the machine —
+/// `packed` was 3.0–3.2× `shuffle` at 1024³ on one 2-core EPYC VM and 0.69× on another
+/// (BENCHMARKS.md, issue 25) — while the GPU-shaped tiles are never close on llvmpipe.
+pub fn candidates(family: &str, class: &str, cpu: bool) -> &'static [&'static str] {
+    match (family, class, cpu) {
         // CPU adapters: measured on lavapipe 2026-12-16 (BENCHMARKS.md, issue 14): shuffle
         // 1.6–5× fast on the model's shapes; packed loses on the small preset's (a dispatch
         // per block: a small world-model update 2.22 s with packed, 1.99 s with shuffle)
@@ -519,9 +534,7 @@ pub fn rule(family: &str, class: &str, cpu: bool, ok: impl Fn(&str) -> bool) -> 
         ("attention", _, true) => &["wg256"],
         ("attention", _, false) => &["wg64", "wg256"],
         _ => &[],
-    };
-    let fallback = family_first(family);
-    prefs.iter().copied().find(|v| ok(v)).unwrap_or(fallback)
+    }
 }
 
 fn family_first(family: &str) -> &'static str {
@@ -633,7 +646,8 @@ pub fn format_choices(choices: &[Choice]) -> String {
 /// The tuning policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TunePolicy {
-    /// Tune on GPUs, rule on CPU adapters.
+    /// Tune (once per adapter and driver, cached): every variant on GPUs, the rule's
+    /// candidates on CPU adapters.
     Auto,
     On,
     Off,
@@ -651,16 +665,14 @@ impl TunePolicy {
             "1" | "on" | "yes" => Ok(TunePolicy::On),
             "0" | "off" | "no" => Ok(TunePolicy::Off),
             v => Err(Error::Invalid(format!(
-                "{TUNE_ENV}={v}: choose auto (tune on GPUs), on or off"
+                "{TUNE_ENV}={v}: choose auto (tune once per adapter, cached), on or off"
             ))),
         }
     }
-    pub fn tunes(self, cpu: bool) -> bool {
-        match self {
-            TunePolicy::Auto => !cpu,
-            TunePolicy::On => true,
-            TunePolicy::Off => false,
-        }
+    /// Whether variants are chosen by timing (`On` and `Auto` alike: `On` is kept for
+    /// the scripts that name it).
+    pub fn tunes(self) -> bool {
+        self != TunePolicy::Off
     }
 }
 

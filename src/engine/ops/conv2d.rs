@@ -610,9 +610,16 @@ pub(crate) fn conv2d_variant(
                 )?,
                 false => None,
             };
+            // Stride 1: dx is the convolution of dy with the flipped kernel, no patches.
+            let dx_flipped = match needs[0] && spec.stride == 1 {
+                true => {
+                    stride1_input_grad(path, g, &w2, &spec, s.cin, s.cout, (s.h, s.w), (ho, wo))?
+                }
+                false => None,
+            };
             for &(f0, fb) in &chunks {
                 let gc = super::slice(g, 0, f0, fb)?.reshape(&[fb * ho * wo, s.cout])?;
-                if needs[0] {
+                if needs[0] && dx_flipped.is_none() {
                     let dcol = super::matmul(&gc, &w2, false, true)?;
                     dx_parts.push(col2im(&dcol, fb, &geom)?);
                 }
@@ -630,7 +637,11 @@ pub(crate) fn conv2d_variant(
                     })
                     .transpose()?,
             };
-            let mut r = vec![needs[0].then(|| join(dx_parts)).transpose()?, dw];
+            let dx = match dx_flipped {
+                Some(d) => Some(d),
+                None => needs[0].then(|| join(dx_parts)).transpose()?,
+            };
+            let mut r = vec![dx, dw];
             if has_bias {
                 r.push(needs[2].then(|| bias_grad(g, s.cout)).transpose()?);
             }
@@ -638,6 +649,52 @@ pub(crate) fn conv2d_variant(
         }),
     );
     Ok(y)
+}
+
+/// The input gradient of a stride-1 convolution as a convolution: dx = dy ⋆ w′ with
+/// w′[a, b, o, i] = w[K−1−a, K−1−b, i, o] and padding K−1−p on each side, so `implicit` and
+/// `packed` run it without the (B·H·W, K·K·Cin) patch gradient and its col2im (the residual
+/// blocks' 3×3 convolutions, the paper step's largest col2im). dy (B, Ho, Wo, Cout),
+/// w2 (K·K·Cin, Cout) → (B, H, W, Cin); `None` on the im2col path, with padding ≥ K, or
+/// where `patch_gemm` declines.
+#[allow(clippy::too_many_arguments)]
+fn stride1_input_grad(
+    path: Path,
+    dy: &Tensor,
+    w2: &Tensor,
+    spec: &ConvSpec,
+    cin: usize,
+    cout: usize,
+    (h, w): (usize, usize),
+    (ho, wo): (usize, usize),
+) -> Result<Option<Tensor>> {
+    let k = spec.k;
+    if path == Path::Im2col || spec.pad.iter().any(|&p| p >= k) {
+        return Ok(None);
+    }
+    let gpu = dy.gpu();
+    // (K², Cout·Cin) with the K² window entries reversed: reversing (a·K + b) flips both axes.
+    let rev: Vec<f32> = (0..k * k).rev().map(|i| i as f32).collect();
+    let rev = gpu.upload("conv flip", &[k * k], &rev)?;
+    let wt = w2
+        .reshape(&[k * k, cin, cout])?
+        .permute(&[0, 2, 1])?
+        .reshape(&[k * k, cout * cin])?;
+    let wf = super::embedding(&wt, &rev)?.reshape(&[k * k * cout, cin])?;
+    let geom = Geom {
+        h_b: ho,
+        w_b: wo,
+        c: cout,
+        h_s: h,
+        w_s: w,
+        k,
+        stride: 1,
+        pad_h: k - 1 - spec.pad[0],
+        pad_w: k - 1 - spec.pad[2],
+    };
+    patch_gemm(path, dy, &geom, &wf, false, None)?
+        .map(|d| d.reshape(&[dy.shape()[0], h, w, cin]))
+        .transpose()
 }
 
 /// Transposed convolution with symmetric padding: x (B, H, W, Cin), w (K, K, Cin, Cout),

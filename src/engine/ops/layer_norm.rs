@@ -127,7 +127,7 @@ fn layer_norm_fused(
                     .u(gs.off())
                     .u(bs.off())
                     .f(eps)
-                    .u(LOOP_CHUNK)
+                    .u(param_chunk(rows, cols))
                     .u(rs.off());
                 let mut r = vec![None; needs.len()];
                 if needs[0] || (needs.len() > 3 && needs[3]) {
@@ -157,7 +157,7 @@ fn layer_norm_fused(
                     }
                 }
                 if needs[1] || needs[2] {
-                    let chunks = rows.div_ceil(LOOP_CHUNK);
+                    let chunks = rows.div_ceil(param_chunk(rows, cols));
                     let parts = gpu.empty("layer_norm dgamma dbeta", &[chunks, 2, cols], false)?;
                     gpu.dispatch(
                         "layer_norm",
@@ -184,4 +184,13 @@ fn layer_norm_fused(
         );
     }
     Ok(y)
+}
+
+/// Rows per invocation of `layer_norm_backward_params`: each invocation sums one column
+/// over a chunk of rows, so with LOOP_CHUNK-row chunks a (65536, 32) input (the residual
+/// blocks' 32-channel maps of 64 frames) had 128 invocations, one workgroup, one of
+/// llvmpipe's threads. Chunks sized for ≥ 16384 invocations (64 workgroups) keep every
+/// thread busy; the partial sums are then added by `sum` over ⌈rows / chunk⌉.
+fn param_chunk(rows: usize, cols: usize) -> usize {
+    (rows * cols / 16384).clamp(64, LOOP_CHUNK)
 }
