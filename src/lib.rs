@@ -12,6 +12,7 @@ pub mod error;
 pub mod files;
 pub mod model;
 pub mod nn;
+pub mod play;
 pub mod replay;
 pub mod trainer;
 

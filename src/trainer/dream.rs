@@ -32,6 +32,49 @@ pub fn dream(
     out: &Path,
     maker: &EnvMaker,
 ) -> Result<(usize, usize)> {
+    let d = dream_frames(agent, cfg, seed, context, horizon, maker)?;
+    write_grid(out, &d.real, &d.model, d.frames, d.context)?;
+    Ok((d.frames, d.frames - d.context))
+}
+
+/// One dream's frames: real (the episode) and the model's (reconstructed for the first
+/// `context`, imagined after), `frames` of each as 64×64 RGB bytes.
+pub struct DreamFrames {
+    pub real: Vec<u8>,
+    pub model: Vec<u8>,
+    pub frames: usize,
+    pub context: usize,
+}
+
+impl DreamFrames {
+    /// The dream as an animation, real (left) beside the model (right), 8 frames a second.
+    pub fn save_gif(&self, path: &Path) -> Result<()> {
+        use super::video::{FRAME_BYTES, Gif, dream_frame, dream_frame_size};
+        let (w, h) = dream_frame_size();
+        let mut g = Gif::create(path, w, h, 12)?;
+        for t in 0..self.frames {
+            let r = t * FRAME_BYTES..(t + 1) * FRAME_BYTES;
+            g.push(&dream_frame(
+                &self.real[r.clone()],
+                &self.model[r],
+                t,
+                self.context,
+            ))?;
+        }
+        g.finish().map(drop)
+    }
+}
+
+/// Plays one episode with the agent, observes `context` frames and imagines the rest of
+/// up to `horizon` under the actions taken.
+pub fn dream_frames(
+    agent: &Agent,
+    cfg: &TrainConfig,
+    seed: u64,
+    context: usize,
+    horizon: usize,
+    maker: &EnvMaker,
+) -> Result<DreamFrames> {
     if context == 0 || horizon == 0 {
         return Err(Error::Invalid(
             "dream: --context and --horizon must be at least 1".into(),
@@ -136,8 +179,13 @@ pub fn dream(
     for t in &imagined {
         bottom.extend(to_bytes(t)?);
     }
-    write_grid(out, &frames, &bottom, total, context)?;
-    Ok((total, dreamed))
+    frames.truncate(total * FRAME);
+    Ok(DreamFrames {
+        real: frames,
+        model: bottom,
+        frames: total,
+        context,
+    })
 }
 
 /// Frames per row of the grid, the gap between them and the label column's width.
@@ -160,7 +208,7 @@ pub fn grid_size(n: usize) -> (usize, usize) {
 /// The picture: `n` frames, 16 a row; in each block the real frames (top) and the model's
 /// (bottom: reconstructed before frame `split`, imagined from it), labelled, the hand-over
 /// marked by a red line and the imagined frames by a red bar.
-fn write_grid(path: &Path, real: &[u8], model: &[u8], n: usize, split: usize) -> Result<()> {
+pub fn write_grid(path: &Path, real: &[u8], model: &[u8], n: usize, split: usize) -> Result<()> {
     use super::picture::{Anchor, Picture, TextSize};
     const RED: [u8; 3] = [210, 40, 40];
     const INK: [u8; 3] = [40, 40, 40];

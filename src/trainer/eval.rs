@@ -6,13 +6,15 @@
 
 use super::acting::{make_envs, mode_actions, observe, policy_actions};
 use super::config::TrainConfig;
+use super::video::{self, Gif};
 use crate::agent::Agent;
 use crate::engine::rng;
 use crate::envs::atari::AtariGame;
 use crate::envs::crafter::data;
 use crate::envs::tasks::Task;
 use crate::envs::{EnvMaker, EnvSpec};
-use crate::error::Result;
+use crate::error::{Error, Result};
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct EvalReport {
@@ -215,7 +217,44 @@ pub fn evaluate(
     seed: u64,
     policy: EvalPolicy,
 ) -> Result<EvalReport> {
-    run_episodes(Some((agent, policy)), cfg, maker, episodes, seed)
+    run_episodes(Some((agent, policy)), cfg, maker, episodes, seed, None)
+}
+
+/// Where and how many episodes `eval --video` writes as GIFs.
+#[derive(Debug, Clone, Copy)]
+pub struct Video<'a> {
+    pub dir: &'a Path,
+    /// Episodes written: the first ones of envs 0, 1, … in turn (episode id round·envs + env).
+    pub episodes: usize,
+}
+
+/// `evaluate` (or, without an agent, `evaluate_random`) that also writes the first
+/// `video.episodes` episodes as GIFs into `video.dir` (`episode-000.gif`, …); returns the
+/// report and the files written.
+pub fn evaluate_with_video(
+    agent: Option<(&Agent, EvalPolicy)>,
+    cfg: &TrainConfig,
+    maker: &EnvMaker,
+    episodes: usize,
+    seed: u64,
+    video: Video,
+) -> Result<(EvalReport, Vec<PathBuf>)> {
+    std::fs::create_dir_all(video.dir).map_err(|e| {
+        Error::Invalid(format!(
+            "--video {}: cannot create it: {e}",
+            video.dir.display()
+        ))
+    })?;
+    let mut written = Vec::new();
+    let report = run_episodes(
+        agent,
+        cfg,
+        maker,
+        episodes,
+        seed,
+        Some((video, &mut written)),
+    )?;
+    Ok((report, written))
 }
 
 /// A uniform random policy's evaluation (the baseline of crafter.md §3.2).
@@ -225,7 +264,7 @@ pub fn evaluate_random(
     episodes: usize,
     seed: u64,
 ) -> Result<EvalReport> {
-    run_episodes(None, cfg, maker, episodes, seed)
+    run_episodes(None, cfg, maker, episodes, seed, None)
 }
 
 fn run_episodes(
@@ -234,6 +273,7 @@ fn run_episodes(
     maker: &EnvMaker,
     episodes: usize,
     seed: u64,
+    mut video: Option<(Video, &mut Vec<PathBuf>)>,
 ) -> Result<EvalReport> {
     let n = episodes.clamp(1, 16);
     let mut quota: Vec<usize> = (0..n)
@@ -254,7 +294,27 @@ fn run_episodes(
     let mut first = vec![true; n];
     let mut state = None;
     let mut step = 0u64;
+    // The GIF being recorded per env, with its episode id (round · n + env), and the
+    // reward of the step that led to the current frame.
+    let (fw, fh) = video::episode_frame_size();
+    let mut round = vec![0usize; n];
+    let mut gifs: Vec<Option<(usize, Gif)>> = (0..n).map(|_| None).collect();
+    let mut last_r = vec![0.0f64; n];
+    let wanted = video.as_ref().map_or(0, |(v, _)| v.episodes.min(episodes));
     while quota.iter().any(|&q| q > 0) {
+        for i in 0..n {
+            let id = round[i] * n + i;
+            if id < wanted && quota[i] > 0 {
+                if gifs[i].is_none() {
+                    let path =
+                        video::episode_path(video.as_ref().map_or(Path::new("."), |v| v.0.dir), id);
+                    gifs[i] = Some((id, Gif::create(&path, fw, fh, 10)?));
+                }
+                let Some(g) = gifs[i].as_mut() else { continue };
+                let obs = &envs.obs[i * video::FRAME_BYTES..(i + 1) * video::FRAME_BYTES];
+                g.1.push(&video::episode_frame(obs, len[i], last_r[i], ret[i]))?;
+            }
+        }
         let actions: Vec<usize> = match agent {
             None => {
                 let key = rng::stream_key(seed, 0xE7A1);
@@ -290,6 +350,7 @@ fn run_episodes(
         for (i, s) in steps.iter().enumerate() {
             ret[i] += s.reward;
             len[i] += 1;
+            last_r[i] = s.reward;
             prev_a[i] = actions[i] as u8;
             first[i] = false;
             if s.done {
@@ -304,9 +365,18 @@ fn run_episodes(
                     unlocked.push(u);
                     raw.push(s.info.raw_score.unwrap_or(ret[i]));
                 }
+                if let (Some((_, mut g)), Some((_, written))) = (gifs[i].take(), video.as_mut()) {
+                    // The episode's last frame, the one its final step led to (the env
+                    // has reset to the next episode's first).
+                    let last = &envs.last_obs[i * video::FRAME_BYTES..(i + 1) * video::FRAME_BYTES];
+                    g.push(&video::episode_frame(last, len[i], s.reward, ret[i]))?;
+                    written.push(g.finish()?);
+                }
+                round[i] += 1;
                 ret[i] = 0.0;
                 len[i] = 0;
                 prev_a[i] = 0;
+                last_r[i] = 0.0;
                 first[i] = true;
             }
         }

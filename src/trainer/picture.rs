@@ -108,6 +108,35 @@ impl Picture {
         }
     }
 
+    /// `blit` with each source pixel drawn as a `scale`×`scale` block (nearest neighbour).
+    #[allow(clippy::too_many_arguments)]
+    pub fn blit_scaled(
+        &mut self,
+        x: usize,
+        y: usize,
+        w: usize,
+        h: usize,
+        src: &[u8],
+        scale: usize,
+    ) {
+        for r in 0..h * scale {
+            let yy = y + r;
+            if yy >= self.h {
+                break;
+            }
+            for c in 0..(w * scale).min(self.w.saturating_sub(x)) {
+                let s = ((r / scale) * w + c / scale) * 3;
+                let d = (yy * self.w + x + c) * 3;
+                self.px[d..d + 3].copy_from_slice(&src[s..s + 3]);
+            }
+        }
+    }
+
+    /// The pixels, row-major RGB bytes.
+    pub fn pixels(&self) -> &[u8] {
+        &self.px
+    }
+
     pub fn save_png(&self, path: &Path) -> Result<()> {
         let file = std::fs::File::create(path)
             .map_err(|e| Error::Invalid(format!("--out {}: {e}", path.display())))?;

@@ -6,6 +6,7 @@
 use super::acting::{FRAME, frames_tensor, observe, one_hot_host, policy_actions};
 use super::checkpoint;
 use super::config::TrainConfig;
+use super::eta::{RATE_WINDOW_S, RecentRate, format_eta};
 use super::state::{Counters, EnvTrack, Trainer};
 use crate::agent::Agent;
 use crate::engine::{Gpu, rng};
@@ -430,6 +431,10 @@ impl Trainer {
         let (f0, u0) = (self.counters.env_frames, self.counters.updates);
         let mut next_print = 0.0;
         let mut interrupted = false;
+        // The progress line's rates: frames and updates over the last minutes of training,
+        // measured from the first update (the prefill's random acting is not training speed).
+        let mut recent_frames = RecentRate::new(RATE_WINDOW_S);
+        let mut recent_updates = RecentRate::new(RATE_WINDOW_S);
         while self.counters.env_frames < self.cfg.steps {
             if STOP.load(Ordering::SeqCst) {
                 interrupted = true;
@@ -448,10 +453,24 @@ impl Trainer {
                 && self.replay.ready(self.cfg.seq)
                 && self.counters.frames_since_update >= self.cfg.frames_per_update as u64;
             if !ready {
+                let prefill = self.cfg.prefill as u64;
+                let el = t0.elapsed().as_secs_f64();
+                if !quiet && self.counters.env_frames < prefill && el >= next_print {
+                    next_print = el + 1.0;
+                    eprint!(
+                        "\rprefill {}/{} frames (random actions, {:.0} fps) | ETA after the prefill   ",
+                        self.counters.env_frames,
+                        prefill,
+                        (self.counters.env_frames - f0) as f64 / el.max(1e-9)
+                    );
+                    let _ = std::io::stderr().flush();
+                }
                 continue;
             }
             self.update()?;
             let el = t0.elapsed().as_secs_f64().max(1e-9);
+            recent_frames.push(el, self.counters.env_frames);
+            recent_updates.push(el, self.counters.updates);
             let fps = (self.counters.env_frames - f0) as f64 / el;
             let ups = (self.counters.updates - u0) as f64 / el;
             if self.counters.updates.is_multiple_of(self.cfg.log_every) {
@@ -525,14 +544,18 @@ impl Trainer {
                 next_print = el + 1.0;
                 let r = self.last.as_ref();
                 let rr = &self.counters.recent_returns;
-                let left =
-                    self.cfg.steps.saturating_sub(self.counters.env_frames) as f64 / fps.max(1e-9);
+                let left = self.cfg.steps.saturating_sub(self.counters.env_frames);
+                let eta = match recent_frames.eta(left) {
+                    Some(s) => format_eta(s),
+                    None => "measuring".into(),
+                };
+                let rate = |r: &RecentRate| r.rate().map_or("…".into(), |v| format!("{v:.2}"));
                 eprint!(
-                    "\rframes {}/{} | {:.1} fps | {:.2} upd/s | wm {:.2} actor {:.3} critic {:.2} | return {} | ETA {}   ",
+                    "\rframes {}/{} | {} fps | {} upd/s | wm {:.2} actor {:.3} critic {:.2} | return {} | ETA {}   ",
                     self.counters.env_frames,
                     self.cfg.steps,
-                    fps,
-                    ups,
+                    rate(&recent_frames),
+                    rate(&recent_updates),
                     r.map_or(f32::NAN, |r| r.wm.total),
                     r.map_or(f32::NAN, |r| r.actor),
                     r.map_or(f32::NAN, |r| r.critic),
@@ -541,7 +564,7 @@ impl Trainer {
                     } else {
                         format!("{:.2}", rr.iter().sum::<f64>() / rr.len() as f64)
                     },
-                    eta(left)
+                    eta
                 );
                 let _ = std::io::stderr().flush();
             }
@@ -571,18 +594,6 @@ fn resident_bytes() -> Option<u64> {
         .parse()
         .ok()?;
     Some(kb * 1024)
-}
-
-fn eta(secs: f64) -> String {
-    if !secs.is_finite() {
-        return "–".into();
-    }
-    let s = secs as u64;
-    if s >= 3600 {
-        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
-    } else {
-        format!("{}m{:02}s", s / 60, s % 60)
-    }
 }
 
 /// Appends one line to a log file of the run directory.

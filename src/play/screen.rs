@@ -1,0 +1,198 @@
+//! The picture `play` shows: the 64×64 frame scaled ×7 by nearest neighbour, and beside it
+//! a panel — episode, step, reward and return, step time; Crafter's inventory and
+//! achievements; the agent's action probabilities as bars and its value; in a dream the
+//! predicted reward and continuation; the keys.
+
+use super::{Mode, Session};
+use crate::trainer::picture::{Anchor, Picture, Rgb, TextSize};
+
+/// Scale of the frame and where it sits.
+pub const SCALE: usize = 7;
+pub const FRAME_X: usize = 8;
+pub const FRAME_Y: usize = 8;
+const SIDE: usize = 64;
+const PANEL_X: i64 = (FRAME_X + SIDE * SCALE + 12) as i64;
+/// The window's size in pixels (tall enough for Crafter's agent panel with every
+/// achievement unlocked).
+pub const WIDTH: usize = FRAME_X + SIDE * SCALE + 12 + 300;
+pub const HEIGHT: usize = 540;
+
+const BACK: Rgb = [22, 22, 26];
+const INK: Rgb = [225, 225, 225];
+const DIM: Rgb = [140, 140, 150];
+const GREEN: Rgb = [70, 200, 100];
+const RED: Rgb = [230, 80, 80];
+const BAR: Rgb = [80, 140, 230];
+const BAR_TOP: Rgb = [240, 190, 60];
+
+/// What the window adds to the session's state: its title line and whether it is paused.
+pub struct Overlay<'a> {
+    pub title: &'a str,
+    pub paused: bool,
+    /// A line about the step rate ("5 steps/s", "one step per key").
+    pub pace: &'a str,
+}
+
+struct Cursor<'a> {
+    pic: &'a mut Picture,
+    y: i64,
+}
+
+impl Cursor<'_> {
+    fn line(&mut self, s: &str, c: Rgb) {
+        self.pic
+            .text(PANEL_X, self.y, s, c, Anchor::Left, TextSize::Small);
+        self.y += 11;
+    }
+    fn title(&mut self, s: &str) {
+        self.y += 3;
+        self.pic
+            .text(PANEL_X, self.y, s, DIM, Anchor::Left, TextSize::Small);
+        self.y += 11;
+    }
+    /// Items in two columns.
+    fn columns(&mut self, items: &[String], c: Rgb) {
+        for pair in items.chunks(2) {
+            self.pic
+                .text(PANEL_X, self.y, &pair[0], c, Anchor::Left, TextSize::Small);
+            if let Some(b) = pair.get(1) {
+                self.pic
+                    .text(PANEL_X + 150, self.y, b, c, Anchor::Left, TextSize::Small);
+            }
+            self.y += 10;
+        }
+    }
+}
+
+fn signed(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else {
+        format!("{v:+.2}")
+    }
+}
+
+/// The window's picture for the session's current state.
+pub fn draw(s: &Session, o: &Overlay) -> Picture {
+    let sh = s.shown();
+    let mut pic = Picture::new(WIDTH, HEIGHT, BACK);
+    if sh.frame.len() == SIDE * SIDE * 3 {
+        pic.blit_scaled(FRAME_X, FRAME_Y, SIDE, SIDE, &sh.frame, SCALE);
+    }
+    // A reward is marked by a border round the frame for the step it came on.
+    let mark = if sh.reward > 0.0 {
+        Some(GREEN)
+    } else if sh.reward < 0.0 {
+        Some(RED)
+    } else {
+        None
+    };
+    if let Some(c) = mark {
+        let (x, y, side) = (
+            FRAME_X as i64 - 4,
+            FRAME_Y as i64 - 4,
+            (SIDE * SCALE + 8) as u32,
+        );
+        pic.rect(x, y, side, 3, c);
+        pic.rect(x, y + side as i64 - 3, side, 3, c);
+        pic.rect(x, y, 3, side, c);
+        pic.rect(x + side as i64 - 3, y, 3, side, c);
+    }
+    let mut c = Cursor {
+        pic: &mut pic,
+        y: FRAME_Y as i64,
+    };
+    c.pic
+        .text(PANEL_X, c.y, o.title, INK, Anchor::Left, TextSize::Large);
+    c.y += 16;
+    c.line(
+        &format!(
+            "episode {}   step {}   return {:.2}",
+            sh.episode, sh.step, sh.ret
+        ),
+        INK,
+    );
+    let rc = mark.unwrap_or(INK);
+    let reward = match (s.mode, sh.predicted) {
+        (Mode::Dream, Some((r, cont))) => {
+            format!("predicted reward {}   continue {cont:.2}", signed(r as f64))
+        }
+        _ => format!("reward {}", signed(sh.reward)),
+    };
+    c.line(&reward, rc);
+    if sh.done {
+        c.line("episode over: a new one has started", RED);
+    }
+    c.line(
+        &format!("last action {}", sh.last_action.as_deref().unwrap_or("–")),
+        INK,
+    );
+    let state = if o.paused { "   PAUSED" } else { "" };
+    c.line(
+        &format!("step {:.1} ms   {}{state}", sh.step_ms, o.pace),
+        DIM,
+    );
+    if let (Some(p), Mode::Agent { greedy }) = (&sh.policy, s.mode) {
+        c.title(&format!(
+            "policy ({}), value {}",
+            if greedy {
+                "its mode is taken"
+            } else {
+                "sampled"
+            },
+            sh.value.map_or("–".into(), |v| format!("{v:.2}"))
+        ));
+        let best = p
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map_or(0, |(i, _)| i);
+        for (a, &pr) in p.iter().enumerate() {
+            let name: String = s.action_name(a).chars().take(18).collect();
+            c.pic
+                .text(PANEL_X, c.y, &name, INK, Anchor::Left, TextSize::Small);
+            let w = (pr.clamp(0.0, 1.0) * 120.0).round() as u32;
+            let col = if a == best { BAR_TOP } else { BAR };
+            c.pic.rect(PANEL_X + 114, c.y + 1, w.max(1), 8, col);
+            c.pic.text(
+                PANEL_X + 240,
+                c.y,
+                &format!("{:.0}%", 100.0 * pr),
+                DIM,
+                Anchor::Left,
+                TextSize::Small,
+            );
+            c.y += 10;
+        }
+    }
+    if s.is_crafter()
+        && let Some(info) = &sh.info
+    {
+        let (inv, ach) = Session::crafter_lines(info);
+        c.title("inventory");
+        c.columns(&inv, INK);
+        c.title(&format!("achievements {}/22", ach.len()));
+        let ach: Vec<String> = ach.iter().map(|a| a.to_string()).collect();
+        c.columns(&ach, GREEN);
+    }
+    c.title("keys");
+    let mut help: Vec<String> = match s.mode {
+        Mode::Agent { .. } => vec![],
+        _ => s
+            .bindings
+            .iter()
+            .map(|b| format!("{:<5} {}", b.key, b.label))
+            .collect(),
+    };
+    match s.mode {
+        Mode::Agent { .. } => {
+            help.push("space pause".into());
+            help.push(".     one step".into());
+        }
+        Mode::Dream => help.push("enter back to a real frame".into()),
+        Mode::Human => {}
+    }
+    help.push("esc   quit".into());
+    c.columns(&help, DIM);
+    pic
+}
