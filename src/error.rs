@@ -23,6 +23,9 @@ pub enum Error {
     Gpu(String),
     /// Anything about arguments that is not a shape (an axis out of range, a bad probability, …).
     Invalid(String),
+    /// A file of a run could not be written (a full disk, a quota, an I/O error): which
+    /// file, what it needed and what is free.
+    Disk(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -48,6 +51,7 @@ impl fmt::Display for Error {
             ),
             Error::Gpu(s) => write!(f, "GPU error: {s}"),
             Error::Invalid(s) => write!(f, "invalid argument: {s}"),
+            Error::Disk(s) => write!(f, "cannot write the run: {s}"),
         }
     }
 }

@@ -34,6 +34,126 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// Whether an I/O error is the file system being full (ENOSPC) or over a quota (EDQUOT).
+pub fn is_no_space(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::StorageFull
+        || e.kind() == std::io::ErrorKind::QuotaExceeded
+        || matches!(e.raw_os_error(), Some(28 | 122))
+}
+
+/// Bytes free to an unprivileged writer on the file system holding `path` (statvfs); `None`
+/// where it cannot be read.
+#[cfg(unix)]
+pub fn free_space(path: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+    // SAFETY: a zeroed statvfs is a valid out-parameter; `c` is a NUL-terminated path.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (r == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+#[cfg(not(unix))]
+pub fn free_space(_: &Path) -> Option<u64> {
+    None
+}
+
+/// The free space on `path`'s file system, for messages ("unknown" where it cannot be read).
+pub fn free_text(path: &Path) -> String {
+    free_space(path).map_or_else(|| "an unknown amount".into(), crate::error::human_bytes)
+}
+
+/// Reserves disk blocks for bytes [offset, offset + len) of `file`, so that writing them
+/// later (through a memory map, where a full disk is SIGBUS, not an error) cannot fail for
+/// space. Linux: posix_fallocate; elsewhere nothing is reserved.
+#[cfg(target_os = "linux")]
+pub fn reserve(file: &std::fs::File, offset: u64, len: u64) -> std::io::Result<()> {
+    use std::os::unix::io::AsRawFd;
+    if len == 0 {
+        return Ok(());
+    }
+    // SAFETY: a valid open descriptor; posix_fallocate returns an errno, not -1.
+    let r = unsafe {
+        libc::posix_fallocate(file.as_raw_fd(), offset as libc::off_t, len as libc::off_t)
+    };
+    match r {
+        0 => Ok(()),
+        e => Err(std::io::Error::from_raw_os_error(e)),
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+pub fn reserve(_: &std::fs::File, _: u64, _: u64) -> std::io::Result<()> {
+    Ok(())
+}
+
+/// The error for a run's write that failed: which file, what it needed, what is free, and
+/// that nothing was written half-way.
+pub fn write_error(what: &str, path: &Path, needed: u64, e: &std::io::Error) -> crate::Error {
+    let dir = path.parent().unwrap_or(path);
+    let space = if is_no_space(e) {
+        format!(
+            " — the disk is full: it needs {}, the file system has {} free",
+            crate::error::human_bytes(needed),
+            free_text(dir)
+        )
+    } else {
+        String::new()
+    };
+    crate::Error::Disk(format!("{what} {}: {e}{space}", path.display()))
+}
+
+/// An exclusive lock on a run directory (`run.lock`, holding the holder's pid): an OS file
+/// lock, so the kernel releases it when the process ends, however it ends — a SIGKILLed
+/// trainer leaves no stale lock. Held as long as this value lives.
+#[derive(Debug)]
+pub struct DirLock {
+    _file: std::fs::File,
+}
+
+/// The lock file of a run directory.
+pub fn lock_path(dir: &Path) -> PathBuf {
+    dir.join("run.lock")
+}
+
+/// Takes `dir`'s lock, or says who holds it.
+pub fn lock_dir(dir: &Path) -> crate::Result<DirLock> {
+    use std::io::{Read, Seek};
+    let path = lock_path(dir);
+    let err = |e: std::io::Error| write_error("cannot take the run's lock", &path, 64, &e);
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(err)?;
+    match f.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut pid = String::new();
+            let _ = f.read_to_string(&mut pid);
+            let pid = pid.trim();
+            let who = if pid.is_empty() {
+                "another process".to_string()
+            } else {
+                format!("process {pid}")
+            };
+            return Err(crate::Error::Invalid(format!(
+                "{} is being trained by {who} (it holds {}); a second trainer would overwrite                  its checkpoints. Stop that one first (`kill {pid}` checkpoints and exits), or                  train into another --run-dir; eval, dream, plot and play can read it meanwhile",
+                dir.display(),
+                path.display()
+            )));
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(err(e)),
+    }
+    f.set_len(0).map_err(err)?;
+    f.rewind().map_err(err)?;
+    write!(f, "{}", std::process::id()).map_err(err)?;
+    f.flush().map_err(err)?;
+    Ok(DirLock { _file: f })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -61,6 +181,36 @@ mod tests {
         let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
         assert_eq!(left.len(), 1, "no temporary file is left behind");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_directory_lock_is_exclusive_names_its_holder_and_ends_with_its_value() {
+        let dir = std::env::temp_dir().join(format!("emerald-files-lock-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let held = lock_dir(&dir).expect("first lock");
+        let e = lock_dir(&dir)
+            .expect_err("a second lock is refused")
+            .to_string();
+        assert!(
+            e.contains(&format!("process {}", std::process::id())),
+            "{e}"
+        );
+        drop(held);
+        let _again = lock_dir(&dir).expect("free once dropped");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn free_space_reads_the_file_system_and_full_disks_are_recognised() {
+        assert!(free_space(&std::env::temp_dir()).is_some_and(|b| b > 0));
+        let full = std::io::Error::from_raw_os_error(28);
+        assert!(is_no_space(&full));
+        assert!(!is_no_space(&std::io::Error::from_raw_os_error(2)));
+        let msg = write_error("writing", Path::new("/tmp/x"), 2048, &full).to_string();
+        assert!(
+            msg.contains("needs 2.0 KiB") && msg.contains("free"),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -181,6 +181,10 @@ struct TrainArgs {
     /// No progress line.
     #[arg(long)]
     quiet: bool,
+    /// Refuse to start when the run (its replay file at full size, checkpoints) will not
+    /// fit on the disk; without it that is a warning.
+    #[arg(long)]
+    require_space: bool,
 }
 
 #[derive(clap::Args)]

@@ -35,6 +35,7 @@ pub fn run(adapter: Option<&str>, a: TrainArgs) -> Result<()> {
             t.counters.env_frames,
             t.counters.updates
         );
+        t.check_disk(a.require_space)?;
         let s = t.run(a.quiet)?;
         eprintln!("{s:?}");
         return Ok(());
@@ -85,6 +86,7 @@ pub fn run(adapter: Option<&str>, a: TrainArgs) -> Result<()> {
         cfg.steps
     );
     let mut t = Trainer::create(cfg, gpu, &dir, a.crafter_assets.as_deref())?;
+    t.check_disk(a.require_space)?;
     let s = t.run(a.quiet)?;
     eprintln!(
         "{} frames, {} updates, {} episodes{}; checkpoint in {}",

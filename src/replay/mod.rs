@@ -40,6 +40,9 @@ pub struct HostBatch {
     pub continued: Vec<bool>,
 }
 
+/// Frames a stream reserves disk blocks for at a time (3 MiB at 64×64×3).
+pub const RESERVE_CHUNK: usize = 256;
+
 pub struct Replay {
     envs: usize,
     /// Steps of a stream that can be sampled (capacity / envs).
@@ -48,6 +51,12 @@ pub struct Replay {
     ring: usize,
     frame: usize,
     frames: MmapMut,
+    /// The mapped file, and per stream the ring slots whose disk blocks are reserved: a
+    /// write into a sparse map on a full disk is SIGBUS, so blocks are reserved (a chunk at a
+    /// time) before a stream first writes into them, where a full disk is an error.
+    file: std::fs::File,
+    path: std::path::PathBuf,
+    reserved: Vec<usize>,
     actions: Vec<u8>,
     rewards: Vec<f32>,
     conts: Vec<u8>,
@@ -118,6 +127,9 @@ impl Replay {
             ring,
             frame: frame_bytes,
             frames,
+            file,
+            path: path.to_path_buf(),
+            reserved: vec![0; envs],
             actions: vec![0; n],
             rewards: vec![0.0; n],
             conts: vec![1; n],
@@ -159,6 +171,43 @@ impl Replay {
         (rewards, conts)
     }
 
+    /// Bytes of the replay file when every ring slot is written.
+    pub fn file_bytes(&self) -> u64 {
+        (self.ring * self.envs * self.frame) as u64
+    }
+
+    /// Bytes of the replay file whose blocks are not reserved yet (what it still grows by).
+    pub fn bytes_to_grow(&self) -> u64 {
+        let done: usize = self.reserved.iter().sum();
+        ((self.ring * self.envs - done) * self.frame) as u64
+    }
+
+    /// Reserves the disk blocks every stream's next step writes into (a chunk of
+    /// `RESERVE_CHUNK` frames when a stream reaches unreserved slots): call before a step's
+    /// pushes, so a full disk stops the step before any stream holds part of it.
+    pub fn reserve_step(&mut self) -> Result<()> {
+        for env in 0..self.envs {
+            let need = (self.written[env] as usize + 1).min(self.ring);
+            if self.reserved[env] >= need {
+                continue;
+            }
+            let from = self.reserved[env];
+            let to = (from + RESERVE_CHUNK).min(self.ring).max(need);
+            let off = ((env * self.ring + from) * self.frame) as u64;
+            let len = ((to - from) * self.frame) as u64;
+            crate::files::reserve(&self.file, off, len).map_err(|e| {
+                crate::files::write_error(
+                    "the replay cannot grow: reserving room in",
+                    &self.path,
+                    len,
+                    &e,
+                )
+            })?;
+            self.reserved[env] = to;
+        }
+        Ok(())
+    }
+
     /// Appends one step to stream `env`.
     pub fn push(&mut self, env: usize, step: &Step<'_>) -> Result<()> {
         if env >= self.envs || step.obs.len() != self.frame {
@@ -168,6 +217,9 @@ impl Replay {
                 step.obs.len(),
                 self.frame
             )));
+        }
+        if self.reserved[env] < (self.written[env] as usize + 1).min(self.ring) {
+            self.reserve_step()?;
         }
         let i = env * self.ring + (self.written[env] as usize % self.ring);
         self.frames[i * self.frame..(i + 1) * self.frame].copy_from_slice(step.obs);
@@ -297,6 +349,13 @@ impl Replay {
         self.conts = st.conts;
         self.firsts = st.firsts;
         self.written = st.written;
+        // Slots written before the checkpoint have their blocks; the rest are reserved as
+        // the streams reach them.
+        self.reserved = self
+            .written
+            .iter()
+            .map(|&w| (w as usize).min(self.ring))
+            .collect();
         self.slots = st.slots;
         self.draws = st.draws;
         Ok(())

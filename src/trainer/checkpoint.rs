@@ -105,6 +105,13 @@ impl Writer {
     }
 }
 
+fn err_text(e: Error) -> String {
+    match e {
+        Error::Disk(s) | Error::Invalid(s) => s,
+        other => other.to_string(),
+    }
+}
+
 /// Writes the trainer's checkpoint (see the module docs).
 pub fn save(t: &Trainer) -> Result<()> {
     t.replay.flush()?;
@@ -183,17 +190,35 @@ pub fn save(t: &Trainer) -> Result<()> {
     let bytes = safetensors::tensor::serialize(views, &Some(meta))
         .map_err(|e| Error::Invalid(format!("serialising the checkpoint: {e}")))?;
     let dir = &t.run_dir;
+    let cur = path(dir);
+    // What is still good when this write fails: the checkpoint in place, untouched.
+    let kept = if cur.exists() {
+        format!(
+            "; the last checkpoint {} is intact, and `train --resume` continues from it once there is room",
+            cur.display()
+        )
+    } else {
+        String::new()
+    };
     let io = |what: &str, e: std::io::Error| {
-        Error::Invalid(format!("checkpoint in {}: {what}: {e}", dir.display()))
+        Error::Invalid(format!(
+            "checkpoint in {}: {what}: {e}{kept}",
+            dir.display()
+        ))
     };
     let tmp = dir.join("checkpoint.safetensors.tmp");
-    {
-        let mut f =
-            std::fs::File::create(&tmp).map_err(|e| io("creating the temporary file", e))?;
-        f.write_all(&bytes).map_err(|e| io("writing", e))?;
-        f.sync_all().map_err(|e| io("flushing", e))?;
+    let written = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        // The whole file's blocks first: a full disk fails here, before a byte is written.
+        crate::files::reserve(&f, 0, bytes.len() as u64)?;
+        f.write_all(&bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        let err = crate::files::write_error("writing the checkpoint", &tmp, bytes.len() as u64, &e);
+        return Err(Error::Disk(format!("{}{kept}", err_text(err))));
     }
-    let cur = path(dir);
     if cur.exists() {
         std::fs::rename(&cur, prev_path(dir))
             .map_err(|e| io("keeping the previous checkpoint", e))?;

@@ -74,6 +74,8 @@ impl Trainer {
                 run_dir.display()
             ))
         })?;
+        // One trainer per run directory, before anything in it is written.
+        let lock = crate::files::lock_dir(run_dir)?;
         if checkpoint::path(run_dir).exists() {
             return Err(Error::Invalid(format!(
                 "{} already holds a run; pass --resume to continue it or choose another --run-dir",
@@ -81,21 +83,26 @@ impl Trainer {
             )));
         }
         let config_file = run_dir.join("config.toml");
-        std::fs::write(&config_file, cfg.to_toml()).map_err(|e| {
-            Error::Invalid(format!(
-                "cannot write into the run directory {}: {e}",
-                run_dir.display()
-            ))
-        })?;
-        let mut t = Self::build(cfg, gpu, run_dir, maker)?;
+        let write_config = |text: String| {
+            crate::files::write_atomic(&config_file, text.as_bytes()).map_err(|e| {
+                crate::files::write_error("writing", &config_file, text.len() as u64, &e)
+            })
+        };
+        write_config(cfg.to_toml())?;
+        let mut t = Self::build(cfg, gpu, run_dir, maker, lock)?;
         // Again, now with the env's action count.
-        std::fs::write(&config_file, t.cfg.to_toml())
-            .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", config_file.display())))?;
+        write_config(t.cfg.to_toml())?;
         t.envs.reset()?;
         Ok(t)
     }
 
-    fn build(mut cfg: TrainConfig, gpu: Gpu, run_dir: &Path, maker: EnvMaker) -> Result<Trainer> {
+    fn build(
+        mut cfg: TrainConfig,
+        gpu: Gpu,
+        run_dir: &Path,
+        maker: EnvMaker,
+        lock: crate::files::DirLock,
+    ) -> Result<Trainer> {
         // The kernel variants: the run's recorded ones (resume, or `--set kernels=…`), the
         // rest decided now (tuned or by rule) and recorded with the run.
         for note in gpu.apply_recorded_kernels(&cfg.kernels)? {
@@ -154,6 +161,8 @@ impl Trainer {
             },
             run_dir: run_dir.to_path_buf(),
             last: None,
+            log_warned: std::cell::RefCell::new(Vec::new()),
+            _lock: lock,
         })
     }
 
@@ -190,7 +199,10 @@ impl Trainer {
         }
         cfg.validate()?;
         let maker = EnvMaker::new(EnvSpec::parse(&cfg.env)?, crafter_assets)?;
-        let mut t = Self::build(cfg, gpu, run_dir, maker)?;
+        // One trainer per run directory: a second `--resume` is refused before it builds
+        // anything or touches the replay file.
+        let lock = crate::files::lock_dir(run_dir)?;
+        let mut t = Self::build(cfg, gpu, run_dir, maker, lock)?;
         checkpoint::load(&mut t)?;
         if t.maker.spec.is_python() {
             // Python envs cannot be rebuilt mid-episode (stock Crafter is not even
@@ -217,6 +229,74 @@ impl Trainer {
         Ok(t)
     }
 
+    /// Bytes one checkpoint of this run takes: the one on disk where there is one, else
+    /// every parameter with its two Adam moments and the replay's scalars, plus 1 MiB.
+    pub fn checkpoint_bytes(&self) -> u64 {
+        if let Ok(m) = std::fs::metadata(checkpoint::path(&self.run_dir)) {
+            return m.len();
+        }
+        let ag = &self.agent;
+        let params: usize = [
+            &ag.wm.params.group,
+            &ag.ac.actor_params.group,
+            &ag.ac.critic_params.group,
+            &ag.ac.slow_params.group,
+        ]
+        .iter()
+        .flat_map(|g| g.params().iter().map(|p| p.numel()))
+        .sum();
+        let slots = self.replay.file_bytes() / FRAME as u64;
+        params as u64 * 12 + slots * 7 + (1 << 20)
+    }
+
+    /// Compares what the run still needs on disk — the replay's growth to its full size,
+    /// two checkpoints and the one being written — with what the file system has: a
+    /// warning with the figures when it will not fit, an error when not even one checkpoint
+    /// fits or, with `strict` (`train --require-space`), when the run will not fit.
+    pub fn check_disk(&self, strict: bool) -> Result<()> {
+        use crate::error::human_bytes;
+        let Some(free) = crate::files::free_space(&self.run_dir) else {
+            return Ok(());
+        };
+        let ck = self.checkpoint_bytes();
+        let existing: u64 = [
+            checkpoint::path(&self.run_dir),
+            self.run_dir.join("checkpoint.prev.safetensors"),
+        ]
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len())
+        .sum();
+        let grow = self.replay.bytes_to_grow();
+        let needed = (grow + 3 * ck).saturating_sub(existing);
+        let what = format!(
+            "{} needs up to {} more on disk (the replay file growing to {}: {} more; checkpoints of {}: two kept, one being written) and its file system has {} free",
+            self.run_dir.display(),
+            human_bytes(needed),
+            human_bytes(self.replay.file_bytes()),
+            human_bytes(grow),
+            human_bytes(ck),
+            human_bytes(free)
+        );
+        // A checkpoint is written whole beside the last one before it replaces it.
+        if free < ck {
+            return Err(Error::Disk(format!(
+                "{what}: not even one checkpoint fits. Free space or choose another --run-dir"
+            )));
+        }
+        if free < needed {
+            if strict {
+                return Err(Error::Disk(format!(
+                    "{what} (--require-space). Free space, lower --set replay=…, or drop --require-space to start anyway"
+                )));
+            }
+            eprintln!(
+                "warning: {what}; the run will stop with its last checkpoint intact when the disk fills (--require-space makes this an error)"
+            );
+        }
+        Ok(())
+    }
+
     /// The random stream of acting step `frame` (action draws, latent samples).
     fn act_stream(&self, tag: u32) -> u64 {
         rng::stream_id(self.counters.env_frames, 0x4000 | tag) ^ (1 << 60)
@@ -225,6 +305,8 @@ impl Trainer {
     /// One step of every environment: record the frames on show, act, step.
     fn env_step(&mut self) -> Result<()> {
         let n = self.cfg.envs;
+        // Room for every stream's frame first: a full disk stops the step before any of it.
+        self.replay.reserve_step()?;
         for i in 0..n {
             let t = &self.tracks[i];
             self.replay.push(
@@ -311,7 +393,12 @@ impl Trainer {
                 if let Some(score) = s.info.raw_score {
                     rec["score"] = serde_json::json!(score);
                 }
-                append_line(&self.run_dir.join("episodes.jsonl"), &rec.to_string())?;
+                log_line(
+                    &self.run_dir,
+                    &self.log_warned,
+                    "episodes.jsonl",
+                    &rec.to_string(),
+                );
                 t.episode += 1;
                 t.actions.clear();
                 t.ret = 0.0;
@@ -420,7 +507,12 @@ impl Trainer {
             "pool_buffers_created": pool.created + pool.staging_created,
             "rss_bytes": resident_bytes(),
         });
-        append_line(&self.run_dir.join("metrics.jsonl"), &rec.to_string())
+        self.log_line("metrics.jsonl", &rec.to_string());
+        Ok(())
+    }
+
+    fn log_line(&self, name: &str, line: &str) {
+        log_line(&self.run_dir, &self.log_warned, name, line);
     }
 
     /// Runs until `cfg.steps` environment frames (or Ctrl-C), checkpointing as configured.
@@ -441,6 +533,17 @@ impl Trainer {
                 break;
             }
             if let Err(e) = self.env_step() {
+                // The replay could not grow (a full disk): nothing of this step was
+                // written, and the last checkpoint is what a resume continues from.
+                if let Error::Disk(d) = &e {
+                    return Err(Error::Disk(format!(
+                        "{d}\ntraining stopped at {} frames; the checkpoint in {} ({} frames ago at most) is intact: free space, then `train --resume --run-dir {}` continues from it",
+                        self.counters.env_frames,
+                        self.run_dir.display(),
+                        self.cfg.checkpoint_every as usize * self.cfg.frames_per_update,
+                        self.run_dir.display()
+                    )));
+                }
                 // An env that failed beyond its restart (a Python worker): keep what the
                 // run has learned, then stop with the reason.
                 checkpoint::save(self)?;
@@ -503,7 +606,7 @@ impl Trainer {
                 let mut j = rep.to_json();
                 j["updates"] = serde_json::json!(self.counters.updates);
                 j["env_frames"] = serde_json::json!(self.counters.env_frames);
-                append_line(&self.run_dir.join("evals.jsonl"), &j.to_string())?;
+                self.log_line("evals.jsonl", &j.to_string());
                 // And a picture of what the world model sees and imagines at this point.
                 let dreams = self.run_dir.join("dreams");
                 std::fs::create_dir_all(&dreams).map_err(|e| {
@@ -605,4 +708,19 @@ pub(crate) fn append_line(path: &Path, line: &str) -> Result<()> {
         .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", path.display())))?;
     writeln!(f, "{line}")
         .map_err(|e| Error::Invalid(format!("cannot write {}: {e}", path.display())))
+}
+
+/// Appends a line to one of the run's logs; a write that fails (a full disk) is said once
+/// per log and training goes on — the logs are not what a resume needs.
+fn log_line(dir: &Path, warned: &std::cell::RefCell<Vec<String>>, name: &str, line: &str) {
+    let path = dir.join(name);
+    if let Err(e) = append_line(&path, line) {
+        let mut warned = warned.borrow_mut();
+        if !warned.iter().any(|w| w == name) {
+            warned.push(name.to_string());
+            eprintln!(
+                "\nwarning: {e}; {name} misses lines from here while it cannot be written (training goes on, checkpoints are unaffected)"
+            );
+        }
+    }
 }

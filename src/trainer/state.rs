@@ -54,4 +54,8 @@ pub struct Trainer {
     pub run_dir: PathBuf,
     /// The last update's report (for the progress line and `metrics.jsonl`).
     pub(crate) last: Option<AgentReport>,
+    /// The logs whose failed write was already reported.
+    pub(crate) log_warned: std::cell::RefCell<Vec<String>>,
+    /// The run directory's lock, held while this trainer lives.
+    pub(crate) _lock: crate::files::DirLock,
 }
