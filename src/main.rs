@@ -204,8 +204,8 @@ struct PlayArgs {
     /// With --agent: the policy's most likely action instead of a sample.
     #[arg(long, requires = "agent")]
     greedy: bool,
-    /// Steps a second: Crafter's fixed rate (its GUI's 5; noop when no key is held) and the
-    /// agent's.
+    /// Steps a second at the fixed rate: Crafter's (its GUI's 5) and Atari's, with noop when
+    /// no key is held, and the agent's.
     #[arg(long, default_value_t = 5.0)]
     fps: f64,
     /// One step per key press instead of the fixed rate (always so for the learning tasks

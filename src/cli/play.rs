@@ -191,9 +191,9 @@ pub fn run(adapter: Option<&str>, a: PlayArgs) -> Result<()> {
             ));
         }
     };
-    // Crafter's GUI steps at a fixed rate with noop when no key is held; the tasks, and
-    // every dream, take one step per key press.
-    let per_key = a.step_per_key || session.mode == Mode::Dream || !session.is_crafter();
+    // Crafter's GUI (and Atari) step at a fixed rate with noop when no key is held; the
+    // turn-based tasks, and every dream, take one step per key press.
+    let per_key = a.step_per_key || session.mode == Mode::Dream || session.is_task();
     let per_key = per_key && !matches!(session.mode, Mode::Agent { .. });
     let pace = if script.is_some() {
         "scripted".to_string()

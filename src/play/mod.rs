@@ -376,4 +376,9 @@ impl Session {
     pub fn is_crafter(&self) -> bool {
         self.spec.is_crafter()
     }
+
+    /// A learning task (turn-based: one step per key press).
+    pub fn is_task(&self) -> bool {
+        self.spec.task().is_some()
+    }
 }
