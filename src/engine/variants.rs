@@ -8,9 +8,9 @@
 //!    class of the family);
 //! 2. a run's recorded choices (`kernels` in its config.toml and checkpoint), so that a
 //!    resumed run computes with exactly the kernels it started with;
-//! 3. the autotune cache (`tune`), when tuning is on for this adapter (`EMERALD_TUNE`:
-//!    `auto`, the default, tunes on GPUs and selects by rule on CPU adapters; `on` tunes
-//!    everywhere; `off` never tunes);
+//! 3. the autotune cache (`tune`), when tuning is on (`EMERALD_TUNE`: `auto`, the default,
+//!    and `on` tune once per adapter and driver — every variant on GPUs, the rule's
+//!    candidates per class on CPU adapters; `off` never tunes, and tests and CI set it);
 //! 4. the rule: what is best on the adapter's kind as measured so far (CPU adapters: the
 //!    register-blocked kernels written for llvmpipe; GPUs: workgroup-memory tiles and
 //!    narrower workgroups).
