@@ -87,9 +87,13 @@ pub fn reserve(_: &std::fs::File, _: u64, _: u64) -> std::io::Result<()> {
     Ok(())
 }
 
-/// The error for a run's write that failed: which file, what it needed, what is free, and
-/// that nothing was written half-way.
+/// The error for a run's write that failed: which file, what it needed and what is free.
 pub fn write_error(what: &str, path: &Path, needed: u64, e: &std::io::Error) -> crate::Error {
+    crate::Error::Disk(write_failure(what, path, needed, e))
+}
+
+/// `write_error`'s message, for callers that add to it.
+pub fn write_failure(what: &str, path: &Path, needed: u64, e: &std::io::Error) -> String {
     let dir = path.parent().unwrap_or(path);
     let space = if is_no_space(e) {
         format!(
@@ -100,7 +104,7 @@ pub fn write_error(what: &str, path: &Path, needed: u64, e: &std::io::Error) -> 
     } else {
         String::new()
     };
-    crate::Error::Disk(format!("{what} {}: {e}{space}", path.display()))
+    format!("{what} {}: {e}{space}", path.display())
 }
 
 /// An exclusive lock on a run directory (`run.lock`, holding the holder's pid): an OS file

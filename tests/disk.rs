@@ -8,7 +8,6 @@
 
 mod common;
 
-use safetensors::SafeTensors;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -88,19 +87,6 @@ fn strs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
 }
 
-/// Every tensor of a checkpoint file, by name.
-fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
-    let bytes = std::fs::read(path).expect("read checkpoint");
-    let st = SafeTensors::deserialize(&bytes).expect("parse checkpoint");
-    let mut v: Vec<(String, Vec<u8>)> = st
-        .tensors()
-        .into_iter()
-        .map(|(n, t)| (n, t.data().to_vec()))
-        .collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    v
-}
-
 /// A tmpfs of `mib` MiB, unmounted when dropped.
 struct Tmpfs(PathBuf);
 
@@ -143,6 +129,22 @@ fn fill(dir: &Path, leave: u64) -> PathBuf {
     let _ = f.flush();
     f.set_len(n.saturating_sub(leave)).expect("shrink filler");
     path
+}
+
+/// The run's checkpoint loads: `eval` reads it and checks every CRC.
+fn assert_checkpoint_loads(d: &Path) {
+    let out = run(&[
+        "eval",
+        "--run-dir",
+        &d.display().to_string(),
+        "--episodes",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
@@ -203,18 +205,7 @@ fn enospc_at_a_checkpoint_keeps_the_last_one_and_the_resumed_run_is_bit_identica
     assert!(!err.contains("panicked"), "{err}");
     // Nothing half-written is left, and the last checkpoint loads (eval checks every CRC).
     assert!(!d.join("checkpoint.safetensors.tmp").exists());
-    let out = run(&[
-        "eval",
-        "--run-dir",
-        &d.display().to_string(),
-        "--episodes",
-        "1",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_checkpoint_loads(&d);
     // Space back: the resumed run finishes where the uninterrupted one did, bit for bit.
     std::fs::remove_file(&filler).expect("free space");
     let out = run(&strs(&resume_args(&d, 96)));
@@ -224,7 +215,8 @@ fn enospc_at_a_checkpoint_keeps_the_last_one_and_the_resumed_run_is_bit_identica
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        tensors(&ck) == tensors(&whole.join("run/checkpoint.safetensors")),
+        common::checkpoint_tensors(&ck)
+            == common::checkpoint_tensors(&whole.join("run/checkpoint.safetensors")),
         "the run resumed after the full disk differs from the uninterrupted one"
     );
     std::fs::remove_dir_all(&whole).ok();
@@ -261,18 +253,7 @@ fn enospc_while_the_replay_grows_stops_cleanly_and_require_space_refuses_up_fron
             && err.contains("intact"),
         "{err}"
     );
-    let out = run(&[
-        "eval",
-        "--run-dir",
-        &d.display().to_string(),
-        "--episodes",
-        "1",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_checkpoint_loads(&d);
     // --require-space: the same shortfall, on the emptied disk, is an error before any
     // training.
     std::fs::remove_dir_all(&d).expect("empty the disk");
@@ -320,18 +301,7 @@ fn a_second_trainer_is_refused_naming_the_holder_which_is_unharmed() {
     let mut err = String::new();
     std::io::Read::read_to_string(first.stderr.as_mut().expect("stderr"), &mut err).ok();
     assert!(status.success(), "the first trainer is unharmed: {err}");
-    let out = run(&[
-        "eval",
-        "--run-dir",
-        &d.display().to_string(),
-        "--episodes",
-        "1",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_checkpoint_loads(&d);
 }
 
 #[test]

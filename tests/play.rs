@@ -157,37 +157,37 @@ fn env_frames(env: &str, seed: u64, actions: &[usize]) -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// `play ARGS` pressing `keys` (a script in `dir`), its window read back after every step
+/// into `dir/NAME`; asserts it succeeded and returns that folder.
+fn play_script(x: &Xvfb, dir: &Path, name: &str, keys: &str, args: &[&str]) -> PathBuf {
+    let script = dir.join(format!("{name}.txt"));
+    std::fs::write(&script, keys).expect("script");
+    let shots = dir.join(name);
+    let (script_s, shots_s) = (script.display().to_string(), shots.display().to_string());
+    let mut all = vec!["play"];
+    all.extend_from_slice(args);
+    all.extend(["--script", &script_s, "--screenshots", &shots_s]);
+    let out = run(&all, Some(&x.display));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    shots
+}
+
 /// A scripted session on `env`: the window's frame after every step equals the env's.
 fn scripted_session_shows_the_env(env: &str, script: &str, actions: &[usize], seed: u64) {
     let Some(x) = xvfb() else { return };
     let d = dir(env);
-    let script_file = d.join("keys.txt");
-    std::fs::write(&script_file, script).expect("script");
-    let shots = d.join("shots");
     let gif = d.join("record.gif");
-    let seed_s = seed.to_string();
-    let out = run(
-        &[
-            "play",
-            "--env",
-            env,
-            "--seed",
-            &seed_s,
-            "--script",
-            &script_file.display().to_string(),
-            "--screenshots",
-            &shots.display().to_string(),
-            "--record",
-            &gif.display().to_string(),
-        ],
-        Some(&x.display),
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    let (seed_s, gif_s) = (seed.to_string(), gif.display().to_string());
+    let args = ["--env", env, "--seed", &seed_s, "--record", &gif_s];
+    let shots = play_script(&x, &d, "shots", script, &args);
     let want = env_frames(env, seed, actions);
     for (k, frame) in want.iter().enumerate() {
         let shot = shots.join(format!("shot-{k:04}.png"));
-        assert!(shot.exists(), "no screenshot {k}: {err}");
+        assert!(shot.exists(), "no screenshot {k} in {}", shots.display());
         let got = frame_on_screen(&shot);
         let wrong = got.iter().zip(frame).filter(|(a, b)| a != b).count();
         assert_eq!(
@@ -332,26 +332,7 @@ fn play_agent_and_dream_of_a_tiny_run_eval_video_and_dream_gif() {
     // The agent plays 6 steps; the window shows the environment's frames (whatever it
     // chose), so every screenshot's frame is a catch frame: the paddle's colour on the
     // bottom row.
-    let script = d.join("steps.txt");
-    std::fs::write(&script, "step*6").expect("script");
-    let shots = d.join("agent");
-    let out = run(
-        &[
-            "play",
-            "--agent",
-            &rd,
-            "--script",
-            &script.display().to_string(),
-            "--screenshots",
-            &shots.display().to_string(),
-        ],
-        Some(&x.display),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let shots = play_script(&x, &d, "agent", "step*6", &["--agent", &rd]);
     for k in 0..6 {
         let f = frame_on_screen(&shots.join(format!("shot-{k:04}.png")));
         let paddle = emerald_wgpu::envs::tasks::catch::PADDLE;
@@ -365,26 +346,7 @@ fn play_agent_and_dream_of_a_tiny_run_eval_video_and_dream_gif() {
     // A dream: 3 imagined steps, back to a real frame (enter), one more imagined. The real
     // frame after enter is the env's third episode start (the session's first reset is
     // episode 0, enter's reset episode 1).
-    let script = d.join("dream.txt");
-    std::fs::write(&script, "a d s enter a").expect("script");
-    let shots = d.join("dream");
-    let out = run(
-        &[
-            "play",
-            "--dream",
-            &rd,
-            "--script",
-            &script.display().to_string(),
-            "--screenshots",
-            &shots.display().to_string(),
-        ],
-        Some(&x.display),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let shots = play_script(&x, &d, "dream", "a d s enter a", &["--dream", &rd]);
     let maker = EnvMaker::new(EnvSpec::parse("catch").expect("spec"), None).expect("maker");
     let mut e = maker.make(0, 1, None).expect("env");
     e.reset().expect("reset");

@@ -54,19 +54,6 @@ fn train_args(d: &Path) -> Vec<String> {
     .collect()
 }
 
-/// Every tensor of a checkpoint file, by name.
-fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
-    let bytes = std::fs::read(path).expect("read checkpoint");
-    let st = SafeTensors::deserialize(&bytes).expect("parse checkpoint");
-    let mut v: Vec<(String, Vec<u8>)> = st
-        .tensors()
-        .into_iter()
-        .map(|(n, t)| (n, t.data().to_vec()))
-        .collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    v
-}
-
 #[test]
 fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
     if !common::trainer_ready() {
@@ -192,8 +179,8 @@ fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
         "resumed at {resumed} updates: {err}"
     );
     let (ta, tb) = (
-        tensors(&a.join("checkpoint.safetensors")),
-        tensors(&b.join("checkpoint.safetensors")),
+        common::checkpoint_tensors(&a.join("checkpoint.safetensors")),
+        common::checkpoint_tensors(&b.join("checkpoint.safetensors")),
     );
     assert_eq!(ta.len(), tb.len());
     for ((na, da), (nb, db)) in ta.iter().zip(&tb) {
@@ -829,7 +816,7 @@ fn head_init_prefill_starts_the_reward_head_at_the_replays_rewards() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        let (_, bytes) = tensors(&d.join("checkpoint.safetensors"))
+        let (_, bytes) = common::checkpoint_tensors(&d.join("checkpoint.safetensors"))
             .into_iter()
             .find(|(n, _)| n == "wm/reward.out.bias")
             .expect("the reward head's bias in the checkpoint");

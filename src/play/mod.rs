@@ -12,9 +12,9 @@ use crate::envs::crafter::data;
 use crate::envs::{EnvMaker, StepInfo, VecEnv};
 use crate::error::{Error, Result};
 use crate::model::ActState;
-use crate::nn::Dropout;
 use crate::trainer::TrainConfig;
 use crate::trainer::acting::{FRAME, make_envs, mode_actions, observe, policy_actions};
+use crate::trainer::dream::{open_loop_step, to_bytes};
 use std::time::Instant;
 
 /// Who acts.
@@ -86,14 +86,6 @@ fn ms_since(t0: Instant) -> f64 {
 
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
-}
-
-/// (1, 64, 64, 3) in [−0.5, 0.5] → 64×64 RGB bytes.
-fn frame_bytes(t: &Tensor) -> Result<Vec<u8>> {
-    Ok(t.to_vec()?
-        .iter()
-        .map(|&v| ((v + 0.5) * 255.0).round().clamp(0.0, 255.0) as u8)
-        .collect())
 }
 
 impl Session {
@@ -293,34 +285,17 @@ impl Session {
             return Err(Error::Invalid("play --dream needs a run's agent".into()));
         };
         let wm = &agent.wm;
-        let (p, c) = (&wm.params, &wm.cfg);
+        let p = &wm.params;
         let g = d.state.z.gpu().clone();
-        let seed = self.seed;
-        let k = d.k;
         let (state, frame, reward, cont) = g.no_grad(|| -> Result<_> {
-            let mut a = vec![0.0f32; c.actions];
-            a[action] = 1.0;
-            let a = g.upload("action", &[1, 1, c.actions], &a)?;
-            let e = wm.proj.forward(p, &d.state.z)?.reshape(&[1, 1, c.width])?;
-            let x = wm.mixer.forward(p, &e, &a)?;
-            let no_flags = g.zeros(&[1, 1])?;
-            let off = Dropout {
-                p: 0.0,
-                seed,
-                stream: 0,
-            };
-            let (hn, mem) =
-                wm.transformer
-                    .forward(p, &x, &no_flags, Some(&d.state.memory), true, off)?;
-            let hn = hn.reshape(&[1, c.width])?;
-            let lat = wm.maskgit.latent(p, &hn)?;
-            let (_, zn) = wm.maskgit.decode(
-                p,
-                &lat,
-                cfg.agent.mask_steps,
-                cfg.agent.unimix,
-                seed,
-                |s, kind| rng::stream_id(k, 0x9A10 + 2 * s as u32 + kind),
+            let (zn, hn, memory) = open_loop_step(
+                agent,
+                cfg,
+                &d.state.z,
+                &d.state.memory,
+                action,
+                self.seed,
+                |s, kind| rng::stream_id(d.k, 0x9A10 + 2 * s as u32 + kind),
             )?;
             let frame = wm.decoder.forward(p, &zn, &hn)?;
             let reward = ops::twohot_mean(&wm.reward.forward(p, &zn, &hn)?)?;
@@ -329,7 +304,7 @@ impl Session {
                 ActState {
                     z: zn,
                     h: hn,
-                    memory: mem,
+                    memory,
                 },
                 frame,
                 reward,
@@ -340,7 +315,7 @@ impl Session {
         let cont = sigmoid(cont.to_vec()?.first().copied().unwrap_or(0.0));
         d.state = state;
         d.k += 1;
-        self.shown.frame = frame_bytes(&frame)?;
+        self.shown.frame = to_bytes(&frame)?;
         self.shown.step += 1;
         self.shown.reward = reward as f64;
         self.shown.ret += reward as f64;

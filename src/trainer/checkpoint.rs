@@ -105,13 +105,6 @@ impl Writer {
     }
 }
 
-fn err_text(e: Error) -> String {
-    match e {
-        Error::Disk(s) | Error::Invalid(s) => s,
-        other => other.to_string(),
-    }
-}
-
 /// Writes the trainer's checkpoint (see the module docs).
 pub fn save(t: &Trainer) -> Result<()> {
     t.replay.flush()?;
@@ -216,8 +209,9 @@ pub fn save(t: &Trainer) -> Result<()> {
     })();
     if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
-        let err = crate::files::write_error("writing the checkpoint", &tmp, bytes.len() as u64, &e);
-        return Err(Error::Disk(format!("{}{kept}", err_text(err))));
+        let why =
+            crate::files::write_failure("writing the checkpoint", &tmp, bytes.len() as u64, &e);
+        return Err(Error::Disk(format!("{why}{kept}")));
     }
     if cur.exists() {
         std::fs::rename(&cur, prev_path(dir))

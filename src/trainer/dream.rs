@@ -10,16 +10,59 @@ use crate::agent::Agent;
 use crate::engine::{Tensor, ops, rng};
 use crate::envs::EnvMaker;
 use crate::error::{Error, Result};
-use crate::model::Batch;
+use crate::model::{Batch, Memory};
 use crate::nn::Dropout;
 use std::path::Path;
 
 /// (N, 64, 64, 3) in [−0.5, 0.5] → N frames of bytes.
-fn to_bytes(t: &Tensor) -> Result<Vec<u8>> {
+pub(crate) fn to_bytes(t: &Tensor) -> Result<Vec<u8>> {
     Ok(t.to_vec()?
         .iter()
         .map(|&v| ((v + 0.5) * 255.0).round().clamp(0.0, 255.0) as u8)
         .collect())
+}
+
+/// One open-loop step of the world model for one start (`dream`, `play --dream`): from the
+/// latent `z` (1, g², G, K) on show and the transformer's `memory`, the one-hot `action`
+/// mixed in, one transformer step, MaskGIT's decode of the next latent (random stream
+/// `stream(s, kind)` for its refinement step s), no dropout. No tape: call it under `no_grad`.
+/// Returns (z′, h′ (1, W), the memory with this step).
+pub(crate) fn open_loop_step(
+    agent: &Agent,
+    cfg: &TrainConfig,
+    z: &Tensor,
+    memory: &Memory,
+    action: usize,
+    seed: u64,
+    stream: impl Fn(usize, u32) -> u64,
+) -> Result<(Tensor, Tensor, Memory)> {
+    let wm = &agent.wm;
+    let (p, c) = (&wm.params, &wm.cfg);
+    let g = z.gpu();
+    let mut a = vec![0.0f32; c.actions];
+    a[action] = 1.0;
+    let a = g.upload("action", &[1, 1, c.actions], &a)?;
+    let e = wm.proj.forward(p, z)?.reshape(&[1, 1, c.width])?;
+    let x = wm.mixer.forward(p, &e, &a)?;
+    let off = Dropout {
+        p: 0.0,
+        seed,
+        stream: 0,
+    };
+    let (hn, mem) = wm
+        .transformer
+        .forward(p, &x, &g.zeros(&[1, 1])?, Some(memory), true, off)?;
+    let hn = hn.reshape(&[1, c.width])?;
+    let lat = wm.maskgit.latent(p, &hn)?;
+    let (_, zn) = wm.maskgit.decode(
+        p,
+        &lat,
+        cfg.agent.mask_steps,
+        cfg.agent.unimix,
+        seed,
+        stream,
+    )?;
+    Ok((zn, hn, mem))
 }
 
 /// Plays, observes, imagines and writes the picture; returns (real frames, dreamed frames).
@@ -145,31 +188,11 @@ pub fn dream_frames(
         let mut z = ops::slice(&z, 0, context - 1, 1)?;
         let mut mem = memory;
         let mut out = Vec::new();
-        let off = Dropout {
-            p: 0.0,
-            seed,
-            stream: 0,
-        };
-        let no_flags = g.zeros(&[1, 1])?;
         for k in 0..dreamed {
-            let mut a = vec![0.0f32; a_n];
-            a[led[context + k]] = 1.0;
-            let a = g.upload("action", &[1, 1, a_n], &a)?;
-            let e = wm.proj.forward(p, &z)?.reshape(&[1, 1, c.width])?;
-            let x = wm.mixer.forward(p, &e, &a)?;
-            let (hn, m) = wm
-                .transformer
-                .forward(p, &x, &no_flags, Some(&mem), true, off)?;
-            let hn = hn.reshape(&[1, c.width])?;
-            let lat = wm.maskgit.latent(p, &hn)?;
-            let (_, zn) = wm.maskgit.decode(
-                p,
-                &lat,
-                cfg.agent.mask_steps,
-                cfg.agent.unimix,
-                seed,
-                |s, kind| rng::stream_id(k as u64, 0x0D10 + 2 * s as u32 + kind),
-            )?;
+            let (zn, hn, m) =
+                open_loop_step(agent, cfg, &z, &mem, led[context + k], seed, |s, kind| {
+                    rng::stream_id(k as u64, 0x0D10 + 2 * s as u32 + kind)
+                })?;
             out.push(wm.decoder.forward(p, &zn, &hn)?);
             (z, mem) = (zn, m);
         }

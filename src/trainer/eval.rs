@@ -294,25 +294,31 @@ fn run_episodes(
     let mut first = vec![true; n];
     let mut state = None;
     let mut step = 0u64;
-    // The GIF being recorded per env, with its episode id (round · n + env), and the
+    // The GIF being recorded per env (its episode id is round · n + env), and the
     // reward of the step that led to the current frame.
     let (fw, fh) = video::episode_frame_size();
     let mut round = vec![0usize; n];
-    let mut gifs: Vec<Option<(usize, Gif)>> = (0..n).map(|_| None).collect();
+    let mut gifs: Vec<Option<Gif>> = (0..n).map(|_| None).collect();
     let mut last_r = vec![0.0f64; n];
-    let wanted = video.as_ref().map_or(0, |(v, _)| v.episodes.min(episodes));
+    let (video_dir, wanted) = match &video {
+        Some((v, _)) => (v.dir, v.episodes.min(episodes)),
+        None => (Path::new(""), 0),
+    };
     while quota.iter().any(|&q| q > 0) {
         for i in 0..n {
             let id = round[i] * n + i;
             if id < wanted && quota[i] > 0 {
-                if gifs[i].is_none() {
-                    let path =
-                        video::episode_path(video.as_ref().map_or(Path::new("."), |v| v.0.dir), id);
-                    gifs[i] = Some((id, Gif::create(&path, fw, fh, 10)?));
-                }
-                let Some(g) = gifs[i].as_mut() else { continue };
+                let g = match &mut gifs[i] {
+                    Some(g) => g,
+                    slot => slot.insert(Gif::create(
+                        &video::episode_path(video_dir, id),
+                        fw,
+                        fh,
+                        10,
+                    )?),
+                };
                 let obs = &envs.obs[i * video::FRAME_BYTES..(i + 1) * video::FRAME_BYTES];
-                g.1.push(&video::episode_frame(obs, len[i], last_r[i], ret[i]))?;
+                g.push(&video::episode_frame(obs, len[i], last_r[i], ret[i]))?;
             }
         }
         let actions: Vec<usize> = match agent {
@@ -365,7 +371,7 @@ fn run_episodes(
                     unlocked.push(u);
                     raw.push(s.info.raw_score.unwrap_or(ret[i]));
                 }
-                if let (Some((_, mut g)), Some((_, written))) = (gifs[i].take(), video.as_mut()) {
+                if let (Some(mut g), Some((_, written))) = (gifs[i].take(), video.as_mut()) {
                     // The episode's last frame, the one its final step led to (the env
                     // has reset to the next episode's first).
                     let last = &envs.last_obs[i * video::FRAME_BYTES..(i + 1) * video::FRAME_BYTES];

@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 use emerald_wgpu::envs::crafter::assets::Textures;
+use std::path::Path;
 use std::sync::Arc;
 
 /// Crafter's textures, or `None` with a printed reason; under `CI=true` missing ones fail.
@@ -34,4 +35,18 @@ pub fn adapter_ready() -> bool {
 /// `adapter_ready`, and Crafter's textures too (training and evaluation need them).
 pub fn trainer_ready() -> bool {
     textures().is_some() && adapter_ready()
+}
+
+/// Every tensor of a checkpoint file (name, bytes), sorted by name: two runs are
+/// bit-identical when these are equal.
+pub fn checkpoint_tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
+    let bytes = std::fs::read(path).expect("read checkpoint");
+    let st = safetensors::SafeTensors::deserialize(&bytes).expect("parse checkpoint");
+    let mut v: Vec<(String, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, t)| (n, t.data().to_vec()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
 }
