@@ -20,23 +20,9 @@ if have_loader && have_driver; then
 fi
 
 echo "install-lavapipe: no Vulkan driver found; installing lavapipe (mesa-vulkan-drivers, libvulkan1)."
-if ! command -v apt-get >/dev/null 2>&1; then
-    echo "install-lavapipe: apt-get not found. Install your distribution's Mesa Vulkan drivers" >&2
-    echo "  (lavapipe) and Vulkan loader by hand, e.g. 'dnf install mesa-vulkan-drivers vulkan-loader'." >&2
-    exit 1
-fi
-SUDO=""
-if [ "$(id -u)" -ne 0 ]; then
-    if command -v sudo >/dev/null 2>&1; then
-        SUDO="sudo"
-    else
-        echo "install-lavapipe: need root to run: apt-get install -y mesa-vulkan-drivers libvulkan1" >&2
-        exit 1
-    fi
-fi
-export DEBIAN_FRONTEND=noninteractive
-$SUDO apt-get update -qq
-$SUDO apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
+"$(dirname "$0")/apt-install.sh" install-lavapipe \
+    "Install your distribution's Mesa Vulkan drivers (lavapipe) and Vulkan loader by hand, e.g. 'dnf install mesa-vulkan-drivers vulkan-loader'." \
+    mesa-vulkan-drivers libvulkan1
 if have_loader && have_driver; then
     echo "install-lavapipe: installed."
 else
