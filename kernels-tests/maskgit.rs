@@ -15,11 +15,38 @@ fn schedule_is_the_cosine_one() {
     assert!(s8.windows(2).all(|w| w[0] > w[1]) && s8[7] >= 1, "{s8:?}");
 }
 
+/// Every `maskgit` variant, by name.
+fn maskgit_variants() -> Vec<&'static str> {
+    emerald_wgpu::engine::variants::family("maskgit")
+        .expect("maskgit family")
+        .variants
+        .iter()
+        .map(|v| v.name)
+        .collect()
+}
+
 #[test]
-fn selection_matches_cpu_with_ties_and_fixed_tokens() {
+fn selection_matches_cpu_with_ties_and_fixed_tokens_for_every_variant() {
     let Some(g) = gpu() else { return };
+    for v in maskgit_variants() {
+        // Both classes (rows of ≤ 128 tokens and longer) on the variant.
+        g.force_kernels(&format!("maskgit={v}")).expect("force");
+        selection_matches_cpu(&g, v);
+    }
+}
+
+fn selection_matches_cpu(g: &emerald_wgpu::Gpu, v: &str) {
     let mut r = rng(140);
-    for (n, l) in [(1, 1), (3, 17), (17, 3), (257, 512), (1024, 512), (5, 1000)] {
+    for (n, l) in [
+        (1, 1),
+        (3, 17),
+        (17, 3),
+        (64, 64),
+        (3, 129),
+        (257, 512),
+        (1024, 512),
+        (5, 1000),
+    ] {
         // Quantised confidences make ties common; some tokens fixed at +∞.
         let cv: Vec<f32> = rand_vec(&mut r, n * l, 0.0, 1.0)
             .into_iter()
@@ -30,7 +57,7 @@ fn selection_matches_cpu_with_ties_and_fixed_tokens() {
         for fixed in [1, l / 2, l] {
             let m = ops::maskgit_select(&conf, Count::Fixed(fixed)).expect("select");
             assert_close(
-                &format!("select n={n} l={l} fixed {fixed}"),
+                &format!("{v}: select n={n} l={l} fixed {fixed}"),
                 &read(&m),
                 &cpu::maskgit_select(&cc, &vec![fixed; n]),
                 0.0,
@@ -50,7 +77,7 @@ fn selection_matches_cpu_with_ties_and_fixed_tokens() {
             .expect("counts");
         let m = ops::maskgit_select(&conf, Count::PerSample(&ct)).expect("select");
         assert_close(
-            &format!("select n={n} l={l} per-sample"),
+            &format!("{v}: select n={n} l={l} per-sample"),
             &read(&m),
             &cpu::maskgit_select(&cc, &counts),
             0.0,

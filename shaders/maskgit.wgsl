@@ -7,6 +7,10 @@
 //   sample's L tokens (L ≤ 1024), ties broken by the lower token index, via a bitonic sort
 //   of (conf, index) pairs in workgroup memory. n comes from `counts` (per sample, from the
 //   host) or, without counts, from the uniform.
+// `maskgit_select_count`, one invocation per token: the same mask from the token's rank,
+//   counted — the number of the sample's tokens before it in (conf, index) order — with no
+//   workgroup memory and no barrier. O(L) loads per token against the sort's O(log² L)
+//   barriered stages: the variant for short rows (engine/variants.rs, family `maskgit`).
 
 const MAXL: u32 = 1024u;
 
@@ -114,4 +118,24 @@ fn maskgit_select(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
             mask[smp * ps.len + ids[e]] = select(0.0, 1.0, e < n);
         }
     }
+}
+
+@compute @workgroup_size(64)
+fn maskgit_select_count(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = counts[0];
+    let t = gid.x + gid.y * nwg.x * 64u;
+    if (t >= ps.samples * ps.len) { return; }
+    let smp = t / ps.len;
+    let e = t - smp * ps.len;
+    let base = ps.off_conf + smp * ps.len;
+    let c = sconf[base + e];
+    // Tokens before e in (conf, index) order: smaller, or equal with a lower index.
+    var rank = 0u;
+    for (var j = 0u; j < ps.len; j = j + 1u) {
+        let cj = sconf[base + j];
+        rank = rank + select(0u, 1u, cj < c || (cj == c && j < e));
+    }
+    var n = ps.fixed_n;
+    if (ps.has_counts == 1u) { n = u32(counts[ps.off_counts + smp]); }
+    mask[t] = select(0.0, 1.0, rank < n);
 }

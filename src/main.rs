@@ -64,7 +64,7 @@ enum Command {
         #[arg(value_name = "PART")]
         parts: Vec<String>,
         /// Model for imagination and the updates: auto (paper on a discrete GPU, small
-        /// elsewhere), paper, small or tiny.
+        /// elsewhere), paper, small, tiny or learn.
         #[arg(long, default_value = "auto")]
         preset: String,
         /// Imagination starts (default: 1024 on a GPU, 64 on a CPU adapter).
@@ -82,6 +82,10 @@ enum Command {
         /// adapters' kernel before issue 14), which double the time of the model parts.
         #[arg(long)]
         no_baselines: bool,
+        /// After each model part's figure, one more iteration with every dispatch waited
+        /// alone: the kernels by time, with dispatches and ms per dispatch.
+        #[arg(long)]
+        profile: bool,
     },
     /// The kernel variants, what each needs, which one runs on this adapter and why
     /// (forced by EMERALD_KERNELS, recorded with a run, tuned, or by rule).
@@ -126,6 +130,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
             json,
             crafter_assets,
             no_baselines,
+            profile,
         } => cli::bench::run(
             adapter,
             cli::bench::Args {
@@ -136,6 +141,7 @@ fn run(cli: Cli) -> emerald_wgpu::Result<()> {
                 quick,
                 crafter_assets: crafter_assets.as_deref(),
                 baselines: !no_baselines,
+                profile,
             },
         ),
         Command::Kernels { tune, clear_cache } => cli::kernels::run(adapter, tune, clear_cache),

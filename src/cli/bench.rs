@@ -27,7 +27,15 @@ pub struct Args<'a> {
     pub crafter_assets: Option<&'a Path>,
     /// Measure numpy and the old matmul path beside the figures.
     pub baselines: bool,
+    /// Profile each model part after its figure (`profile`).
+    pub profile: bool,
 }
+
+/// The parts `--profile` profiles: those made of many kernels.
+const PROFILED: &[&str] = &["conv", "attention", "imagination", "wm-step", "agent-step"];
+
+/// Kernels `--profile` lists per part, longest first.
+const PROFILE_TOP: usize = 12;
 
 pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     let mut parts: Vec<&str> = Vec::new();
@@ -89,6 +97,12 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     let mut figures: Vec<Figure> = Vec::new();
     let mut skipped: Vec<(String, String)> = Vec::new();
     let t_all = std::time::Instant::now();
+    // What a waited dispatch costs with nothing in it: every profiled figure includes it.
+    let floor = if a.profile {
+        Some(profile_floor(&gpu)?)
+    } else {
+        None
+    };
     for part in parts {
         if part == "matmul" {
             matmul_part(&gpu, a.quick, budget, a.baselines, &mut figures)?;
@@ -132,6 +146,9 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
                 "{:<12} {:<62} {:>10.3} {} (best {:.3}, worst {:.3}, {} runs; {} dispatches{per_step}){cmp}",
                 f.bench, f.case, f.value, f.unit, f.best, f.worst, f.iterations, f.dispatches
             );
+            if let (Some(floor), true) = (floor, PROFILED.contains(&part)) {
+                profile(&gpu, &mut u, f.median_seconds, floor)?;
+            }
             figures.push(f);
             // Each unit's tensors go back to the pool; the next unit starts from the same.
             drop(u);
@@ -159,6 +176,70 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
         });
         std::fs::write(f, format!("{v:#}\n"))
             .map_err(|e| Error::Invalid(format!("--json {}: {e}", f.display())))?;
+    }
+    Ok(())
+}
+
+/// Seconds of one waited dispatch of a one-element op: the floor under every line of a
+/// profile (submit, the driver's thread wake-up, the wait), the median of 50.
+fn profile_floor(gpu: &Gpu) -> Result<f64> {
+    let x = gpu.upload("x", &[1], &[0.5])?;
+    let mut times = Vec::with_capacity(50);
+    x.affine(1.0, 0.0)?;
+    gpu.finish()?;
+    for _ in 0..50 {
+        gpu.profile_start()?;
+        x.affine(1.0, 0.0)?;
+        let p = gpu.profile_take();
+        times.push(p.iter().map(|k| k.seconds).sum::<f64>());
+    }
+    times.sort_by(f64::total_cmp);
+    let floor = times[times.len() / 2];
+    println!(
+        "profile      a waited one-element dispatch takes {:.3} ms (median of 50): the floor under \
+         every ms/dispatch below",
+        floor * 1e3
+    );
+    Ok(floor)
+}
+
+/// One more (warm) iteration of `u` with every dispatch waited alone: the kernels by time.
+fn profile(gpu: &Gpu, u: &mut Unit, unprofiled_s: f64, floor: f64) -> Result<()> {
+    gpu.profile_start()?;
+    let t0 = std::time::Instant::now();
+    let run = u.run();
+    let wall = t0.elapsed().as_secs_f64();
+    let prof = gpu.profile_take();
+    run?;
+    let total: f64 = prof.iter().map(|k| k.seconds).sum();
+    let n: u64 = prof.iter().map(|k| k.dispatches).sum();
+    println!(
+        "  profile: {wall:.3} s with every dispatch waited ({total:.3} s in {n} dispatches, \
+         {:.3} s of it the floor), {unprofiled_s:.3} s unprofiled",
+        n as f64 * floor
+    );
+    println!(
+        "    {:<44} {:>6} {:>9} {:>8} {:>6}",
+        "kernel", "disp.", "ms", "ms/disp", "%"
+    );
+    for k in prof.iter().take(PROFILE_TOP) {
+        println!(
+            "    {:<44} {:>6} {:>9.2} {:>8.3} {:>5.1}%",
+            k.kernel,
+            k.dispatches,
+            k.seconds * 1e3,
+            k.seconds * 1e3 / k.dispatches.max(1) as f64,
+            100.0 * k.seconds / total.max(1e-12)
+        );
+    }
+    if prof.len() > PROFILE_TOP {
+        let rest = &prof[PROFILE_TOP..];
+        println!(
+            "    {:<44} {:>6} {:>9.2}",
+            format!("{} other kernels", rest.len()),
+            rest.iter().map(|k| k.dispatches).sum::<u64>(),
+            rest.iter().map(|k| k.seconds).sum::<f64>() * 1e3
+        );
     }
     Ok(())
 }

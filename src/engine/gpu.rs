@@ -24,6 +24,11 @@ pub const CHECKED_ENV: &str = "EMERALD_CHECKED_SHADERS";
 /// catalogue this way.
 pub const PIPELINE_LOG_ENV: &str = "EMERALD_PIPELINE_LOG";
 
+/// Environment variable: `1` makes a profile (`profile_start`) tell each kernel's dispatches
+/// apart by their workgroup counts and first six parameter words (the shape), not only by
+/// kernel.
+pub const PROFILE_SHAPES_ENV: &str = "EMERALD_PROFILE_SHAPES";
+
 /// Dispatches one batch can hold before it is submitted on its own.
 const ARENA_SLOTS: usize = 8192;
 
@@ -85,6 +90,8 @@ pub(crate) struct GpuInner {
     pub(crate) next_id: Cell<u64>,
     /// Per-kernel wall time while profiling (see `profile_start`).
     profile: RefCell<Option<HashMap<String, (u64, f64)>>>,
+    /// `PROFILE_SHAPES_ENV`.
+    profile_shapes: bool,
     /// The kernel variants decided on this device (`variants`, `tune`).
     pub(crate) selection: RefCell<Selection>,
 }
@@ -160,6 +167,7 @@ impl Gpu {
             half: RefCell::default(),
             next_id: Cell::new(1),
             profile: RefCell::default(),
+            profile_shapes: std::env::var(PROFILE_SHAPES_ENV).is_ok_and(|v| v == "1"),
             selection: RefCell::new(selection),
         }));
         // A forced variant this adapter cannot run is refused now, not at first use.
@@ -400,7 +408,13 @@ impl Gpu {
             self.finish()?;
             let dt = t0.elapsed().as_secs_f64();
             if let Some(m) = self.0.profile.borrow_mut().as_mut() {
-                let e = m.entry(format!("{shader}::{entry}")).or_insert((0, 0.0));
+                let key = if self.0.profile_shapes {
+                    let w = &params.words[..params.words.len().min(6)];
+                    format!("{shader}::{entry} {groups:?} {w:?}")
+                } else {
+                    format!("{shader}::{entry}")
+                };
+                let e = m.entry(key).or_insert((0, 0.0));
                 e.0 += 1;
                 e.1 += dt;
             }

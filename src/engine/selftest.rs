@@ -73,7 +73,7 @@ const FAMILIES: &[(&str, Option<&str>, Check)] = &[
     ("attention", Some("attention"), attention),
     ("categorical_kl", None, categorical_kl),
     ("symlog_twohot", None, symlog_twohot),
-    ("maskgit", None, maskgit),
+    ("maskgit", Some("maskgit"), maskgit),
     ("embedding", None, embedding),
     ("random", None, random),
 ];
@@ -608,7 +608,8 @@ fn symlog_twohot(g: &Gpu, acc: &mut Acc) -> Result<()> {
 /// MaskGIT's lowest-n selection (exact: a 0/1 mask) over rows of 1, 17 and 257 tokens.
 fn maskgit(g: &Gpu, acc: &mut Acc) -> Result<()> {
     let mut r = Seeded::new(10);
-    for (samples, len) in [(1, 1), (3, 17), (2, 257)] {
+    // Both classes: rows of at most 128 tokens and longer ones.
+    for (samples, len) in [(1, 1), (3, 17), (5, 64), (2, 257)] {
         let (c, cc) = r.pair(g, &[samples, len], -1.0, 1.0, false)?;
         let counts: Vec<usize> = (0..samples)
             .map(|i| (i * 7 + len / 2) % (len + 1))

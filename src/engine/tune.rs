@@ -375,6 +375,7 @@ impl Gpu {
             "matmul" => tune_matmul(self, &runnable)?,
             "attention" => tune_attention(self, &runnable)?,
             "conv" => tune_conv(self, &runnable)?,
+            "maskgit" => tune_maskgit(self, &runnable)?,
             _ => Vec::new(),
         };
         let secs = t0.elapsed().as_secs_f64();
@@ -630,6 +631,32 @@ fn tune_attention(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
                 class: "all".into(),
                 variant: v.into(),
                 shape: label.into(),
+                seconds: secs,
+            });
+        }
+    }
+    Ok(out)
+}
+
+fn tune_maskgit(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
+    let mut out = Vec::new();
+    // (samples, tokens): imagination's selections of the learn preset (64 starts of a 4×4×4
+    // latent) and of the paper's (starts of 4×4×32 tokens).
+    for (samples, len) in [(64, 64), (256, 64), (64, 512), (256, 512)] {
+        let conf = ops::uniform(gpu, &[samples, len], 12, 1)?;
+        let class = ops::maskgit::select_class(len);
+        for &v in runnable {
+            let secs = time_it(gpu, || {
+                gpu.no_grad(|| {
+                    ops::maskgit::maskgit_select_variant(&conf, ops::Count::Fixed(len / 2), v)
+                })
+                .map(drop)
+            })?;
+            out.push(Timing {
+                family: "maskgit".into(),
+                class: class.into(),
+                variant: v.into(),
+                shape: format!("{samples} samples × {len} tokens"),
                 seconds: secs,
             });
         }

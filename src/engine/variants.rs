@@ -111,7 +111,8 @@ impl Needs {
 /// refused with the limit named, not failed at its first dispatch. The backends test holds
 /// this equal to the maximum it reflects from the shaders.
 pub const BASELINE: Needs = Needs {
-    workgroup_bytes: 8192,
+    // MaskGIT's bitonic sort (8 KiB) is a variant of its own since issue 33.
+    workgroup_bytes: 1024,
     // layer_norm's backward with its residual and SiLU inputs (shaders/layer_norm.wgsl).
     ..Needs::basic(7, 256)
 };
@@ -339,6 +340,31 @@ pub const FAMILIES: &[Family] = &[
         ],
     },
     Family {
+        name: "maskgit",
+        // short: rows of at most 128 tokens (ops::maskgit::select_class); long: the rest
+        // (the paper's 512).
+        classes: &["short", "long"],
+        variants: &[
+            Variant {
+                name: "bitonic",
+                needs: Needs {
+                    workgroup_bytes: 8192,
+                    ..Needs::basic(3, 256)
+                },
+                kernels: &[k("maskgit", "maskgit_select")],
+                about: "one 256-wide workgroup per sample: a bitonic sort of (conf, index) in \
+                        workgroup memory, O(log² L) barriered stages",
+            },
+            Variant {
+                name: "count",
+                needs: Needs::basic(3, 64),
+                kernels: &[k("maskgit", "maskgit_select_count")],
+                about: "one invocation per token: its rank counted over the sample's L tokens, \
+                        no workgroup memory and no barrier (O(L) loads per token)",
+            },
+        ],
+    },
+    Family {
         name: "attention",
         classes: &["all"],
         variants: &[
@@ -531,6 +557,10 @@ pub fn candidates(family: &str, class: &str, cpu: bool) -> &'static [&'static st
         // backward (examples/conv_variants, 64 frames, 2026-12-18).
         ("conv", _, true) => &["packed", "implicit", "im2col"],
         ("conv", _, false) => &["im2col"],
+        // Rows of 64 tokens (the learn preset's 4×4×4 latent): count 5.9 ms → see
+        // BENCHMARKS.md (issue 33) for the figures behind both classes.
+        ("maskgit", "short", _) => &["count", "bitonic"],
+        ("maskgit", "long", _) => &["bitonic", "count"],
         ("attention", _, true) => &["wg256"],
         ("attention", _, false) => &["wg64", "wg256"],
         _ => &[],

@@ -30,6 +30,17 @@ pub enum Count<'a> {
 
 /// mask (N, L): 1 on the n lowest `conf` (N, L) of each sample, ties to the lower index.
 pub fn maskgit_select(conf: &Tensor, n: Count<'_>) -> Result<Tensor> {
+    let len = conf.shape().get(1).copied().unwrap_or(0);
+    let variant = conf.gpu().variant("maskgit", select_class(len))?;
+    maskgit_select_variant(conf, n, variant)
+}
+
+/// `maskgit_select` with the named `maskgit` variant (`bitonic`, `count`; for tuning).
+pub(crate) fn maskgit_select_variant(
+    conf: &Tensor,
+    n: Count<'_>,
+    variant: &str,
+) -> Result<Tensor> {
     if conf.rank() != 2 || conf.shape()[1] == 0 || conf.shape()[1] > MAX_TOKENS {
         return Err(Error::Shape(format!(
             "maskgit_select: confidences {:?} must be (N, L) with 1 ≤ L ≤ {MAX_TOKENS}",
@@ -59,16 +70,38 @@ pub fn maskgit_select(conf: &Tensor, n: Count<'_>) -> Result<Tensor> {
         .u(fixed)
         .u(conf.off())
         .u(counts.off());
-    let groups = crate::engine::gpu::groups_split(samples);
+    let (entry, groups) = match variant {
+        "count" => (
+            "maskgit_select_count",
+            crate::engine::gpu::groups_split((samples * len).div_ceil(COUNT_WG)),
+        ),
+        "bitonic" => ("maskgit_select", crate::engine::gpu::groups_split(samples)),
+        v => {
+            return Err(Error::Invalid(format!(
+                "maskgit_select: no variant `{v}` (bitonic, count)"
+            )));
+        }
+    };
     gpu.dispatch(
         "maskgit",
-        "maskgit_select",
+        entry,
         &[],
         &[conf.buf(), counts.buf(), mask.buf()],
         &p,
         groups,
     )?;
     Ok(mask)
+}
+
+/// Invocations per workgroup of `maskgit_select_count`.
+const COUNT_WG: usize = 64;
+
+/// Rows of at most this many tokens are the `short` class of the `maskgit` family.
+pub const SHORT_TOKENS: usize = 128;
+
+/// The `maskgit` family's shape class of a selection over rows of `len` tokens.
+pub fn select_class(len: usize) -> &'static str {
+    if len <= SHORT_TOKENS { "short" } else { "long" }
 }
 
 /// conf (N, L) = ln p(sampled class) + Gumbel for logits and one-hot `stoch` (N, L, K);

@@ -12,7 +12,7 @@ mod heads;
 mod index;
 mod kv_cache;
 mod layer_norm;
-mod maskgit;
+pub(crate) mod maskgit;
 pub(crate) mod matmul;
 mod random;
 mod reduce;
