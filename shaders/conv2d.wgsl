@@ -79,14 +79,19 @@ fn col2im(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     let y = (t / (C * WB)) % HB;
     let bi = t / (C * WB * HB);
     var acc = 0.0;
-    for (var kh = 0u; kh < K; kh = kh + 1u) {
-        // y + PAD_H − kh = qi·STRIDE for the patch rows qi that cover y.
-        let ny = y + PAD_H;
-        if (ny < kh || (ny - kh) % STRIDE != 0u || (ny - kh) / STRIDE >= HS) { continue; }
+    // Only the taps with kh ≡ y + PAD_H (mod STRIDE) can cover y: ⌈K/STRIDE⌉ of them per
+    // axis, in increasing kh (and kw) as a scan of all K would meet them, so the sum is the
+    // same f32 value. A constant trip count: NIR unrolls both loops, and a stride-2 4×4
+    // kernel visits 4 taps instead of testing 16 (issue 33: col2im 2.6× faster at 64×64).
+    let ny = y + PAD_H;
+    let nx = x + PAD_W;
+    for (var i = 0u; i < (K + STRIDE - 1u) / STRIDE; i = i + 1u) {
+        let kh = ny % STRIDE + i * STRIDE;
+        if (kh >= K || kh > ny || (ny - kh) / STRIDE >= HS) { continue; }
         let qi = (ny - kh) / STRIDE;
-        for (var kw = 0u; kw < K; kw = kw + 1u) {
-            let nx = x + PAD_W;
-            if (nx < kw || (nx - kw) % STRIDE != 0u || (nx - kw) / STRIDE >= WS) { continue; }
+        for (var j = 0u; j < (K + STRIDE - 1u) / STRIDE; j = j + 1u) {
+            let kw = nx % STRIDE + j * STRIDE;
+            if (kw >= K || kw > nx || (nx - kw) / STRIDE >= WS) { continue; }
             let qj = (nx - kw) / STRIDE;
             let q = (bi * HS + qi) * WS + qj;
             acc = acc + src[p.off_src + ((q * K + kh) * K + kw) * C + c];

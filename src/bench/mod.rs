@@ -77,7 +77,7 @@ pub struct Figure {
     pub worst: f64,
     pub iterations: usize,
     pub median_seconds: f64,
-    /// The untimed first iteration (pipeline compilation, buffer pool).
+    /// The first of the two untimed iterations (pipeline compilation, buffer pool).
     pub warmup_seconds: f64,
     /// Compute dispatches one iteration records (counted over the first timed one, after
     /// the untimed first has made whatever is made once).
@@ -101,7 +101,7 @@ pub struct Baseline {
     pub ratio: f64,
 }
 
-/// Runs `u` once untimed, then for about `budget_s` seconds (at least `min_iters`, at most
+/// Runs `u` twice untimed, then for about `budget_s` seconds (at least `min_iters`, at most
 /// `max_iters` iterations) and reports the median. `say` gets a line before the timed part
 /// when one iteration is slow enough to be worth announcing.
 pub fn measure(
@@ -114,7 +114,13 @@ pub fn measure(
 ) -> Result<Figure> {
     let t0 = Instant::now();
     u.run()?;
-    let warm = t0.elapsed().as_secs_f64();
+    let first = t0.elapsed().as_secs_f64();
+    // A second untimed iteration: the first compiles pipelines and fills the buffer pool,
+    // and the second still grows the pool where the first freed late (a world-model step:
+    // 0.21 s, then 0.17 s from the third on); the count of timed ones is sized from it.
+    let t1 = Instant::now();
+    u.run()?;
+    let warm = t1.elapsed().as_secs_f64();
     let iters = if warm > 0.0 {
         ((budget_s / warm) as usize).clamp(min_iters.max(1), max_iters.max(1))
     } else {
@@ -122,7 +128,7 @@ pub fn measure(
     };
     if warm * iters as f64 > 5.0 {
         say(&format!(
-            "{} / {}: the first iteration took {warm:.1} s; {iters} more ≈ {:.0} s",
+            "{} / {}: a warm iteration takes {warm:.1} s; {iters} timed ≈ {:.0} s",
             u.bench,
             u.case,
             warm * iters as f64
@@ -152,7 +158,7 @@ pub fn measure(
         worst,
         iterations: times.len(),
         median_seconds: med,
-        warmup_seconds: warm,
+        warmup_seconds: first,
         dispatches,
         dispatches_per_step: None,
         baselines: Vec::new(),

@@ -35,7 +35,7 @@ pub struct Args<'a> {
 const PROFILED: &[&str] = &["conv", "attention", "imagination", "wm-step", "agent-step"];
 
 /// Kernels `--profile` lists per part, longest first.
-const PROFILE_TOP: usize = 12;
+const PROFILE_TOP: usize = 40;
 
 pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     let mut parts: Vec<&str> = Vec::new();
@@ -119,8 +119,9 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
             Err(e) => return Err(e),
         };
         for mut u in units {
+            // At least 3 timed steps: the median of 2 is the slower of them.
             let (min, max) = if part.ends_with("step") {
-                (2, 5)
+                (3, 7)
             } else {
                 (3, 50)
             };
