@@ -197,6 +197,65 @@ fn matmul_shuffle_bt4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoc
     store(row0, col0, wg.z);
 }
 
+// ---- Narrow products (N ≤ 8: a 3-channel convolution's 8 filters, an 8-wide MaskGIT
+// layer): one column per lane, so a SIMD group covers 8 columns instead of 32 and no lane
+// computes a clamped copy of another's. Each column's sum is the 4-column kernels' (the same
+// k order, the same f32 multiply and add per component), so the results are bit for bit
+// theirs; chosen by the host by shape inside the `shuffle` and `implicit` variants.
+var<private> acc1: array<f32, R>;
+
+fn mac1(bv: f32, lane: u32) {
+    for (var i = 0u; i < R; i = i + 1u) {
+        acc1[i] = acc1[i] + subgroupShuffle(av[i], lane) * bv;
+    }
+}
+
+// B's row kk (clamped) at this lane's column offset `cb`.
+fn b1(kk: u32, cb: u32) -> f32 {
+    return b[min(kk, p.k - 1u) * p.b_sk + cb];
+}
+
+fn mac8_n1(k0: u32, cb: u32) {
+    mac1(b1(k0, cb), 0u);
+    mac1(b1(k0 + 1u, cb), 1u);
+    mac1(b1(k0 + 2u, cb), 2u);
+    mac1(b1(k0 + 3u, cb), 3u);
+    mac1(b1(k0 + 4u, cb), 4u);
+    mac1(b1(k0 + 5u, cb), 5u);
+    mac1(b1(k0 + 6u, cb), 6u);
+    mac1(b1(k0 + 7u, cb), 7u);
+}
+
+fn store1(row0: u32, col: u32, z: u32) {
+    if (col >= p.n) { return; }
+    let cbase = p.off_c + (z / p.nb1) * p.c_sb0 + (z % p.nb1) * p.c_sb1;
+    var bv = 0.0;
+    if (BIAS) { bv = bias[p.off_bias + (z / p.nb1) * p.bias_sb + col]; }
+    for (var i = 0u; i < R; i = i + 1u) {
+        let r = row0 + i;
+        if (r < p.m) {
+            var v = acc1[i] + bv;
+            if (RELU) { v = max(v, 0.0); }
+            c[cbase + r * p.c_sm + col] = v;
+        }
+    }
+}
+
+@compute @workgroup_size(8, WGY)
+fn matmul_shuffle_n1(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col = wg.x * 8u + l;
+    let ra = a_rows(row0, a_base(wg.z));
+    for (var i = 0u; i < R; i = i + 1u) { acc1[i] = 0.0; }
+    let cb = b_base(wg.z) + min(col, p.n - 1u) * p.b_sn;
+    for (var k0 = 0u; k0 < p.k; k0 = k0 + 8u) {
+        a_group(ra, k0, l);
+        mac8_n1(k0, cb);
+    }
+    store1(row0, col, wg.z);
+}
+
 // ---- `packed`: A and B tiles in uniform buffers, written by `matmul_pack.wgsl`.
 // A tile: MT rows × KC of op(A), row-major (index r·KC + k); B tile: KC × NT of op(B)
 // (index k·NT + n); both zero-padded, one 64 KiB binding each. One dispatch computes one
@@ -390,4 +449,22 @@ fn conv_implicit_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocat
         mac8_b4(k0, cb);
     }
     store(row0, col0, wg.z);
+}
+
+// One column per lane (N ≤ 8), as `matmul_shuffle_n1`.
+@compute @workgroup_size(8, WGY)
+fn conv_implicit_n1(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x;
+    let row0 = (wg.y * WGY + li.y) * R;
+    let col = wg.x * 8u + l;
+    conv_rows(row0);
+    for (var i = 0u; i < R; i = i + 1u) { acc1[i] = 0.0; }
+    let cb = p.off_b + min(col, p.n - 1u) * p.b_sn;
+    let kbeg = wg.z * p.a_sb;
+    let kend = min(kbeg + p.a_sb, p.k);
+    for (var k0 = kbeg; k0 < kend; k0 = k0 + 8u) {
+        conv_group(k0, kend, l);
+        mac8_n1(k0, cb);
+    }
+    store1(row0, col, wg.z);
 }

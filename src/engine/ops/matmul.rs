@@ -307,6 +307,11 @@ fn mm_inner(
     Ok((c, false))
 }
 
+/// Products at most this wide take `shuffle`'s (and `implicit`'s) one-column-per-lane
+/// kernels, `_n1`: bit for bit the 4-column ones, without 24 of every 32 columns computed
+/// and thrown away.
+pub(crate) const NARROW_N: usize = 8;
+
 /// Records `matmul_shuffle` for `s` (+ `bias` (N) in the store when given, then max(·, 0)
 /// with `relu`).
 fn shuffle(
@@ -324,7 +329,10 @@ fn shuffle(
     // B's rows as vec4s when its columns are contiguous quads; a transposed B's along K.
     let b4 = s.b_sn == 1 && quads(&[s.n, s.off_b, s.b_sb, s.b_sb1, s.b_sk]);
     let bt4 = s.b_sk == 1 && quads(&[s.k, s.off_b, s.b_sb, s.b_sb1, s.b_sn]);
-    let entry = if b4 {
+    let narrow = s.n <= NARROW_N;
+    let entry = if narrow {
+        "matmul_shuffle_n1"
+    } else if b4 {
         "matmul_shuffle_b4"
     } else if bt4 {
         "matmul_shuffle_bt4"
@@ -332,7 +340,7 @@ fn shuffle(
         "matmul_shuffle"
     };
     let groups = [
-        s.n.div_ceil(32) as u32,
+        s.n.div_ceil(if narrow { 8 } else { 32 }) as u32,
         s.m.div_ceil(SHUFFLE_ROWS * wgy) as u32,
         s.batch as u32,
     ];
