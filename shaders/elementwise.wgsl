@@ -3,6 +3,11 @@
 // Every tensor is a contiguous run at an element offset (`off_*`) in its buffer.
 // One invocation per output element; the linear index spans x and y of the grid so that
 // more than 65535 workgroups fit.
+// Out-of-place kernels clamp the index instead of returning past the end: the invocations
+// past n recompute element n − 1 and store the same value there. On llvmpipe a load or
+// store under any branch is a per-lane loop with a branch per lane, a branch-free one a
+// gather; the clamp made a 16 384-element unary 1.9× faster (issue 33). In-place kernels
+// (`accumulate`) keep the early return: a second read-modify-write would add twice.
 
 // Unary ops (OP): 0 exp, 1 log, 2 tanh, 3 sigmoid, 4 relu, 5 silu, 6 square, 7 sqrt, 8 abs,
 // 9 sign, 10 affine a·x+b, 11 clamp(x, a, b), 12 powf x^a (x > 0), 13 recip 1/x,
@@ -105,8 +110,7 @@ fn unary_df(x: f32, y: f32, a: f32, b: f32) -> f32 {
 
 @compute @workgroup_size(256)
 fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= pu.n) { return; }
+    let i = min(lin(gid, nwg), pu.n - 1u);
     uy[pu.off_y + i] = unary_f(ux[pu.off_x + i], pu.a, pu.b);
 }
 
@@ -119,8 +123,7 @@ fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
 
 @compute @workgroup_size(256)
 fn unary_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= pub_.n) { return; }
+    let i = min(lin(gid, nwg), pub_.n - 1u);
     let x = bx[pub_.off_x + i];
     let y = by[pub_.off_y + i];
     bdx[i] = bg[pub_.off_g + i] * unary_df(x, y, pub_.a, pub_.b);
@@ -158,8 +161,7 @@ fn binary_df(a: f32, b: f32) -> f32 {
 
 @compute @workgroup_size(256)
 fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= pb.n) { return; }
+    let i = min(lin(gid, nwg), pb.n - 1u);
     let o = bidx3(i, pb.shape[0], pb.shape[1], pb.sa[0], pb.sa[1], pb.sb[0], pb.sb[1], pb.sc[0], pb.sc[1]);
     let a = ba[pb.off_a + o.x];
     let b = bb[pb.off_b + o.y];
@@ -175,8 +177,7 @@ fn binary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 
 @compute @workgroup_size(256)
 fn binary_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= pg.n) { return; }
+    let i = min(lin(gid, nwg), pg.n - 1u);
     let o = bidx3(i, pg.shape[0], pg.shape[1], pg.sa[0], pg.sa[1], pg.sb[0], pg.sb[1], pg.sc[0], pg.sc[1]);
     let a = ga[pg.off_a + o.x];
     let b = gb[pg.off_b + o.y];
@@ -192,8 +193,7 @@ fn binary_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
 
 @compute @workgroup_size(256)
 fn select_op(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= ps.n) { return; }
+    let i = min(lin(gid, nwg), ps.n - 1u);
     let o = bidx3(i, ps.shape[0], ps.shape[1], ps.sa[0], ps.sa[1], ps.sb[0], ps.sb[1], ps.sc[0], ps.sc[1]);
     let c = sc[ps.off_c + o.z];
     let a = sa[ps.off_a + o.x];
@@ -209,8 +209,7 @@ fn select_op(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 
 @compute @workgroup_size(256)
 fn select_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= psg.n) { return; }
+    let i = min(lin(gid, nwg), psg.n - 1u);
     let c = sgc[psg.off_c + bidx3(i, psg.shape[0], psg.shape[1], psg.sa[0], psg.sa[1], psg.sb[0], psg.sb[1], psg.sc[0], psg.sc[1]).z];
     let picked = (c != 0.0) == (WHICH == 0u);
     sgout[i] = select(0.0, sgg[psg.off_g + i], picked);
@@ -234,7 +233,6 @@ fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
 // y[i] = a.
 @compute @workgroup_size(256)
 fn fill(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = lin(gid, nwg);
-    if (i >= pf.n) { return; }
+    let i = min(lin(gid, nwg), pf.n - 1u);
     fy[pf.off_y + i] = pf.a;
 }

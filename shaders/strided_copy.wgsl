@@ -26,8 +26,11 @@ struct Copy {
 
 @compute @workgroup_size(256)
 fn strided_copy(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * 256u;
-    if (i >= p.n) { return; }
+    let i0 = gid.x + gid.y * nwg.x * 256u;
+    // Past the end an overwrite clamps (element n − 1 copied again, the same value: no
+    // branch around the loads and stores, as elementwise.wgsl); an add returns.
+    if (ACC && i0 >= p.n) { return; }
+    let i = min(i0, p.n - 1u);
     let o = bidx3(i, p.shape[0], p.shape[1], p.ss[0], p.ss[1], p.ds[0], p.ds[1], p.ds[0], p.ds[1]);
     let si = p.off_src + o.x;
     let di = p.off_dst + o.y;
