@@ -5,7 +5,7 @@ use super::actor_critic::ActorCritic;
 use super::config::AgentConfig;
 use super::imagination::{Starts, imagine, start_chunks, starts};
 use crate::engine::Gpu;
-use crate::engine::ops::{self, ReturnConfig};
+use crate::engine::ops::{self, ReturnConfig, TWOHOT_BINS};
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 use crate::model::{Batch, Losses, Memory, WmConfig, WorldModel};
@@ -102,31 +102,39 @@ impl Agent {
         for (ci, (s0, len)) in start_chunks(wm, starts.len()).into_iter().enumerate() {
             let st = starts.slice(s0, len)?;
             let tr = imagine(wm, ac, &st, cfg, seed, step, ci)?;
-            let (mut rew, mut con, mut val, mut slow, mut vlog) =
-                (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-            for k in 0..=h_len {
-                let (z, h) = (&tr.z[k], &tr.h[k]);
-                let logits = ac.value_logits(z, h)?;
-                gpu.no_grad(|| -> Result<()> {
-                    rew.push(ops::twohot_mean(&wm.reward.forward(&wm.params, z, h)?)?);
-                    con.push(wm.cont.forward(&wm.params, z, h)?.reshape(&[len])?);
-                    val.push(ops::twohot_mean(&logits.detach())?);
-                    Ok(())
-                })?;
-                if k < h_len {
-                    slow.push(ac.slow_value(z, h)?);
-                    vlog.push(logits);
-                }
-            }
-            let (rew, con, val) = (stack(&rew)?, stack(&con)?, stack(&val)?); // (n, H + 1)
+            // Every head once over the whole trajectory, its H + 1 states as rows
+            // (start-major: row i·(H + 1) + k), instead of once per imagined step: each
+            // row's values are the per-step heads', in a ninth of the dispatches, and the
+            // critic's backward is one pass instead of H (issue 33).
+            let rows = len * (h_len + 1);
+            let flat = |xs: &[Tensor]| -> Result<Tensor> {
+                let t = stack(xs)?;
+                let mut s = vec![rows];
+                s.extend_from_slice(&t.shape()[2..]);
+                t.reshape(&s)
+            };
+            let (z, h) = (flat(&tr.z)?, flat(&tr.h)?);
+            let per_step = |t: Tensor| t.reshape(&[len, h_len + 1]);
+            let logits = ac.value_logits(&z, &h)?; // (n·(H + 1), 255)
+            let (rew, con, val) = gpu.no_grad(|| -> Result<_> {
+                Ok((
+                    per_step(ops::twohot_mean(&wm.reward.forward(&wm.params, &z, &h)?)?)?,
+                    per_step(wm.cont.forward(&wm.params, &z, &h)?)?,
+                    per_step(ops::twohot_mean(&logits.detach())?)?,
+                ))
+            })?; // (n, H + 1)
+            let first_h = |t: Tensor| ops::slice(&t, 1, 0, h_len);
+            let slow = first_h(per_step(ac.slow_value(&z, &h)?)?)?; // (n, H)
+            let value_logits =
+                first_h(logits.reshape(&[len, h_len + 1, TWOHOT_BINS])?)?; // (n, H, 255)
             let (ret, weight) = ops::lambda_returns(&rew, &con, &st.cont0, &val, rc)?; // (n, H)
             parts.push(Part {
                 ret,
                 weight,
                 val,
                 rew,
-                slow: stack(&slow)?,
-                value_logits: stack(&vlog)?,
+                slow,
+                value_logits,
                 policy_logits: stack(&tr.policy_logits)?,
                 actions: stack(&tr.actions)?,
             });

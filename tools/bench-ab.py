@@ -1,0 +1,57 @@
+#!/usr/bin/env python3
+"""Same-run A/B of `emerald-wgpu bench` between binaries: each round runs every binary once,
+in turn, with the same bench arguments (`--json`), and the figures' medians over the rounds
+are printed side by side with their ratio to the first binary. Alternating rounds puts the
+machine's drift (±40 % within a session on lavapipe VMs) into every binary's spread alike.
+
+usage: tools/bench-ab.py ROUNDS BIN_A BIN_B [BIN ...] -- BENCH ARGS...
+e.g.   tools/bench-ab.py 5 /tmp/old target/release/emerald-wgpu -- agent-step --preset learn
+"""
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+
+def main() -> int:
+    argv = sys.argv[1:]
+    if "--" not in argv or len(argv) < 4:
+        print(__doc__.strip(), file=sys.stderr)
+        return 2
+    cut = argv.index("--")
+    rounds, bins, args = int(argv[0]), argv[1:cut], argv[cut + 1 :]
+    figs: dict[tuple[str, str], dict[str, list[float]]] = {}
+    units: dict[tuple[str, str], str] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "bench.json")
+        for r in range(rounds):
+            for b in bins:
+                cmd = [b, "bench", *args, "--no-baselines", "--json", out]
+                res = subprocess.run(cmd, capture_output=True, text=True)
+                if res.returncode != 0:
+                    print(f"{' '.join(cmd)} failed:\n{res.stdout}{res.stderr}", file=sys.stderr)
+                    return 1
+                with open(out) as f:
+                    data = json.load(f)
+                for fig in data["figures"]:
+                    key = (fig["bench"], fig["case"])
+                    units[key] = fig["unit"]
+                    figs.setdefault(key, {}).setdefault(b, []).append(fig["value"])
+            print(f"round {r + 1}/{rounds} done", file=sys.stderr)
+    for key, per in figs.items():
+        print(f"{key[0]} / {key[1]} ({units[key]}):")
+        base = statistics.median(per[bins[0]])
+        for b in bins:
+            vals = per[b]
+            med = statistics.median(vals)
+            print(
+                f"  {b:<40} median {med:10.4f}  min {min(vals):10.4f}  max {max(vals):10.4f}"
+                f"  ({med / base:.2f}x of the first)"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
