@@ -107,24 +107,35 @@ fn a_group(ra: array<u32, R>, k0: u32, l: u32) {
     }
 }
 
-fn store(row0: u32, col0: u32, z: u32) {
+// The C column of each of a lane's 4 accumulators, clamped as their B loads were: past N
+// a lane holds a copy of the last columns' sums (and past M of the last row's: `a_rows`),
+// so it stores those same values there again instead of branching around its stores —
+// a store under a branch is a per-lane loop with a branch per lane on llvmpipe, and the
+// stores were most of a small-K product's time (issue 33).
+fn cols_scalar(col0: u32) -> vec4<u32> {
+    return min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u));
+}
+
+// B read as quads: a lane past N read the last quad.
+fn cols_quad(col0: u32) -> vec4<u32> {
+    return vec4<u32>(min(col0, p.n - 4u)) + vec4<u32>(0u, 1u, 2u, 3u);
+}
+
+fn store(row0: u32, cols: vec4<u32>, z: u32) {
     let cbase = p.off_c + (z / p.nb1) * p.c_sb0 + (z % p.nb1) * p.c_sb1;
     var bv = vec4<f32>(0.0);
     if (BIAS) {
-        let cc = min(vec4<u32>(col0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(p.n - 1u)) + p.off_bias + (z / p.nb1) * p.bias_sb;
+        let cc = cols + vec4<u32>(p.off_bias + (z / p.nb1) * p.bias_sb);
         bv = vec4<f32>(bias[cc.x], bias[cc.y], bias[cc.z], bias[cc.w]);
     }
     for (var i = 0u; i < R; i = i + 1u) {
-        let r = row0 + i;
-        if (r < p.m) {
-            var v = acc[i] + bv;
-            if (RELU) { v = max(v, vec4<f32>(0.0)); }
-            for (var j = 0u; j < 4u; j = j + 1u) {
-                if (col0 + j < p.n) {
-                    c[cbase + r * p.c_sm + col0 + j] = v[j];
-                }
-            }
-        }
+        var v = acc[i] + bv;
+        if (RELU) { v = max(v, vec4<f32>(0.0)); }
+        let rb = cbase + min(row0 + i, p.m - 1u) * p.c_sm;
+        c[rb + cols.x] = v.x;
+        c[rb + cols.y] = v.y;
+        c[rb + cols.z] = v.z;
+        c[rb + cols.w] = v.w;
     }
 }
 
@@ -141,7 +152,7 @@ fn matmul_shuffle(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocatio
         a_group(ra, k0, l);
         mac8(k0, cb);
     }
-    store(row0, col0, wg.z);
+    store(row0, cols_scalar(col0), wg.z);
 }
 
 @compute @workgroup_size(8, WGY)
@@ -155,7 +166,7 @@ fn matmul_shuffle_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoca
         a_group(ra, k0, l);
         mac8_b4(k0, cb);
     }
-    store(row0, col0, wg.z);
+    store(row0, cols_quad(col0), wg.z);
 }
 
 // B transposed ((N, K) rows contiguous along K, K % 4 == 0, offsets and strides multiples
@@ -194,7 +205,7 @@ fn matmul_shuffle_bt4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoc
         mac(vec4<f32>(t[1].z, t[3].z, t[5].z, t[7].z), 6u);
         mac(vec4<f32>(t[1].w, t[3].w, t[5].w, t[7].w), 7u);
     }
-    store(row0, col0, wg.z);
+    store(row0, cols_scalar(col0), wg.z);
 }
 
 // ---- Narrow products (N ≤ 8: a 3-channel convolution's 8 filters, an 8-wide MaskGIT
@@ -226,18 +237,16 @@ fn mac8_n1(k0: u32, cb: u32) {
     mac1(b1(k0 + 7u, cb), 7u);
 }
 
-fn store1(row0: u32, col: u32, z: u32) {
-    if (col >= p.n) { return; }
+// As `store`: a lane past N (or a row past M) stores the last column's (row's) value again.
+fn store1(row0: u32, col0: u32, z: u32) {
+    let col = min(col0, p.n - 1u);
     let cbase = p.off_c + (z / p.nb1) * p.c_sb0 + (z % p.nb1) * p.c_sb1;
     var bv = 0.0;
     if (BIAS) { bv = bias[p.off_bias + (z / p.nb1) * p.bias_sb + col]; }
     for (var i = 0u; i < R; i = i + 1u) {
-        let r = row0 + i;
-        if (r < p.m) {
-            var v = acc1[i] + bv;
-            if (RELU) { v = max(v, 0.0); }
-            c[cbase + r * p.c_sm + col] = v;
-        }
+        var v = acc1[i] + bv;
+        if (RELU) { v = max(v, 0.0); }
+        c[cbase + min(row0 + i, p.m - 1u) * p.c_sm + col] = v;
     }
 }
 
@@ -431,7 +440,7 @@ fn conv_implicit(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation
         conv_group(k0, kend, l);
         mac8(k0, cb);
     }
-    store(row0, col0, wg.z);
+    store(row0, cols_scalar(col0), wg.z);
 }
 
 // B's rows as vec4s (contiguous along N, N % 4 == 0, its offset and row stride quads).
@@ -448,7 +457,7 @@ fn conv_implicit_b4(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocat
         conv_group(k0, kend, l);
         mac8_b4(k0, cb);
     }
-    store(row0, col0, wg.z);
+    store(row0, cols_quad(col0), wg.z);
 }
 
 // One column per lane (N ≤ 8), as `matmul_shuffle_n1`.
