@@ -69,7 +69,9 @@ fn multi_head_attention_off_the_tape_matches_cpu_for_every_variant() {
         .map(|v| v.name)
         .collect();
     for v in variants {
-        g.force_kernels(&format!("matmul={v}")).expect("force");
+        // The products' path (the `mha` family's `fused` is tested below).
+        g.force_kernels(&format!("matmul={v},mha=matmul"))
+            .expect("force");
         for (b, t, s, heads, d) in [
             (1, 1, 1, 1, 1),
             (2, 3, 5, 2, 3),
@@ -86,6 +88,54 @@ fn multi_head_attention_off_the_tape_matches_cpu_for_every_variant() {
                 .expect("mha");
             assert_close(
                 &format!("{v}: mha B{b} T{t} S{s} H{heads} D{d}"),
+                &read(&y),
+                &want,
+                1e-5,
+                1e-4,
+            );
+        }
+    }
+}
+
+/// Off the tape, with every `mha` variant forced (`fused`: one dispatch, keys shared by
+/// shuffles in groups of 8, online softmax): the CPU's values at awkward sizes — T and S
+/// not multiples of 8, one key, 257 keys, heads of 1, 7 and 32 (the widest `fused` takes)
+/// and 33 (past it: the products) — and the MaskGIT shapes of the learn and paper presets.
+/// Tolerance as above: f32 sums of S and D terms against the f64 reference.
+#[test]
+fn multi_head_attention_off_the_tape_matches_cpu_for_every_mha_variant() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(152);
+    let variants: Vec<&str> = emerald_wgpu::engine::variants::family("mha")
+        .expect("mha")
+        .variants
+        .iter()
+        .map(|v| v.name)
+        .collect();
+    for v in variants {
+        if g.variant_unsupported("mha", v).is_some() {
+            eprintln!("mha={v}: not on this adapter");
+            continue;
+        }
+        g.force_kernels(&format!("mha={v}")).expect("force");
+        for (b, t, s, heads, d) in [
+            (1, 1, 1, 1, 1),
+            (2, 3, 5, 2, 3),
+            (3, 17, 9, 1, 7),
+            (1, 5, 257, 3, 7),
+            (64, 16, 16, 2, 4),
+            (9, 16, 16, 8, 32),
+            (2, 9, 17, 2, 33),
+        ] {
+            let (q, qc) = pair(&g, &mut r, &[b, t, heads * d], -1.0, 1.0);
+            let (k, kc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
+            let (vv, vc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
+            let want = cpu::multi_head_attention(&qc, &kc, &vc, heads);
+            let y = g
+                .no_grad(|| ops::multi_head_attention(&q, &k, &vv, heads, 0.0, 0, 0))
+                .expect("mha");
+            assert_close(
+                &format!("mha={v}: B{b} T{t} S{s} H{heads} D{d}"),
                 &read(&y),
                 &want,
                 1e-5,

@@ -31,6 +31,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("adam", include_str!("../../shaders/adam.wgsl")),
     ("maskgit", include_str!("../../shaders/maskgit.wgsl")),
     (
+        "multi_head_attention",
+        include_str!("../../shaders/multi_head_attention.wgsl"),
+    ),
+    (
         "rel_pos_attention",
         include_str!("../../shaders/rel_pos_attention.wgsl"),
     ),

@@ -71,6 +71,7 @@ const FAMILIES: &[(&str, Option<&str>, Check)] = &[
     ("matmul", Some("matmul"), matmul),
     ("conv2d", Some("conv"), conv2d),
     ("attention", Some("attention"), attention),
+    ("mha", Some("mha"), mha),
     ("categorical_kl", None, categorical_kl),
     ("symlog_twohot", None, symlog_twohot),
     ("maskgit", Some("maskgit"), maskgit),
@@ -626,6 +627,28 @@ fn maskgit(g: &Gpu, acc: &mut Acc) -> Result<()> {
             &cpu::maskgit_select(&cc, &counts),
             0.0,
             0.0,
+        );
+    }
+    Ok(())
+}
+
+/// Bidirectional multi-head attention off the tape (MaskGIT's), per `mha` variant: awkward
+/// sizes (keys not a multiple of the 8 a SIMD group shares, T not of the 8 queries) and the
+/// learn preset's shape. f32 softmax products of S terms: 1e-5 + 1e-4 relative (the kernel
+/// tests').
+fn mha(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(12);
+    for (b, t, s, heads, d) in [(1, 1, 1, 1, 1), (3, 17, 13, 2, 3), (64, 16, 16, 2, 4)] {
+        let (q, qc) = r.pair(g, &[b, t, heads * d], -1.0, 1.0, false)?;
+        let (k, kc) = r.pair(g, &[b, s, heads * d], -1.0, 1.0, false)?;
+        let (v, vc) = r.pair(g, &[b, s, heads * d], -1.0, 1.0, false)?;
+        let y = g.no_grad(|| ops::multi_head_attention(&q, &k, &v, heads, 0.0, 0, 0))?;
+        acc.check(
+            &format!("mha B{b} T{t} S{s} H{heads} D{d}"),
+            &read(&y)?,
+            &cpu::multi_head_attention(&qc, &kc, &vc, heads),
+            1e-5,
+            1e-4,
         );
     }
     Ok(())

@@ -376,6 +376,7 @@ impl Gpu {
             "attention" => tune_attention(self, &runnable)?,
             "conv" => tune_conv(self, &runnable)?,
             "maskgit" => tune_maskgit(self, &runnable)?,
+            "mha" => tune_mha(self, &runnable)?,
             _ => Vec::new(),
         };
         let secs = t0.elapsed().as_secs_f64();
@@ -657,6 +658,35 @@ fn tune_maskgit(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
                 class: class.into(),
                 variant: v.into(),
                 shape: format!("{samples} samples × {len} tokens"),
+                seconds: secs,
+            });
+        }
+    }
+    Ok(out)
+}
+
+fn tune_mha(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
+    let mut out = Vec::new();
+    // MaskGIT's attention over 16 positions: the learn preset's 64 starts of 2 heads of 4,
+    // and the paper's 256 starts of 8 heads of 32.
+    for (b, heads, d) in [(64, 2, 4), (256, 8, 32)] {
+        let shape = [b, 16, heads * d];
+        let q = ops::uniform(gpu, &shape, 13, 1)?;
+        let kv = ops::uniform(gpu, &shape, 13, 2)?;
+        for &v in runnable {
+            let secs = time_it(gpu, || {
+                gpu.no_grad(|| -> Result<()> {
+                    if ops::heads::mha_variant(&q, &kv, &kv, heads, v)?.is_none() {
+                        ops::matmul::heads_in_place(&q, &kv, &kv, heads, ops::softmax)?;
+                    }
+                    Ok(())
+                })
+            })?;
+            out.push(Timing {
+                family: "mha".into(),
+                class: "all".into(),
+                variant: v.into(),
+                shape: format!("{b} × 16 tokens, {heads} heads of {d}"),
                 seconds: secs,
             });
         }

@@ -365,6 +365,35 @@ pub const FAMILIES: &[Family] = &[
         ],
     },
     Family {
+        name: "mha",
+        classes: &["all"],
+        variants: &[
+            Variant {
+                name: "matmul",
+                needs: Needs::basic(1, 1),
+                kernels: &[],
+                about: "bidirectional attention off the tape as the matmul family's two per-head \
+                        products around a scale and a softmax (read in place on shuffle)",
+            },
+            Variant {
+                name: "fused",
+                needs: Needs {
+                    storage_buffers: 4,
+                    uniform_buffers: 1,
+                    workgroup_bytes: 0,
+                    invocations: 8,
+                    subgroups: true,
+                    subgroup_lanes: 8,
+                    shader_f16: false,
+                },
+                kernels: &[k("multi_head_attention", "mha_fused")],
+                about: "llvmpipe-shaped: one dispatch, 8 queries per SIMD group sharing each key and \
+                        value row by shuffles, online softmax (heads up to 32 wide; matmul's \
+                        otherwise, and for dropout)",
+            },
+        ],
+    },
+    Family {
         name: "attention",
         classes: &["all"],
         variants: &[
@@ -561,6 +590,9 @@ pub fn candidates(family: &str, class: &str, cpu: bool) -> &'static [&'static st
         // BENCHMARKS.md (issue 33) for the figures behind both classes.
         ("maskgit", "short", _) => &["count", "bitonic"],
         ("maskgit", "long", _) => &["bitonic", "count"],
+        // MaskGIT's attention in imagination: see BENCHMARKS.md (issue 33).
+        ("mha", _, true) => &["fused", "matmul"],
+        ("mha", _, false) => &["matmul"],
         ("attention", _, true) => &["wg256"],
         ("attention", _, false) => &["wg64", "wg256"],
         _ => &[],

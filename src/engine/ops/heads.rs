@@ -3,6 +3,7 @@
 //! logits, and the symexp twohot prediction. Each is differentiable through its parts.
 
 use super::{TWOHOT_BINS, UnaryOp};
+use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 
@@ -47,6 +48,13 @@ pub fn multi_head_attention(
             Ok(a)
         }
     };
+    // Off the tape without dropout: the `mha` family's choice.
+    if drop == 0.0 && !q.gpu().wants_grad(&[q, k, v]) {
+        let variant = q.gpu().variant("mha", "all")?;
+        if let Some(out) = mha_variant(q, k, v, heads, variant)? {
+            return Ok(out);
+        }
+    }
     // Off the tape on the CPU adapters' matmul: the heads read and written in place.
     if let Some(out) = super::matmul::heads_in_place(q, k, v, heads, probs)? {
         return Ok(out);
@@ -57,6 +65,56 @@ pub fn multi_head_attention(
     super::matmul(&a, &vh, false, false)?
         .permute(&[0, 2, 1, 3])?
         .reshape(&[b, t, hd])
+}
+
+/// Widest head `mha_fused` takes (its registers per lane: `MAXD` in the shader).
+const FUSED_MAX_D: usize = 32;
+
+/// Off-tape attention with the named `mha` variant: `Some` from `fused` (one dispatch,
+/// `shaders/multi_head_attention.wgsl`) where the head width fits, `None` (the caller's
+/// products) for `matmul` or a head too wide. Shapes are the caller's, already checked.
+pub(crate) fn mha_variant(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    heads: usize,
+    variant: &str,
+) -> Result<Option<Tensor>> {
+    let (b, t, hd) = (q.shape()[0], q.shape()[1], q.shape()[2]);
+    let s = k.shape()[1];
+    let d = hd / heads;
+    match variant {
+        "matmul" => return Ok(None),
+        "fused" => {}
+        v => {
+            return Err(Error::Invalid(format!(
+                "multi_head_attention: no variant `{v}` (matmul, fused)"
+            )));
+        }
+    }
+    if d > FUSED_MAX_D || b * heads > 65535 || t == 0 || s == 0 {
+        return Ok(None);
+    }
+    let gpu = q.gpu();
+    let out = gpu.empty("attention", &[b, t, hd], false)?;
+    let p = Params::new()
+        .u(t)
+        .u(s)
+        .u(heads)
+        .u(q.off())
+        .u(k.off())
+        .u(v.off())
+        .u(out.off())
+        .f(1.0 / (d as f32).sqrt());
+    gpu.dispatch(
+        "multi_head_attention",
+        "mha_fused",
+        &[("D", d as f64)],
+        &[q.buf(), k.buf(), v.buf(), out.buf()],
+        &p,
+        [t.div_ceil(8) as u32, (b * heads) as u32, 1],
+    )?;
+    Ok(Some(out))
 }
 
 /// −[c·ln σ(l) + (1 − c)·ln σ(−l)] = softplus(l) − c·l, elementwise (the continue head's

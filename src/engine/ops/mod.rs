@@ -8,7 +8,7 @@ mod categorical;
 mod categorical_kl;
 pub(crate) mod conv2d;
 pub(crate) mod elementwise;
-mod heads;
+pub(crate) mod heads;
 mod index;
 mod kv_cache;
 mod layer_norm;
