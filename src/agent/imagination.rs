@@ -251,7 +251,11 @@ pub fn imagine_with(
         let mut ring = gpu.no_grad(|| wm.transformer.ring_from(&starts.memory))?;
         let (mut z, mut h) = (starts.z.clone(), starts.h.clone());
         for k in 0..cfg.horizon {
-            let logits = ac.policy_logits(&z, &h)?;
+            // Off the tape: the actor's loss recomputes its logits over the whole
+            // trajectory at once (`Agent::imagined_losses`), one forward and one backward
+            // instead of H. On CPU adapters the same values; under a GPU's f16 products
+            // these sampling logits are the f16 ones.
+            let logits = gpu.no_grad(|| ac.policy_logits(&z, &h))?;
             let stream = |purpose: u32| imagine_stream(step, chunk, k, purpose);
             let (nz, nh, action) = gpu.no_grad(|| -> Result<_> {
                 let action =

@@ -124,6 +124,11 @@ impl Agent {
                 ))
             })?; // (n, H + 1)
             let first_h = |t: Tensor| ops::slice(&t, 1, 0, h_len);
+            // The actor's logits on the tape, every state at once (the rollout sampled
+            // from the same logits off the tape), less the last state's.
+            let a_n = wm.cfg.actions;
+            let policy_logits =
+                first_h(ac.policy_logits(&z, &h)?.reshape(&[len, h_len + 1, a_n])?)?; // (n, H, A)
             let slow = first_h(per_step(ac.slow_value(&z, &h)?)?)?; // (n, H)
             let value_logits =
                 first_h(logits.reshape(&[len, h_len + 1, TWOHOT_BINS])?)?; // (n, H, 255)
@@ -135,7 +140,7 @@ impl Agent {
                 rew,
                 slow,
                 value_logits,
-                policy_logits: stack(&tr.policy_logits)?,
+                policy_logits,
                 actions: stack(&tr.actions)?,
             });
         }
