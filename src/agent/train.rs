@@ -130,8 +130,7 @@ impl Agent {
             let policy_logits =
                 first_h(ac.policy_logits(&z, &h)?.reshape(&[len, h_len + 1, a_n])?)?; // (n, H, A)
             let slow = first_h(per_step(ac.slow_value(&z, &h)?)?)?; // (n, H)
-            let value_logits =
-                first_h(logits.reshape(&[len, h_len + 1, TWOHOT_BINS])?)?; // (n, H, 255)
+            let value_logits = first_h(logits.reshape(&[len, h_len + 1, TWOHOT_BINS])?)?; // (n, H, 255)
             let (ret, weight) = ops::lambda_returns(&rew, &con, &st.cont0, &val, rc)?; // (n, H)
             parts.push(Part {
                 ret,

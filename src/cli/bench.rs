@@ -35,7 +35,7 @@ pub struct Args<'a> {
 const PROFILED: &[&str] = &["conv", "attention", "imagination", "wm-step", "agent-step"];
 
 /// Kernels `--profile` lists per part, longest first.
-const PROFILE_TOP: usize = 100;
+const PROFILE_TOP: usize = 15;
 
 pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
     let mut parts: Vec<&str> = Vec::new();

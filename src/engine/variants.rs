@@ -855,7 +855,8 @@ mod tests {
     fn bad_choices_name_the_valid_ones() {
         let e = parse_choices("matmull=tiled", "X").expect_err("family");
         assert!(
-            e.to_string().contains("families: matmul, conv, maskgit, mha, attention"),
+            e.to_string()
+                .contains("families: matmul, conv, maskgit, mha, attention"),
             "{e}"
         );
         let e = parse_choices("matmul=fastest", "X").expect_err("variant");

@@ -36,11 +36,7 @@ pub fn maskgit_select(conf: &Tensor, n: Count<'_>) -> Result<Tensor> {
 }
 
 /// `maskgit_select` with the named `maskgit` variant (`bitonic`, `count`; for tuning).
-pub(crate) fn maskgit_select_variant(
-    conf: &Tensor,
-    n: Count<'_>,
-    variant: &str,
-) -> Result<Tensor> {
+pub(crate) fn maskgit_select_variant(conf: &Tensor, n: Count<'_>, variant: &str) -> Result<Tensor> {
     if conf.rank() != 2 || conf.shape()[1] == 0 || conf.shape()[1] > MAX_TOKENS {
         return Err(Error::Shape(format!(
             "maskgit_select: confidences {:?} must be (N, L) with 1 ≤ L ≤ {MAX_TOKENS}",
