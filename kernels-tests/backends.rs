@@ -335,6 +335,17 @@ fn declared_needs_match_the_shaders() {
     let mut wrong = Vec::new();
     for f in variants::FAMILIES {
         for v in f.variants {
+            // A variant made only of other kernels (mha's `matmul`: the matmul family's
+            // products and the softmax) needs nothing of its own.
+            if v.kernels.is_empty() {
+                if v.needs != variants::Needs::default() {
+                    wrong.push(format!(
+                        "{}.{}: no kernels of its own, yet it declares {:?}",
+                        f.name, v.name, v.needs
+                    ));
+                }
+                continue;
+            }
             let Some(found) = per_variant.get(&(f.name, v.name)) else {
                 wrong.push(format!(
                     "{}.{}: no pipeline of it in the catalogue",

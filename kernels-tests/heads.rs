@@ -72,28 +72,44 @@ fn multi_head_attention_off_the_tape_matches_cpu_for_every_variant() {
         // The products' path (the `mha` family's `fused` is tested below).
         g.force_kernels(&format!("matmul={v},mha=matmul"))
             .expect("force");
-        for (b, t, s, heads, d) in [
-            (1, 1, 1, 1, 1),
-            (2, 3, 5, 2, 3),
-            (3, 17, 16, 8, 4),
-            (1, 5, 257, 3, 7),
-            (65, 16, 16, 8, 32),
-        ] {
-            let (q, qc) = pair(&g, &mut r, &[b, t, heads * d], -1.0, 1.0);
-            let (k, kc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
-            let (vv, vc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
-            let want = cpu::multi_head_attention(&qc, &kc, &vc, heads);
-            let y = g
-                .no_grad(|| ops::multi_head_attention(&q, &k, &vv, heads, 0.0, 0, 0))
-                .expect("mha");
-            assert_close(
-                &format!("{v}: mha B{b} T{t} S{s} H{heads} D{d}"),
-                &read(&y),
-                &want,
-                1e-5,
-                1e-4,
-            );
-        }
+        off_tape_matches_cpu(
+            &g,
+            &mut r,
+            &format!("matmul={v}"),
+            &[
+                (1, 1, 1, 1, 1),
+                (2, 3, 5, 2, 3),
+                (3, 17, 16, 8, 4),
+                (1, 5, 257, 3, 7),
+                (65, 16, 16, 8, 32),
+            ],
+        );
+    }
+}
+
+/// Off-tape attention at each (B, T, S, heads, head width) against the CPU, 1e-5 + 1e-4
+/// relative (f32 sums of S and D terms against the f64 reference).
+fn off_tape_matches_cpu(
+    g: &emerald_wgpu::Gpu,
+    r: &mut rand::rngs::StdRng,
+    what: &str,
+    shapes: &[(usize, usize, usize, usize, usize)],
+) {
+    for &(b, t, s, heads, d) in shapes {
+        let (q, qc) = pair(g, r, &[b, t, heads * d], -1.0, 1.0);
+        let (k, kc) = pair(g, r, &[b, s, heads * d], -1.0, 1.0);
+        let (vv, vc) = pair(g, r, &[b, s, heads * d], -1.0, 1.0);
+        let want = cpu::multi_head_attention(&qc, &kc, &vc, heads);
+        let y = g
+            .no_grad(|| ops::multi_head_attention(&q, &k, &vv, heads, 0.0, 0, 0))
+            .expect("mha");
+        assert_close(
+            &format!("{what}: mha B{b} T{t} S{s} H{heads} D{d}"),
+            &read(&y),
+            &want,
+            1e-5,
+            1e-4,
+        );
     }
 }
 
@@ -118,30 +134,20 @@ fn multi_head_attention_off_the_tape_matches_cpu_for_every_mha_variant() {
             continue;
         }
         g.force_kernels(&format!("mha={v}")).expect("force");
-        for (b, t, s, heads, d) in [
-            (1, 1, 1, 1, 1),
-            (2, 3, 5, 2, 3),
-            (3, 17, 9, 1, 7),
-            (1, 5, 257, 3, 7),
-            (64, 16, 16, 2, 4),
-            (9, 16, 16, 8, 32),
-            (2, 9, 17, 2, 33),
-        ] {
-            let (q, qc) = pair(&g, &mut r, &[b, t, heads * d], -1.0, 1.0);
-            let (k, kc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
-            let (vv, vc) = pair(&g, &mut r, &[b, s, heads * d], -1.0, 1.0);
-            let want = cpu::multi_head_attention(&qc, &kc, &vc, heads);
-            let y = g
-                .no_grad(|| ops::multi_head_attention(&q, &k, &vv, heads, 0.0, 0, 0))
-                .expect("mha");
-            assert_close(
-                &format!("mha={v}: B{b} T{t} S{s} H{heads} D{d}"),
-                &read(&y),
-                &want,
-                1e-5,
-                1e-4,
-            );
-        }
+        off_tape_matches_cpu(
+            &g,
+            &mut r,
+            &format!("mha={v}"),
+            &[
+                (1, 1, 1, 1, 1),
+                (2, 3, 5, 2, 3),
+                (3, 17, 9, 1, 7),
+                (1, 5, 257, 3, 7),
+                (64, 16, 16, 2, 4),
+                (9, 16, 16, 8, 32),
+                (2, 9, 17, 2, 33),
+            ],
+        );
     }
 }
 

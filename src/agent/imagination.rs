@@ -172,7 +172,8 @@ pub struct Trajectory {
     pub h: Vec<Tensor>,
     /// a_k (n, actions) one-hot, k = 0..H − 1, sampled from `policy_logits[k]`.
     pub actions: Vec<Tensor>,
-    /// The actor's logits at s_k, k = 0..H − 1: recorded on the tape when one is open.
+    /// The actor's logits at s_k, k = 0..H − 1, off the tape (the actor's loss takes them
+    /// again, on the tape, for the whole trajectory at once).
     pub policy_logits: Vec<Tensor>,
 }
 
@@ -186,7 +187,7 @@ pub fn imagine_stream(step: u64, chunk: usize, k: usize, purpose: u32) -> u64 {
 /// One imagined step k: the action a_k from the actor's logits at s_k, and s_{k+1}.
 pub struct ImaginedStep {
     pub k: usize,
-    /// (n, actions), on the tape when one is open.
+    /// (n, actions), off the tape.
     pub policy_logits: Tensor,
     /// (n, actions) one-hot.
     pub action: Tensor,

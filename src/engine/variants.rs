@@ -266,9 +266,11 @@ pub const FAMILIES: &[Family] = &[
                     k("matmul_shuffle", "matmul_shuffle"),
                     k("matmul_shuffle", "matmul_shuffle_b4"),
                     k("matmul_shuffle", "matmul_shuffle_bt4"),
+                    k("matmul_shuffle", "matmul_shuffle_n1"),
                 ],
                 about: "llvmpipe-shaped: A loaded once per 8 k by 8 lanes and shared by constant-index \
-                        subgroupShuffle, 32 rows × 4 columns per lane, any strides, one dispatch",
+                        subgroupShuffle, 32 rows × 4 columns per lane (1 for products ≤ 8 wide), \
+                        any strides, one dispatch",
             },
             Variant {
                 name: "packed",
@@ -319,6 +321,7 @@ pub const FAMILIES: &[Family] = &[
                 kernels: &[
                     k("matmul_shuffle", "conv_implicit"),
                     k("matmul_shuffle", "conv_implicit_b4"),
+                    k("matmul_shuffle", "conv_implicit_n1"),
                 ],
                 about: "llvmpipe-shaped: shuffle's GEMM with A's loads addressed into the image \
                         (forward, weight gradients, the transposed convolution's input gradient): \
@@ -370,7 +373,16 @@ pub const FAMILIES: &[Family] = &[
         variants: &[
             Variant {
                 name: "matmul",
-                needs: Needs::basic(1, 1),
+                // No kernels of its own: what it runs is the matmul family's and softmax's.
+                needs: Needs {
+                    storage_buffers: 0,
+                    uniform_buffers: 0,
+                    workgroup_bytes: 0,
+                    invocations: 0,
+                    subgroups: false,
+                    subgroup_lanes: 0,
+                    shader_f16: false,
+                },
                 kernels: &[],
                 about: "bidirectional attention off the tape as the matmul family's two per-head \
                         products around a scale and a softmax (read in place on shuffle)",
@@ -586,11 +598,14 @@ pub fn candidates(family: &str, class: &str, cpu: bool) -> &'static [&'static st
         // backward (examples/conv_variants, 64 frames, 2026-12-18).
         ("conv", _, true) => &["packed", "implicit", "im2col"],
         ("conv", _, false) => &["im2col"],
-        // Rows of 64 tokens (the learn preset's 4×4×4 latent): count 5.9 ms → see
-        // BENCHMARKS.md (issue 33) for the figures behind both classes.
+        // Rows of 64 tokens (the learn preset's 4×4×4 latent), 64 samples on lavapipe:
+        // bitonic 5.9–8.5 ms a dispatch, count 0.6–1.0 ms (BENCHMARKS.md, issue 33).
+        // Long rows (the paper's 512 tokens) keep the sort: count's O(L) loads per token.
         ("maskgit", "short", _) => &["count", "bitonic"],
         ("maskgit", "long", _) => &["bitonic", "count"],
-        // MaskGIT's attention in imagination: see BENCHMARKS.md (issue 33).
+        // MaskGIT's attention in imagination: fused took learn imagination with heads from
+        // 3 220 to 3 790 frames/s on lavapipe (BENCHMARKS.md, issue 33). It needs 8-lane
+        // subgroups, so GPUs keep the products.
         ("mha", _, true) => &["fused", "matmul"],
         ("mha", _, false) => &["matmul"],
         ("attention", _, true) => &["wg256"],
@@ -678,11 +693,23 @@ pub fn parse_choices(text: &str, what: &str) -> Result<Vec<Choice>> {
 /// (family, new class, the class its shapes belonged to).
 const SPLIT_CLASSES: &[(&str, &str, &str)] = &[("matmul", "big", "large")];
 
+/// Families added since runs began recording their kernels, with the variant that computes
+/// as the engine did before the family existed (issue 33: MaskGIT's sort, and attention
+/// off the tape as products; `count` is bit for bit `bitonic`, `fused` is not `matmul`).
+const ADDED_FAMILIES: &[(&str, &str)] = &[("maskgit", "bitonic"), ("mha", "matmul")];
+
 /// A run's recorded choices (`parse_choices`), where a record from before a class was split
 /// out of another gives the new class the old one's variant: the products it names ran
-/// with that variant, so the resumed run computes them as before.
+/// with that variant, so the resumed run computes them as before. A record that names
+/// matmul but not a family added since gives it the variant of the code before it.
 pub fn parse_recorded(text: &str, what: &str) -> Result<Vec<Choice>> {
     let mut out = parse_choices(text, what)?;
+    let records_matmul = out.iter().any(|c| c.family == "matmul");
+    for &(fam, old) in ADDED_FAMILIES {
+        if records_matmul && !out.iter().any(|c| c.family == fam) {
+            out.extend(parse_choices(&format!("{fam}={old}"), what)?);
+        }
+    }
     for &(fam, new, old) in SPLIT_CLASSES {
         let has = |class: &str| {
             out.iter()
@@ -849,6 +876,21 @@ mod tests {
                 .len()
                 == 1
         );
+        // A record from before the maskgit and mha families (it names matmul) runs them as
+        // the code before them did; one that names them keeps its own choice.
+        let c =
+            parse_recorded("matmul=shuffle,conv=packed,attention=wg256", "test").expect("parse");
+        let of = |c: &[Choice], fam: &str| -> Vec<&'static str> {
+            c.iter()
+                .filter(|x| x.family == fam)
+                .map(|x| x.variant)
+                .collect()
+        };
+        assert_eq!(of(&c, "maskgit"), ["bitonic", "bitonic"]);
+        assert_eq!(of(&c, "mha"), ["matmul"]);
+        let c = parse_recorded("matmul=shuffle,maskgit=count,mha=fused", "test").expect("parse");
+        assert_eq!(of(&c, "maskgit"), ["count", "count"]);
+        assert_eq!(of(&c, "mha"), ["fused"]);
     }
 
     #[test]
