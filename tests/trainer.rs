@@ -617,10 +617,18 @@ fn runs_record_their_kernel_variants_and_resume_with_them() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let want = "kernels = \"matmul.small=tiled,matmul.thin=tiled,matmul.large=tiled,matmul.big=tiled,\
-         conv.all=im2col,attention.all=wg64\"";
+    // What the setting names, every class spelled out; the families it does not name are
+    // recorded too, as the adapter's rule decided them.
+    let want = [
+        "kernels = \"matmul.small=tiled,matmul.thin=tiled,matmul.large=tiled,matmul.big=tiled,\
+         conv.all=im2col,maskgit.short=",
+        ",maskgit.long=",
+        ",mha.all=",
+        ",attention.all=wg64\"",
+    ];
+    let has_all = |text: &str| want.iter().all(|w| text.contains(w));
     let cfg = std::fs::read_to_string(d.join("config.toml")).expect("config");
-    assert!(cfg.contains(want), "{cfg}");
+    assert!(has_all(&cfg), "{cfg}");
     let bytes = std::fs::read(d.join("checkpoint.safetensors")).expect("checkpoint");
     let (_, meta) = SafeTensors::read_metadata(&bytes).expect("parse");
     let recorded = meta
@@ -628,7 +636,7 @@ fn runs_record_their_kernel_variants_and_resume_with_them() {
         .as_ref()
         .and_then(|m| m.get("config"))
         .cloned();
-    assert!(recorded.is_some_and(|c| c.contains(want)));
+    assert!(recorded.is_some_and(|c| has_all(&c)));
     // Resumed with the recorded kernels: nothing to say.
     let out = go(
         &[

@@ -700,13 +700,24 @@ const ADDED_FAMILIES: &[(&str, &str)] = &[("maskgit", "bitonic"), ("mha", "matmu
 
 /// A run's recorded choices (`parse_choices`), where a record from before a class was split
 /// out of another gives the new class the old one's variant: the products it names ran
-/// with that variant, so the resumed run computes them as before. A record that names
-/// matmul but not a family added since gives it the variant of the code before it.
+/// with that variant, so the resumed run computes them as before. A run's own record (every
+/// entry `family.class=variant`, as `format_choices` writes it, matmul among them) that
+/// lacks a family added since gives it the variant of the code before it; a choice typed
+/// for a new run (`--set kernels=matmul=tiled`) leaves the other families to the rule.
 pub fn parse_recorded(text: &str, what: &str) -> Result<Vec<Choice>> {
     let mut out = parse_choices(text, what)?;
-    let records_matmul = out.iter().any(|c| c.family == "matmul");
+    let items: Vec<&str> = text
+        .split(',')
+        .map(str::trim)
+        .filter(|i| !i.is_empty())
+        .collect();
+    let a_record = !items.is_empty()
+        && items
+            .iter()
+            .all(|i| i.split_once('=').is_some_and(|(k, _)| k.contains('.')))
+        && out.iter().any(|c| c.family == "matmul");
     for &(fam, old) in ADDED_FAMILIES {
-        if records_matmul && !out.iter().any(|c| c.family == fam) {
+        if a_record && !out.iter().any(|c| c.family == fam) {
             out.extend(parse_choices(&format!("{fam}={old}"), what)?);
         }
     }
@@ -876,10 +887,14 @@ mod tests {
                 .len()
                 == 1
         );
-        // A record from before the maskgit and mha families (it names matmul) runs them as
-        // the code before them did; one that names them keeps its own choice.
-        let c =
-            parse_recorded("matmul=shuffle,conv=packed,attention=wg256", "test").expect("parse");
+        // A record from before the maskgit and mha families runs them as the code before
+        // them did; one that names them keeps its own choice.
+        let c = parse_recorded(
+            "matmul.small=shuffle,matmul.thin=shuffle,matmul.large=shuffle,matmul.big=packed,\
+             conv.all=packed,attention.all=wg256",
+            "test",
+        )
+        .expect("parse");
         let of = |c: &[Choice], fam: &str| -> Vec<&'static str> {
             c.iter()
                 .filter(|x| x.family == fam)
@@ -888,9 +903,16 @@ mod tests {
         };
         assert_eq!(of(&c, "maskgit"), ["bitonic", "bitonic"]);
         assert_eq!(of(&c, "mha"), ["matmul"]);
-        let c = parse_recorded("matmul=shuffle,maskgit=count,mha=fused", "test").expect("parse");
-        assert_eq!(of(&c, "maskgit"), ["count", "count"]);
+        let c = parse_recorded(
+            "matmul.small=shuffle,maskgit.short=count,mha.all=fused",
+            "test",
+        )
+        .expect("parse");
+        assert_eq!(of(&c, "maskgit"), ["count"]);
         assert_eq!(of(&c, "mha"), ["fused"]);
+        // A choice typed for a new run is not a record: the rest is the rule's.
+        let c = parse_recorded("matmul=tiled,attention=wg64", "test").expect("parse");
+        assert!(of(&c, "maskgit").is_empty() && of(&c, "mha").is_empty());
     }
 
     #[test]
