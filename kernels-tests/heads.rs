@@ -122,13 +122,7 @@ fn off_tape_matches_cpu(
 fn multi_head_attention_off_the_tape_matches_cpu_for_every_mha_variant() {
     let Some(g) = gpu() else { return };
     let mut r = rng(152);
-    let variants: Vec<&str> = emerald_wgpu::engine::variants::family("mha")
-        .expect("mha")
-        .variants
-        .iter()
-        .map(|v| v.name)
-        .collect();
-    for v in variants {
+    for v in variant_names("mha") {
         if g.variant_unsupported("mha", v).is_some() {
             eprintln!("mha={v}: not on this adapter");
             continue;

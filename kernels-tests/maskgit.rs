@@ -15,20 +15,10 @@ fn schedule_is_the_cosine_one() {
     assert!(s8.windows(2).all(|w| w[0] > w[1]) && s8[7] >= 1, "{s8:?}");
 }
 
-/// Every `maskgit` variant, by name.
-fn maskgit_variants() -> Vec<&'static str> {
-    emerald_wgpu::engine::variants::family("maskgit")
-        .expect("maskgit family")
-        .variants
-        .iter()
-        .map(|v| v.name)
-        .collect()
-}
-
 #[test]
 fn selection_matches_cpu_with_ties_and_fixed_tokens_for_every_variant() {
     let Some(g) = gpu() else { return };
-    for v in maskgit_variants() {
+    for v in variant_names("maskgit") {
         // Both classes (rows of ≤ 128 tokens and longer) on the variant.
         g.force_kernels(&format!("maskgit={v}")).expect("force");
         selection_matches_cpu(&g, v);

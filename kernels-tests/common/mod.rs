@@ -6,6 +6,16 @@ use emerald_wgpu::{Gpu, Tensor};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+/// Every variant of the kernel family `family` (engine/variants.rs), by name.
+pub fn variant_names(family: &str) -> Vec<&'static str> {
+    emerald_wgpu::engine::variants::family(family)
+        .unwrap_or_else(|| panic!("no kernel family `{family}`"))
+        .variants
+        .iter()
+        .map(|v| v.name)
+        .collect()
+}
+
 /// The test device, or `None` with a printed reason. Under `CI=true` a missing device fails.
 pub fn gpu() -> Option<Gpu> {
     match Gpu::from_arg(None) {
