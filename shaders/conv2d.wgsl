@@ -82,7 +82,7 @@ fn col2im(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     // Only the taps with kh ≡ y + PAD_H (mod STRIDE) can cover y: ⌈K/STRIDE⌉ of them per
     // axis, in increasing kh (and kw) as a scan of all K would meet them, so the sum is the
     // same f32 value. A constant trip count: NIR unrolls both loops, and a stride-2 4×4
-    // kernel visits 4 taps instead of testing 16 (issue 33: col2im 2.6× faster at 64×64).
+    // kernel visits 4 taps instead of testing 16 (issue 33: col2im 1.9× faster at 64×64).
     let ny = y + PAD_H;
     let nx = x + PAD_W;
     for (var i = 0u; i < (K + STRIDE - 1u) / STRIDE; i = i + 1u) {

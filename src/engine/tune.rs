@@ -677,7 +677,7 @@ fn tune_mha(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
             let secs = time_it(gpu, || {
                 gpu.no_grad(|| -> Result<()> {
                     if ops::heads::mha_variant(&q, &kv, &kv, heads, v)?.is_none() {
-                        ops::matmul::heads_in_place(&q, &kv, &kv, heads, ops::softmax)?;
+                        ops::heads::mha_products(&q, &kv, &kv, heads, 0.0, 0, 0)?;
                     }
                     Ok(())
                 })

@@ -32,13 +32,36 @@ pub fn multi_head_attention(
             v.shape()
         )));
     }
-    let (b, t, hd) = (q.shape()[0], q.shape()[1], q.shape()[2]);
-    let s = k.shape()[1];
+    let hd = q.shape()[2];
     if heads == 0 || !hd.is_multiple_of(heads) {
         return Err(Error::Shape(format!(
             "multi_head_attention: width {hd} is not divisible by {heads} heads"
         )));
     }
+    // Off the tape without dropout: the `mha` family's choice.
+    if drop == 0.0 && !q.gpu().wants_grad(&[q, k, v]) {
+        let variant = q.gpu().variant("mha", "all")?;
+        if let Some(out) = mha_variant(q, k, v, heads, variant)? {
+            return Ok(out);
+        }
+    }
+    mha_products(q, k, v, heads, drop, seed, stream)
+}
+
+/// `multi_head_attention` as the matmul family's per-head products around the scale and
+/// the softmax (the `mha` family's `matmul`, and every path on the tape). Shapes are the
+/// caller's, already checked.
+pub(crate) fn mha_products(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    heads: usize,
+    drop: f32,
+    seed: u64,
+    stream: u64,
+) -> Result<Tensor> {
+    let (b, t, hd) = (q.shape()[0], q.shape()[1], q.shape()[2]);
+    let s = k.shape()[1];
     let d = hd / heads;
     let probs = |scores: &Tensor| -> Result<Tensor> {
         let a = super::softmax(&scores.mul_scalar(1.0 / (d as f32).sqrt())?)?;
@@ -48,13 +71,6 @@ pub fn multi_head_attention(
             Ok(a)
         }
     };
-    // Off the tape without dropout: the `mha` family's choice.
-    if drop == 0.0 && !q.gpu().wants_grad(&[q, k, v]) {
-        let variant = q.gpu().variant("mha", "all")?;
-        if let Some(out) = mha_variant(q, k, v, heads, variant)? {
-            return Ok(out);
-        }
-    }
     // Off the tape on the CPU adapters' matmul: the heads read and written in place.
     if let Some(out) = super::matmul::heads_in_place(q, k, v, heads, probs)? {
         return Ok(out);
