@@ -252,15 +252,14 @@ pub fn imagine_with(
         let mut ring = gpu.no_grad(|| wm.transformer.ring_from(&starts.memory))?;
         let (mut z, mut h) = (starts.z.clone(), starts.h.clone());
         for k in 0..cfg.horizon {
-            // Off the tape: the actor's loss recomputes its logits over the whole
-            // trajectory at once (`Agent::imagined_losses`), one forward and one backward
-            // instead of H. On CPU adapters the same values; under a GPU's f16 products
-            // these sampling logits are the f16 ones.
-            let logits = gpu.no_grad(|| ac.policy_logits(&z, &h))?;
             let stream = |purpose: u32| imagine_stream(step, chunk, k, purpose);
-            let (nz, nh, action) = gpu.no_grad(|| -> Result<_> {
-                let action =
-                    ops::categorical_sample(&logits.detach(), cfg.unimix, seed, stream(0))?;
+            let (logits, nz, nh, action) = gpu.no_grad(|| -> Result<_> {
+                // Off the tape too: the actor's loss recomputes its logits over the whole
+                // trajectory at once (`Agent::imagined_losses`), one forward and one
+                // backward instead of H. On CPU adapters the same values; under a GPU's
+                // f16 products these sampling logits are the f16 ones.
+                let logits = ac.policy_logits(&z, &h)?;
+                let action = ops::categorical_sample(&logits, cfg.unimix, seed, stream(0))?;
                 let e = wm.proj.forward(p, &z)?.reshape(&[n, 1, w])?;
                 let x = wm.mixer.forward(p, &e, &action.reshape(&[n, 1, a_n])?)?;
                 let hn = wm
@@ -273,7 +272,7 @@ pub fn imagine_with(
                         .decode(p, &c, cfg.mask_steps, cfg.unimix, seed, |s, kind| {
                             stream(1 + 2 * s as u32 + kind)
                         })?;
-                Ok((zn, hn, action))
+                Ok((logits, zn, hn, action))
             })?;
             on_step(ImaginedStep {
                 k,

@@ -217,7 +217,9 @@ fn implicit_gemm(
     let (m, k, n) = g.product(big, b, trans, "implicit")?;
     let rows = super::matmul::SHUFFLE_ROWS;
     let wgy = m.div_ceil(rows).next_power_of_two().min(4);
-    let cols = if n <= super::matmul::NARROW_N { 8 } else { 32 };
+    // Products at most NARROW_N wide: one column per lane, 8 columns per SIMD group.
+    let narrow = n <= super::matmul::NARROW_N;
+    let cols = if narrow { 8 } else { 32 };
     let grid = n.div_ceil(cols) * m.div_ceil(rows * wgy);
     // Split K over workgroup z until the grid has ~32 workgroups (a weight gradient's
     // (K·K·C, Cout) alone may be one), each at least 1 024 long and at most the loop limit.
@@ -266,7 +268,6 @@ fn implicit_gemm(
         ("WGY", wgy as f64),
         ("BIAS", f64::from(u8::from(bias.is_some()))),
     ]);
-    let narrow = n <= super::matmul::NARROW_N;
     gpu.dispatch(
         "matmul_shuffle",
         if narrow {
@@ -280,7 +281,7 @@ fn implicit_gemm(
         &[big.buf(), b.buf(), c.buf(), bias_buf],
         &s.shuffle_params(bias_off),
         [
-            n.div_ceil(if narrow { 8 } else { 32 }) as u32,
+            n.div_ceil(cols) as u32,
             m.div_ceil(rows * wgy) as u32,
             splits as u32,
         ],
