@@ -3,7 +3,7 @@
 
 mod model_ref;
 
-use emerald_wgpu::agent::{ActorCritic, Agent, AgentConfig, imagine_with, starts};
+use emerald_wgpu::agent::{ActorCritic, Agent, AgentConfig, imagine_with, starts, starts_from};
 use emerald_wgpu::model::{Memory, Posterior, WmConfig};
 use emerald_wgpu::nn::BlockKv;
 
@@ -107,7 +107,15 @@ fn imagination_caches_are_the_windows_before_each_start() {
     let zero = |shape: &[usize]| g.zeros(shape).expect("zeros");
     let post = Posterior {
         z: zero(&[b, t, 1, 1, 2]),
-        h: zero(&[b, t, w]),
+        // h names its position: 100·b + t in each of its w values.
+        h: g.upload(
+            "h",
+            &[b, t, w],
+            &(0..b * t * w)
+                .map(|i| (100 * (i / (t * w)) + (i / w) % t) as f32)
+                .collect::<Vec<_>>(),
+        )
+        .expect("h"),
         kv: Memory {
             blocks: vec![BlockKv { k: k.clone(), v: k }],
             flags,
@@ -115,15 +123,26 @@ fn imagination_caches_are_the_windows_before_each_start() {
         },
     };
     let cont = zero(&[b, t]);
-    for stride in [1, 2, 4] {
-        let st = starts(&post, &cont, c, stride).expect("starts");
-        let nt = t.div_ceil(stride);
+    // `starts` (first 0) and `starts_from` at later first positions.
+    for (first, stride) in [(0, 1), (0, 2), (0, 4), (1, 2), (5, 6), (3, 1)] {
+        let st = if first == 0 {
+            starts(&post, &cont, c, stride).expect("starts")
+        } else {
+            starts_from(&post, &cont, c, first, stride).expect("starts_from")
+        };
+        let nt = (t - first).div_ceil(stride);
         assert_eq!(st.len(), b * nt);
         let got_k = st.memory.blocks[0].k.to_vec().expect("k");
         let got_f = st.memory.flags.to_vec().expect("f");
+        let got_h = st.h.to_vec().expect("h");
         for bi in 0..b {
-            for (j, ti) in (0..t).step_by(stride).enumerate() {
+            for (j, ti) in (first..t).step_by(stride).enumerate() {
                 let n = bi * nt + j;
+                assert_eq!(
+                    got_h[n * w],
+                    (100 * bi + ti) as f32,
+                    "h of start b {bi} t {ti}"
+                );
                 let end = th + ti; // the start's own position, the window's last entry
                 for i in 0..c {
                     let pos = end as i64 - (c - 1 - i) as i64;

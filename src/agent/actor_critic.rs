@@ -26,19 +26,19 @@ impl ActorCritic {
     /// (dotted name, element count) of the actor's and the critic's parameters.
     pub fn listing(cfg: &WmConfig) -> Vec<(String, usize)> {
         let mut pb = ParamBuilder::new(0);
-        Head::new(&mut pb, "actor", cfg, cfg.actions, false);
-        Head::new(&mut pb, "critic", cfg, cfg.bins, true);
+        Head::new(&mut pb, "actor", cfg, cfg.actions, false, false);
+        Head::new(&mut pb, "critic", cfg, cfg.bins, true, false);
         pb.listing()
     }
 
     pub fn new(gpu: &Gpu, cfg: &WmConfig, seed: u64) -> Result<ActorCritic> {
         let mut pa = ParamBuilder::new(seed);
-        let actor = Head::new(&mut pa, "actor", cfg, cfg.actions, false);
+        let actor = Head::new(&mut pa, "actor", cfg, cfg.actions, false, false);
         let mut pc = ParamBuilder::new(seed);
-        let critic = Head::new(&mut pc, "critic", cfg, cfg.bins, true);
+        let critic = Head::new(&mut pc, "critic", cfg, cfg.bins, true, false);
         // The same declarations under the same seed: the slow critic starts as a copy.
         let mut ps = ParamBuilder::new(seed);
-        Head::new(&mut ps, "critic", cfg, cfg.bins, true);
+        Head::new(&mut ps, "critic", cfg, cfg.bins, true, false);
         Ok(ActorCritic {
             actor,
             critic,
@@ -51,18 +51,18 @@ impl ActorCritic {
 
     /// z (N, grid², G, K), h (N, W) → policy logits (N, actions).
     pub fn policy_logits(&self, z: &Tensor, h: &Tensor) -> Result<Tensor> {
-        self.actor.forward(&self.actor_params, z, h)
+        self.actor.forward(&self.actor_params, z, h, None)
     }
 
     /// → value logits (N, 255) of the online critic.
     pub fn value_logits(&self, z: &Tensor, h: &Tensor) -> Result<Tensor> {
-        self.critic.forward(&self.critic_params, z, h)
+        self.critic.forward(&self.critic_params, z, h, None)
     }
 
     /// → the slow critic's prediction symexp(E[bin]) (N), no gradient.
     pub fn slow_value(&self, z: &Tensor, h: &Tensor) -> Result<Tensor> {
         z.gpu()
-            .no_grad(|| ops::twohot_mean(&self.critic.forward(&self.slow_params, z, h)?))
+            .no_grad(|| ops::twohot_mean(&self.critic.forward(&self.slow_params, z, h, None)?))
     }
 
     /// v_slow ← v_slow + rate·(v − v_slow).

@@ -71,19 +71,33 @@ pub fn starts(
     context: usize,
     stride: usize,
 ) -> Result<Starts> {
+    starts_from(post, continues, context, 0, stride)
+}
+
+/// The starts at positions t = `first`, `first` + stride, … < T of each sequence (`starts`
+/// is `first` = 0), sequence-major. The learning tests start open-loop imagination at one
+/// position of every held-out episode with it (`first` = that position, stride ≥ T − first).
+pub fn starts_from(
+    post: &Posterior,
+    continues: &Tensor,
+    context: usize,
+    first: usize,
+    stride: usize,
+) -> Result<Starts> {
     let zs = post.z.shape().to_vec(); // (B, T, g², G, K)
     let (b, t) = (zs[0], zs[1]);
-    if stride == 0 || continues.shape() != [b, t] || context == 0 {
+    if stride == 0 || continues.shape() != [b, t] || context == 0 || first >= t {
         return Err(Error::Shape(format!(
-            "imagination starts: continues {:?} must be ({b}, {t}), stride and context ≥ 1",
+            "imagination starts: continues {:?} must be ({b}, {t}), stride and context ≥ 1, \
+             the first start {first} < {t}",
             continues.shape()
         )));
     }
-    let nt = t.div_ceil(stride);
+    let nt = (t - first).div_ceil(stride);
     let n = b * nt;
     let every = |x: &Tensor, row: usize| -> Result<Tensor> {
-        // (B, T, row…) → (B·nt, row…) at t = 0, stride, …
-        ops::as_strided(x, &[b, nt, row], &[t * row, stride * row, 1], 0)
+        // (B, T, row…) → (B·nt, row…) at t = first, first + stride, …
+        ops::as_strided(x, &[b, nt, row], &[t * row, stride * row, 1], first * row)
     };
     let zrow: usize = zs[2..].iter().product();
     let mut zshape = vec![n];
@@ -108,7 +122,7 @@ pub fn starts(
             &padded,
             &[b, nt, context, w],
             &[rows * w, stride * w, w, 1],
-            th * w,
+            (th + first) * w,
         )?
         .reshape(&[n, context, w])
     };
@@ -133,7 +147,7 @@ pub fn starts(
     } else {
         post.kv.flags.clone()
     };
-    let flags = ops::as_strided(&flags, &[b, nt, context], &[s + pad, stride, 1], th)?
+    let flags = ops::as_strided(&flags, &[b, nt, context], &[s + pad, stride, 1], th + first)?
         .reshape(&[n, context])?;
     Ok(Starts {
         z,
@@ -206,20 +220,7 @@ pub fn imagine(
     step: u64,
     chunk: usize,
 ) -> Result<Trajectory> {
-    let mut out = Trajectory {
-        z: vec![starts.z.clone()],
-        h: vec![starts.h.clone()],
-        actions: Vec::with_capacity(cfg.horizon),
-        policy_logits: Vec::with_capacity(cfg.horizon),
-    };
-    imagine_with(wm, ac, starts, cfg, seed, step, chunk, |s| {
-        out.policy_logits.push(s.policy_logits);
-        out.actions.push(s.action);
-        out.z.push(s.z);
-        out.h.push(s.h);
-        Ok(())
-    })?;
-    Ok(out)
+    imagine_actions(wm, ac, starts, Actions::Sampled, cfg, seed, step, chunk)
 }
 
 /// Rolls `starts` forward H steps (spec §7.2), handing each step to `on_step`: a_k ~
@@ -239,19 +240,106 @@ pub fn imagine_with(
     seed: u64,
     step: u64,
     chunk: usize,
+    on_step: impl FnMut(ImaginedStep) -> Result<()>,
+) -> Result<()> {
+    rollout(
+        wm,
+        ac,
+        starts,
+        Actions::Sampled,
+        cfg,
+        seed,
+        step,
+        chunk,
+        on_step,
+    )
+}
+
+/// Where a rollout's actions come from.
+#[derive(Clone, Copy)]
+pub enum Actions<'a> {
+    /// Drawn from the actor's policy (with unimix), as in training: `cfg.horizon` steps.
+    Sampled,
+    /// The actor's most likely action at each state, for `steps` steps.
+    Greedy(usize),
+    /// These one-hot actions, (n, actions) each, one per step: open loop, the world model's
+    /// prediction of where a real action sequence leads.
+    Given(&'a [Tensor]),
+}
+
+/// `imagine` with the actions of `actions`. The learning tests hold a trained world model to
+/// the real outcomes of real action sequences (`Given`) and measure what an actor does in
+/// it (`Greedy`) with it; the trajectory's `policy_logits` are the actor's at each state.
+#[allow(clippy::too_many_arguments)]
+pub fn imagine_actions(
+    wm: &WorldModel,
+    ac: &ActorCritic,
+    starts: &Starts,
+    actions: Actions<'_>,
+    cfg: &AgentConfig,
+    seed: u64,
+    step: u64,
+    chunk: usize,
+) -> Result<Trajectory> {
+    let steps = match actions {
+        Actions::Sampled => cfg.horizon,
+        Actions::Greedy(n) => n,
+        Actions::Given(a) => a.len(),
+    };
+    let mut out = Trajectory {
+        z: vec![starts.z.clone()],
+        h: vec![starts.h.clone()],
+        actions: Vec::with_capacity(steps),
+        policy_logits: Vec::with_capacity(steps),
+    };
+    rollout(wm, ac, starts, actions, cfg, seed, step, chunk, |s| {
+        out.policy_logits.push(s.policy_logits);
+        out.actions.push(s.action);
+        out.z.push(s.z);
+        out.h.push(s.h);
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// `imagine_with`, the actions from `actions`.
+#[allow(clippy::too_many_arguments)]
+fn rollout(
+    wm: &WorldModel,
+    ac: &ActorCritic,
+    starts: &Starts,
+    actions: Actions<'_>,
+    cfg: &AgentConfig,
+    seed: u64,
+    step: u64,
+    chunk: usize,
     mut on_step: impl FnMut(ImaginedStep) -> Result<()>,
 ) -> Result<()> {
     let gpu = starts.z.gpu().clone();
+    let n = starts.len();
+    let a_n = wm.cfg.actions;
+    if let Actions::Given(given) = actions
+        && let Some(bad) = given.iter().find(|a| a.shape() != [n, a_n])
+    {
+        return Err(Error::Shape(format!(
+            "open-loop imagination: an action tensor {:?} must be ({n}, {a_n}), one-hot",
+            bad.shape()
+        )));
+    }
+    let steps = match actions {
+        Actions::Sampled => cfg.horizon,
+        Actions::Greedy(k) => k,
+        Actions::Given(g) => g.len(),
+    };
     gpu.clone().half_precision(|| -> Result<()> {
-        let n = starts.len();
-        let (w, a_n) = (wm.cfg.width, wm.cfg.actions);
+        let w = wm.cfg.width;
         let p = &wm.params;
         let no_flags = gpu.zeros(&[n, 1])?;
         // The cache as a ring: each step overwrites one row per block instead of
         // re-concatenating (n, C + 1, W) keys and values (BENCHMARKS.md, issue 14).
         let mut ring = gpu.no_grad(|| wm.transformer.ring_from(&starts.memory))?;
         let (mut z, mut h) = (starts.z.clone(), starts.h.clone());
-        for k in 0..cfg.horizon {
+        for k in 0..steps {
             let stream = |purpose: u32| imagine_stream(step, chunk, k, purpose);
             let (logits, nz, nh, action) = gpu.no_grad(|| -> Result<_> {
                 // Off the tape too: the actor's loss recomputes its logits over the whole
@@ -259,7 +347,13 @@ pub fn imagine_with(
                 // backward instead of H. On CPU adapters the same values; under a GPU's
                 // f16 products these sampling logits are the f16 ones.
                 let logits = ac.policy_logits(&z, &h)?;
-                let action = ops::categorical_sample(&logits, cfg.unimix, seed, stream(0))?;
+                let action = match actions {
+                    Actions::Sampled => {
+                        ops::categorical_sample(&logits, cfg.unimix, seed, stream(0))?
+                    }
+                    Actions::Greedy(_) => ops::categorical_mode(&logits)?,
+                    Actions::Given(g) => g[k].clone(),
+                };
                 let e = wm.proj.forward(p, &z)?.reshape(&[n, 1, w])?;
                 let x = wm.mixer.forward(p, &e, &action.reshape(&[n, 1, a_n])?)?;
                 let hn = wm

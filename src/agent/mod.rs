@@ -10,6 +10,7 @@ pub mod train;
 pub use actor_critic::ActorCritic;
 pub use config::AgentConfig;
 pub use imagination::{
-    ImaginedStep, Starts, Trajectory, imagine, imagine_stream, imagine_with, start_chunks, starts,
+    Actions, ImaginedStep, Starts, Trajectory, imagine, imagine_actions, imagine_stream,
+    imagine_with, start_chunks, starts, starts_from,
 };
 pub use train::{Agent, AgentReport, ImaginedLosses};

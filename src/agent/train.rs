@@ -8,7 +8,7 @@ use crate::engine::Gpu;
 use crate::engine::ops::{self, ReturnConfig, TWOHOT_BINS};
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
-use crate::model::{Batch, Losses, Memory, WmConfig, WorldModel};
+use crate::model::{Batch, Losses, Memory, Previous, WmConfig, WorldModel};
 
 /// The actor-critic losses of one imagination, on the open tape, with their diagnostics.
 pub struct ImaginedLosses {
@@ -107,6 +107,7 @@ impl Agent {
             // row's values are the per-step heads', in a ninth of the dispatches, and the
             // critic's backward is one pass instead of H (issue 33).
             let rows = len * (h_len + 1);
+            let a_n = wm.cfg.actions;
             let flat = |xs: &[Tensor]| -> Result<Tensor> {
                 let t = stack(xs)?;
                 let mut s = vec![rows];
@@ -117,16 +118,29 @@ impl Agent {
             let per_step = |t: Tensor| t.reshape(&[len, h_len + 1]);
             let logits = ac.value_logits(&z, &h)?; // (n·(H + 1), 255)
             let (rew, con, val) = gpu.no_grad(|| -> Result<_> {
+                // The step before each state for a reward head that reads it: (z_{k−1},
+                // a_{k−1}), zero before the start (whose reward no return uses).
+                let prev = if wm.cfg.reward_prev {
+                    let zero_z = gpu.zeros(tr.z[0].shape())?;
+                    let zero_a = gpu.zeros(&[len, a_n])?;
+                    let mut zs = vec![zero_z];
+                    zs.extend(tr.z[..h_len].iter().cloned());
+                    let mut acts = vec![zero_a];
+                    acts.extend(tr.actions.iter().cloned());
+                    Some((flat(&zs)?, flat(&acts)?))
+                } else {
+                    None
+                };
+                let previous = prev.as_ref().map(|(z, action)| Previous { z, action });
                 Ok((
-                    per_step(ops::twohot_mean(&wm.reward.forward(&wm.params, &z, &h)?)?)?,
-                    per_step(wm.cont.forward(&wm.params, &z, &h)?)?,
+                    per_step(wm.predicted_reward(&z, &h, previous)?)?,
+                    per_step(wm.continue_logit(&z, &h)?)?,
                     per_step(ops::twohot_mean(&logits.detach())?)?,
                 ))
             })?; // (n, H + 1)
             let first_h = |t: Tensor| ops::slice(&t, 1, 0, h_len);
             // The actor's logits on the tape, every state at once (the rollout sampled
             // from the same logits off the tape), less the last state's.
-            let a_n = wm.cfg.actions;
             let policy_logits =
                 first_h(ac.policy_logits(&z, &h)?.reshape(&[len, h_len + 1, a_n])?)?; // (n, H, A)
             let slow = first_h(per_step(ac.slow_value(&z, &h)?)?)?; // (n, H)
@@ -227,9 +241,25 @@ impl Agent {
                 .train_step_full(batch, memory, &cfg.wm_adam, seed, step)?;
         let st = starts(&post, &batch.continues, self.wm.cfg.context, cfg.img_stride)?;
         drop(post);
-        let gpu = st.z.gpu().clone();
+        let report = self.actor_critic_step(&st, wm_losses, seed, step)?;
+        Ok((report, memory))
+    }
+
+    /// The actor-critic half of `train_step` (spec §7.3): imagination from `starts` in the
+    /// world model as it is (nothing flows into it), the actor and critic losses, their
+    /// Adam steps and the slow critic's EMA; `wm` is the world-model step's report, passed
+    /// through. The learning tests train an actor on a frozen model with it (issue 34).
+    pub fn actor_critic_step(
+        &mut self,
+        starts: &Starts,
+        wm: Losses,
+        seed: u64,
+        step: u64,
+    ) -> Result<AgentReport> {
+        let cfg = self.cfg;
+        let gpu = starts.z.gpu().clone();
         let tape = gpu.tape()?;
-        let l = self.imagined_losses(&st, seed, step)?;
+        let l = self.imagined_losses(starts, seed, step)?;
         let actor_params = self.ac.actor_params.group.params().to_vec();
         let critic_params = self.ac.critic_params.group.params().to_vec();
         tape.backward_groups(&[
@@ -258,21 +288,18 @@ impl Agent {
             0,
         )?;
         let v = all.to_vec()?;
-        Ok((
-            AgentReport {
-                wm: wm_losses,
-                actor: v[0],
-                critic: v[1],
-                entropy: v[2],
-                ret: v[3],
-                reward: v[4],
-                scale: v[5],
-                adv_mean: v[6],
-                adv_sd: (v[7] - v[6] * v[6]).max(0.0).sqrt(),
-                critic_error: v[8],
-                grad_norms: [v[9], v[10], v[11]],
-            },
-            memory,
-        ))
+        Ok(AgentReport {
+            wm,
+            actor: v[0],
+            critic: v[1],
+            entropy: v[2],
+            ret: v[3],
+            reward: v[4],
+            scale: v[5],
+            adv_mean: v[6],
+            adv_sd: (v[7] - v[6] * v[6]).max(0.0).sqrt(),
+            critic_error: v[8],
+            grad_norms: [v[9], v[10], v[11]],
+        })
     }
 }

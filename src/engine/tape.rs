@@ -45,6 +45,16 @@ impl Gpu {
         Ok(Tape { gpu: self.clone() })
     }
 
+    /// Runs `f` with the caller's tape and no-grad scopes set aside, restored after: `f`
+    /// may open a tape of its own. The tuner times forward and backward passes this way
+    /// when a kernel family is first used inside a caller's open tape.
+    pub(crate) fn tape_aside<R>(&self, f: impl FnOnce() -> R) -> R {
+        let saved = std::mem::take(&mut *self.0.tape.borrow_mut());
+        let r = f();
+        *self.0.tape.borrow_mut() = saved;
+        r
+    }
+
     /// Runs `f` without recording, even inside an open tape.
     pub fn no_grad<R>(&self, f: impl FnOnce() -> R) -> R {
         self.0.tape.borrow_mut().no_grad_depth += 1;

@@ -371,14 +371,16 @@ impl Gpu {
             runnable.join(", ")
         );
         let t0 = Instant::now();
-        let timings = match family {
-            "matmul" => tune_matmul(self, &runnable)?,
-            "attention" => tune_attention(self, &runnable)?,
-            "conv" => tune_conv(self, &runnable)?,
-            "maskgit" => tune_maskgit(self, &runnable)?,
-            "mha" => tune_mha(self, &runnable)?,
-            _ => Vec::new(),
-        };
+        // A family is first used wherever a model first needs it, often inside the
+        // caller's open tape; the timings record and run tapes of their own.
+        let timings = self.tape_aside(|| match family {
+            "matmul" => tune_matmul(self, &runnable),
+            "attention" => tune_attention(self, &runnable),
+            "conv" => tune_conv(self, &runnable),
+            "maskgit" => tune_maskgit(self, &runnable),
+            "mha" => tune_mha(self, &runnable),
+            _ => Ok(Vec::new()),
+        })?;
         let secs = t0.elapsed().as_secs_f64();
         let mut picked = Vec::new();
         for class in f.classes {

@@ -693,10 +693,12 @@ pub fn parse_choices(text: &str, what: &str) -> Result<Vec<Choice>> {
 /// (family, new class, the class its shapes belonged to).
 const SPLIT_CLASSES: &[(&str, &str, &str)] = &[("matmul", "big", "large")];
 
-/// Families added since runs began recording their kernels, with the variant that computes
-/// as the engine did before the family existed (issue 33: MaskGIT's sort, and attention
-/// off the tape as products; `count` is bit for bit `bitonic`, `fused` is not `matmul`).
-const ADDED_FAMILIES: &[(&str, &str)] = &[("maskgit", "bitonic"), ("mha", "matmul")];
+/// Families added since runs began recording their kernels whose rule computes other values
+/// than the engine did before the family existed, with the variant that computes as it did
+/// (issue 33: attention off the tape as products; `fused` is not `matmul` to the last bit).
+/// `maskgit` is not here: its `count` is bit for bit `bitonic`, so an old record leaves it
+/// to the rule, as fast as a new run and computing the same.
+const ADDED_FAMILIES: &[(&str, &str)] = &[("mha", "matmul")];
 
 /// A run's recorded choices (`parse_choices`), where a record from before a class was split
 /// out of another gives the new class the old one's variant: the products it names ran
@@ -887,8 +889,8 @@ mod tests {
                 .len()
                 == 1
         );
-        // A record from before the maskgit and mha families runs them as the code before
-        // them did; one that names them keeps its own choice.
+        // A record from before the mha family runs it as the code before it did (maskgit's
+        // variants compute alike: the rule's); one that names them keeps its own choice.
         let c = parse_recorded(
             "matmul.small=shuffle,matmul.thin=shuffle,matmul.large=shuffle,matmul.big=packed,\
              conv.all=packed,attention.all=wg256",
@@ -901,7 +903,7 @@ mod tests {
                 .map(|x| x.variant)
                 .collect()
         };
-        assert_eq!(of(&c, "maskgit"), ["bitonic", "bitonic"]);
+        assert!(of(&c, "maskgit").is_empty());
         assert_eq!(of(&c, "mha"), ["matmul"]);
         let c = parse_recorded(
             "matmul.small=shuffle,maskgit.short=count,mha.all=fused",

@@ -40,6 +40,16 @@ pub struct WmConfig {
     /// Weights of the reconstruction (1) and MaskGIT (0.5) loss terms (spec §6).
     pub rec_scale: f32,
     pub mask_scale: f32,
+    /// The reward head also reads the previous step, z_{t−1} (through a latent projection of
+    /// its own) and the one-hot a_{t−1}, beside z_t and h_t (false: the paper's head). A
+    /// reward of the previous step (identity's [a_{t−1} = symbol_{t−1}]) is otherwise only
+    /// in h, which the other losses flatten before the reward is learned (BENCHMARKS.md,
+    /// issue 24 and 34).
+    pub reward_prev: bool,
+    /// Latent tokens whose KL is summed before the free-nats clip of L_dyn and L_rep (spec
+    /// §6 `[?]`): 0 for a grid position's G tokens (our reading of the paper), else this
+    /// many (1: each token; grid²·G: the whole frame, as DreamerV3 sums its latent).
+    pub free_nats_tokens: usize,
 }
 
 impl WmConfig {
@@ -69,6 +79,8 @@ impl WmConfig {
             bins: 255,
             rec_scale: 1.0,
             mask_scale: 0.5,
+            reward_prev: false,
+            free_nats_tokens: 0,
         }
     }
 
@@ -122,6 +134,8 @@ impl WmConfig {
             bins: 255,
             rec_scale: 1.0,
             mask_scale: 0.5,
+            reward_prev: false,
+            free_nats_tokens: 0,
         }
     }
 
@@ -145,6 +159,14 @@ impl WmConfig {
                 self.image,
                 self.channels.len(),
                 self.grid
+            ));
+        }
+        if self.free_nats_tokens > 0 && !self.tokens().is_multiple_of(self.free_nats_tokens) {
+            return Err(format!(
+                "free_nats_tokens {} must divide the {} latent tokens of a frame (0: a position's {})",
+                self.free_nats_tokens,
+                self.tokens(),
+                self.groups
             ));
         }
         if !self.width.is_multiple_of(self.heads)

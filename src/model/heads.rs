@@ -6,13 +6,25 @@ use super::config::WmConfig;
 use super::tssm::LatentProjection;
 use crate::engine::ops;
 use crate::engine::tensor::Tensor;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::nn::{Init, Linear, Mlp, ParamBuilder, Params};
 
 pub struct Head {
     proj: LatentProjection,
+    /// With `WmConfig::reward_prev` (the reward head only): z_{t−1}'s projection; the MLP
+    /// then reads [proj(z_t), h_t, prev(z_{t−1}), a_{t−1}].
+    prev: Option<LatentProjection>,
     mlp: Mlp,
     out: Linear,
+}
+
+/// The previous step a head reads with `WmConfig::reward_prev`: z_{t−1} (N, grid², G, K)
+/// and the one-hot a_{t−1} (N, actions) that led from it to the head's state (both zero
+/// where there is none: an episode's first step).
+#[derive(Clone, Copy)]
+pub struct Previous<'a> {
+    pub z: &'a Tensor,
+    pub action: &'a Tensor,
 }
 
 impl Head {
@@ -22,13 +34,20 @@ impl Head {
         cfg: &WmConfig,
         outputs: usize,
         zero_out: bool,
+        reads_prev: bool,
     ) -> Head {
         pb.scope(name, |pb| {
             let proj = LatentProjection::new(pb, "proj", cfg);
+            let prev = reads_prev.then(|| LatentProjection::new(pb, "prev_proj", cfg));
+            let extra = if reads_prev {
+                cfg.width + cfg.actions
+            } else {
+                0
+            };
             let mlp = Mlp::new(
                 pb,
                 "mlp",
-                2 * cfg.width,
+                2 * cfg.width + extra,
                 cfg.head_width,
                 cfg.head_layers,
                 1e-3,
@@ -42,7 +61,12 @@ impl Head {
                 }
             };
             let out = Linear::new(pb, "out", cfg.head_width, outputs, true, init);
-            Head { proj, mlp, out }
+            Head {
+                proj,
+                prev,
+                mlp,
+                out,
+            }
         })
     }
 
@@ -58,10 +82,28 @@ impl Head {
         }
     }
 
-    /// z (N, grid², G, K), h (N, W) → (N, outputs).
-    pub fn forward(&self, p: &Params, z: &Tensor, h: &Tensor) -> Result<Tensor> {
+    /// z (N, grid², G, K), h (N, W) → (N, outputs). A head that reads the previous step
+    /// needs `prev`; one that does not ignores it.
+    pub fn forward(
+        &self,
+        p: &Params,
+        z: &Tensor,
+        h: &Tensor,
+        prev: Option<Previous<'_>>,
+    ) -> Result<Tensor> {
         let e = self.proj.forward(p, z)?;
-        let x = ops::concat(&[&e, h], 1)?;
+        let x = match (&self.prev, prev) {
+            (None, _) => ops::concat(&[&e, h], 1)?,
+            (Some(pp), Some(pr)) => {
+                let ep = pp.forward(p, pr.z)?;
+                ops::concat(&[&e, h, &ep, pr.action], 1)?
+            }
+            (Some(_), None) => {
+                return Err(Error::Invalid(
+                    "this reward head reads the previous step (wm.reward_prev): pass it".into(),
+                ));
+            }
+        };
         self.out.forward(p, &self.mlp.forward(p, &x)?)
     }
 }

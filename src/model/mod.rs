@@ -16,6 +16,7 @@ pub mod world_model;
 
 pub use cnn::{Decoder, Encoder};
 pub use config::WmConfig;
+pub use heads::Previous;
 pub use maskgit::MaskGit;
 pub use tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};
 pub use world_model::{ActState, Batch, LossConfig, Losses, Posterior, WmForward, WorldModel};

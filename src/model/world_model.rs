@@ -3,7 +3,7 @@
 
 use super::cnn::{Decoder, Encoder};
 use super::config::WmConfig;
-use super::heads::Head;
+use super::heads::{Head, Previous};
 use super::maskgit::MaskGit;
 use super::tssm::{ActionMixer, LatentProjection, Memory, TemporalTransformer};
 use crate::engine::Gpu;
@@ -35,7 +35,10 @@ impl LossConfig {
             rep_scale: 0.1,
             mask_scale: cfg.mask_scale,
             free_nats: 1.0,
-            tokens_per_clip: cfg.groups,
+            tokens_per_clip: match cfg.free_nats_tokens {
+                0 => cfg.groups,
+                k => k,
+            },
             unimix: 0.01,
         }
     }
@@ -142,8 +145,8 @@ impl WorldModel {
         let transformer = pb.scope("tssm", |pb| TemporalTransformer::new(pb, cfg));
         let maskgit = pb.scope("tssm", |pb| MaskGit::new(pb, cfg));
         let init_deter = pb.declare("tssm.initial", &[cfg.width], crate::nn::Init::Zeros);
-        let reward = Head::new(pb, "reward", cfg, cfg.bins, true);
-        let cont = Head::new(pb, "continue", cfg, 1, false);
+        let reward = Head::new(pb, "reward", cfg, cfg.bins, true, cfg.reward_prev);
+        let cont = Head::new(pb, "continue", cfg, 1, false, false);
         (
             encoder,
             decoder,
@@ -218,6 +221,22 @@ impl WorldModel {
         let w = p.get(&self.init_deter)?.reshape(&[1, self.cfg.width])?;
         let logits = self.maskgit.dynamics(p, &self.maskgit.latent(p, &w)?)?;
         Ok(ops::categorical_mode(&logits)?.detach())
+    }
+
+    /// The reward head's expected reward E[r̂] at states z (N, grid², G, K), h (N, W) → (N);
+    /// `prev`, the step before each state, is read with `reward_prev` (and needed then).
+    pub fn predicted_reward(
+        &self,
+        z: &Tensor,
+        h: &Tensor,
+        prev: Option<Previous<'_>>,
+    ) -> Result<Tensor> {
+        ops::twohot_mean(&self.reward.forward(&self.params, z, h, prev)?)
+    }
+
+    /// The continue head's logit at states z, h → (N, 1) (continue ⇔ logit > 0).
+    pub fn continue_logit(&self, z: &Tensor, h: &Tensor) -> Result<Tensor> {
+        self.cont.forward(&self.params, z, h, None)
     }
 
     /// The losses of a batch on the open tape; `step` keys every random draw.
@@ -305,14 +324,22 @@ impl WorldModel {
         // Heads.
         let rec = self.decoder.forward(p, &z, &h)?;
         let l_rec = ops::sum_all(&rec.sub(&obs)?.square()?)?.mul_scalar(1.0 / n as f32)?;
-        let rew = self.reward.forward(p, &z, &h)?;
+        // The previous step as the transformer took it in (z_{t−1} and a_{t−1}, reset at
+        // is_first), for a reward head that reads it.
+        let prev_z = prev.reshape(&[n, g2, cfg.groups, cfg.classes])?;
+        let prev_a = actions.reshape(&[n, cfg.actions])?;
+        let previous = Previous {
+            z: &prev_z,
+            action: &prev_a,
+        };
+        let rew = self.reward.forward(p, &z, &h, Some(previous))?;
         let rewards = batch.rewards.reshape(&[n])?;
         let l_rew = ops::mean_all(&ops::symlog_twohot_loss(&rew, &rewards)?)?;
         let reward_error = z.gpu().no_grad(|| {
             let e = ops::twohot_mean(&rew.detach())?.sub(&rewards)?;
             ops::mean_all(&e.abs()?)
         })?;
-        let con = self.cont.forward(p, &z, &h)?;
+        let con = self.cont.forward(p, &z, &h, None)?;
         let l_con = ops::mean_all(&ops::bernoulli_nll(
             &con,
             &batch.continues.reshape(&[n, 1])?,
@@ -502,8 +529,8 @@ impl WorldModel {
     pub fn agent_listing(cfg: &WmConfig) -> Result<Vec<(String, usize)>> {
         let mut pb = ParamBuilder::new(0);
         Self::declare(&mut pb, cfg);
-        Head::new(&mut pb, "actor", cfg, cfg.actions, false);
-        Head::new(&mut pb, "critic", cfg, cfg.bins, true);
+        Head::new(&mut pb, "actor", cfg, cfg.actions, false, false);
+        Head::new(&mut pb, "critic", cfg, cfg.bins, true, false);
         Ok(pb.listing())
     }
 

@@ -11,7 +11,7 @@ use crate::engine::{Tensor, ops, rng};
 use crate::envs::crafter::data;
 use crate::envs::{EnvMaker, StepInfo, VecEnv};
 use crate::error::{Error, Result};
-use crate::model::ActState;
+use crate::model::{ActState, Previous};
 use crate::trainer::TrainConfig;
 use crate::trainer::acting::{FRAME, make_envs, mode_actions, observe, policy_actions};
 use crate::trainer::dream::{open_loop_step, to_bytes};
@@ -298,8 +298,15 @@ impl Session {
                 |s, kind| rng::stream_id(d.k, 0x9A10 + 2 * s as u32 + kind),
             )?;
             let frame = wm.decoder.forward(p, &zn, &hn)?;
-            let reward = ops::twohot_mean(&wm.reward.forward(p, &zn, &hn)?)?;
-            let cont = wm.cont.forward(p, &zn, &hn)?;
+            let mut hot = vec![0.0f32; wm.cfg.actions];
+            hot[action] = 1.0;
+            let hot = g.upload("action", &[1, wm.cfg.actions], &hot)?;
+            let previous = Previous {
+                z: &d.state.z,
+                action: &hot,
+            };
+            let reward = wm.predicted_reward(&zn, &hn, Some(previous))?;
+            let cont = wm.continue_logit(&zn, &hn)?;
             Ok((
                 ActState {
                     z: zn,

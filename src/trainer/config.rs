@@ -490,9 +490,14 @@ config_file! {
         ffn: usize => wm.ffn;
         context: usize => wm.context;
         dropout: Number => wm.dropout;
+        mask_width: usize => wm.mask_width;
         mask_blocks: usize => wm.mask_blocks;
+        mask_heads: usize => wm.mask_heads;
+        mask_ffn: usize => wm.mask_ffn;
         rec_scale: Number => wm.rec_scale;
         mask_scale: Number => wm.mask_scale;
+        reward_prev: bool => wm.reward_prev;
+        free_nats_tokens: usize => wm.free_nats_tokens;
     }
 }
 
@@ -501,6 +506,7 @@ fn type_of(key: &str) -> &'static str {
     match KEYS.iter().position(|k| *k == key).map(|i| KEY_TYPES[i]) {
         Some("usize" | "u64") => "integer",
         Some("Number") => "number",
+        Some("bool") => "true or false",
         _ => "string",
     }
 }

@@ -17,5 +17,5 @@ pub use config::{KEYS, PRESETS, TrainConfig, auto_preset};
 pub use dream::{DreamFrames, dream, dream_frames};
 pub use eval::{EvalPolicy, EvalReport, Video, evaluate, evaluate_random, evaluate_with_video};
 pub use plot::{plot, plot_learning};
-pub use run::TrainSummary;
+pub use run::{TrainSummary, batch_tensors};
 pub use state::Trainer;

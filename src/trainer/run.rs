@@ -32,8 +32,10 @@ pub struct TrainSummary {
     pub interrupted: bool,
 }
 
-/// A host batch as the world model's tensors (B, T, …).
-fn batch_tensors(g: &Gpu, hb: &HostBatch, b: usize, t: usize, actions: usize) -> Result<Batch> {
+/// A host batch as the world model's tensors (B, T, …): the frames scaled to [−0.5, 0.5],
+/// the actions one-hot. The training loop's (and the learning tests') one way from a replay
+/// sample to `WorldModel::train_step`.
+pub fn batch_tensors(g: &Gpu, hb: &HostBatch, b: usize, t: usize, actions: usize) -> Result<Batch> {
     Ok(Batch {
         obs: frames_tensor(g, &hb.obs, &[b, t])?,
         actions: g.upload(

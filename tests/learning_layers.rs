@@ -1,0 +1,748 @@
+//! Learning in layers (issue 34): each half of the agent shown to learn alone, where a
+//! mistake in it (a sign, an action paired with the wrong step, a detached input) shows,
+//! faster and less noisily than an end-to-end run would show it.
+//!
+//! - **The world model alone** learns catch from random-policy data, through the trainer's
+//!   own batch path (`Replay` → `trainer::batch_tensors` → `WorldModel::train_step`): the
+//!   reward and continuation on held-out batches, and open loop — imagined from real states
+//!   4 steps before the end under the real actions that followed, through the actor's own
+//!   rollout — the sign of the final reward.
+//! - **The actor-critic alone** (`Agent::actor_critic_step`, the trainer's agent update
+//!   without its world-model step) on a frozen world model: on one whose imagined reward is
+//!   known (a step earns 0.05 after action 1, nothing after the others) the policy puts ≥ 90 %
+//!   on action 1 from every start; on the catch model above, the greedy policy catches the
+//!   ball in ≥ 80 % of its imagined episodes.
+//!
+//! Deterministic (seeded, one adapter → one run); they fail on what is learned, never on
+//! time. Each prints its figures as it goes (`--nocapture` shows them).
+
+mod common;
+
+use emerald_wgpu::Gpu;
+use emerald_wgpu::agent::{Actions, Agent, Starts, imagine_actions, starts, starts_from};
+use emerald_wgpu::engine::{Tensor, ops};
+use emerald_wgpu::envs::tasks::Task;
+use emerald_wgpu::model::{Batch, Losses, Memory, Previous, WorldModel};
+use emerald_wgpu::replay::{HostBatch, Replay, Step};
+use emerald_wgpu::trainer::{TrainConfig, batch_tensors};
+use std::path::PathBuf;
+
+const FRAME: usize = 64 * 64 * 3;
+/// Catch: an episode is the start frame and 9 steps; the last frame (index 9) ends it.
+const CATCH_LAST: usize = 9;
+/// Open-loop starts lie this many steps before the end.
+const AHEAD: usize = 4;
+
+/// A scratch directory for the test's replay files, removed on drop.
+struct Scratch(PathBuf);
+impl Scratch {
+    fn new(name: &str) -> Scratch {
+        let d = std::env::temp_dir().join(format!("emerald-layers-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).expect("scratch dir");
+        Scratch(d)
+    }
+}
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A small LCG: the tests' own action draws, independent of the project's streams.
+struct Lcg(u64);
+impl Lcg {
+    fn below(&mut self, n: usize) -> usize {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 33) % n as u64) as usize
+    }
+}
+
+/// The learn preset for `actions` actions, with `sets` (`train --set`'s keys) applied.
+fn config(actions: usize, sets: &[(&str, &str)]) -> TrainConfig {
+    let mut cfg = TrainConfig::preset("learn").expect("the learn preset");
+    cfg.wm.actions = actions;
+    for (k, v) in sets {
+        cfg.set(k, v).expect("a configuration key");
+    }
+    cfg
+}
+
+/// Records `steps` steps of each of `streams` envs of `task` under a uniform random policy
+/// into `replay`, in the trainer's convention (`Trainer::env_step`): each frame with the
+/// action that led to it and the reward and continue received with it; an episode's last
+/// frame recorded before the reset.
+fn record_task(replay: &mut Replay, task: Task, streams: usize, steps: usize, seed: u64) {
+    let mut rng = Lcg(seed ^ 0x5EED);
+    for i in 0..streams {
+        let mut env = task.make(seed + i as u64);
+        let mut obs = env.reset(None).to_vec();
+        let (mut action, mut reward, mut first) = (0u8, 0f32, true);
+        for _ in 0..steps {
+            replay.reserve_step().expect("reserve");
+            let step = Step {
+                obs: &obs,
+                action,
+                reward,
+                cont: true,
+                first,
+            };
+            replay.push(i, &step).expect("push");
+            let a = rng.below(task.num_actions());
+            let t = env.step(a);
+            if t.done {
+                let cont = t.info.discount > 0.0;
+                let (last, r) = (t.obs.to_vec(), t.reward as f32);
+                let step = Step {
+                    obs: &last,
+                    action: a as u8,
+                    reward: r,
+                    cont,
+                    first: false,
+                };
+                replay.push(i, &step).expect("push");
+                obs = env.reset(None).to_vec();
+                (action, reward, first) = (0, 0.0, true);
+            } else {
+                obs = t.obs.to_vec();
+                (action, reward, first) = (a as u8, t.reward as f32, false);
+            }
+        }
+    }
+}
+
+/// A replay of `streams` streams sized for `steps` steps each.
+fn replay(dir: &Scratch, name: &str, cfg: &TrainConfig, streams: usize, steps: usize) -> Replay {
+    // An episode's last frame is a second push of its step: room for both.
+    let cap = streams * steps * 2;
+    Replay::create(
+        &dir.0.join(name),
+        cap,
+        streams,
+        FRAME,
+        cfg.batch,
+        0,
+        cfg.seed,
+    )
+    .expect("replay")
+}
+
+/// The world model trained `updates` steps on `data` as the trainer trains it: a replay
+/// sample, its tensors, one step with the memory handed on; the output biases from the
+/// replay first when the configuration asks (`head_init = "prefill"`).
+fn train_world_model(
+    g: &Gpu,
+    agent: &mut Agent,
+    cfg: &TrainConfig,
+    data: &mut Replay,
+    updates: u64,
+    mut probe: impl FnMut(&Agent, u64),
+) {
+    if cfg.head_init == "prefill" {
+        let (r, c) = data.held_scalars();
+        agent.wm.init_head_biases(&r, &c).expect("head init");
+    }
+    let (b, t) = (cfg.batch, cfg.seq);
+    let mut memory: Option<Memory> = None;
+    let t0 = std::time::Instant::now();
+    for u in 0..updates {
+        let hb = data.sample(t).expect("sample");
+        let batch = batch_tensors(g, &hb, b, t, cfg.wm.actions).expect("batch");
+        let (l, m) = agent
+            .wm
+            .train_step(&batch, memory.as_ref(), &cfg.agent.wm_adam, cfg.seed, u)
+            .expect("world-model step");
+        memory = Some(m);
+        if (u + 1) % 50 == 0 {
+            eprintln!(
+                "  world model, update {}: reward loss {:.3} (error {:.3}), continue {:.4}, rec {:.1}, dyn {:.2}, rep {:.2}, mask {:.2}, {:.0} s",
+                u + 1,
+                l.rew,
+                l.rew_err,
+                l.con,
+                l.rec,
+                l.dyn_,
+                l.rep,
+                l.mask,
+                t0.elapsed().as_secs_f32()
+            );
+        }
+        if (u + 1) % 200 == 0 {
+            probe(agent, u + 1);
+        }
+    }
+}
+
+/// Mean reward error and continue loss of the world model over held-out batches, drawn as
+/// the trainer draws them (each slot's windows in sequence, the memory handed on, no tape):
+/// `warm` batches first, not counted (a slot's first window starts wherever it was drawn,
+/// flagged as an episode's start), then `batches`.
+fn held_out_losses(
+    g: &Gpu,
+    agent: &Agent,
+    cfg: &TrainConfig,
+    data: &mut Replay,
+    warm: usize,
+    batches: usize,
+) -> (f32, f32) {
+    let (mut err, mut con) = (0.0, 0.0);
+    let mut memory: Option<Memory> = None;
+    for i in 0..warm + batches {
+        let hb = data.sample(cfg.seq).expect("sample");
+        let batch = batch_tensors(g, &hb, cfg.batch, cfg.seq, cfg.wm.actions).expect("batch");
+        let (e, c, m) = g
+            .no_grad(|| -> emerald_wgpu::Result<(f32, f32, Memory)> {
+                let f =
+                    agent
+                        .wm
+                        .losses_full(&batch, memory.as_ref(), cfg.seed, 1 << 40 | i as u64)?;
+                Ok((f.reward_error.item()?, f.parts[2].item()?, f.memory))
+            })
+            .expect("held-out losses");
+        memory = Some(m);
+        if i >= warm {
+            err += e / batches as f32;
+            con += c / batches as f32;
+        }
+    }
+    (err, con)
+}
+
+/// Held-out catch episodes under a random policy: their frames up to 4 steps before the
+/// end, the 4 actions after, and the final reward; `per_outcome` caught and as many missed
+/// (a constant guess scores 50 %).
+struct Episodes {
+    frames: Vec<u8>,
+    /// Per episode, the actions that led to frames 0..=CATCH_LAST − AHEAD (0 at the start).
+    led_to: Vec<u8>,
+    after: Vec<[u8; AHEAD]>,
+    reward: Vec<f32>,
+}
+
+fn held_out_catch(per_outcome: usize, seed: u64) -> Episodes {
+    let mut rng = Lcg(seed ^ 0xE7A1);
+    let mut env = Task::Catch.make(seed);
+    let mut out = Episodes {
+        frames: vec![],
+        led_to: vec![],
+        after: vec![],
+        reward: vec![],
+    };
+    let (mut caught, mut missed) = (0, 0);
+    while caught < per_outcome || missed < per_outcome {
+        let mut frames = env.reset(None).to_vec();
+        let mut acts = vec![0u8];
+        let mut r = 0.0;
+        for k in 0..CATCH_LAST {
+            let a = rng.below(3);
+            let t = env.step(a);
+            if k < CATCH_LAST - AHEAD {
+                frames.extend_from_slice(t.obs);
+            }
+            acts.push(a as u8);
+            assert_eq!(
+                t.done,
+                k == CATCH_LAST - 1,
+                "catch lasts {CATCH_LAST} steps"
+            );
+            r = t.reward as f32;
+        }
+        let keep = if r > 0.0 { &mut caught } else { &mut missed };
+        if *keep == per_outcome {
+            continue;
+        }
+        *keep += 1;
+        let n0 = CATCH_LAST - AHEAD + 1;
+        out.frames.extend_from_slice(&frames);
+        out.led_to.extend_from_slice(&acts[..n0]);
+        let mut after = [0u8; AHEAD];
+        after.copy_from_slice(&acts[n0..]);
+        out.after.push(after);
+        out.reward.push(r);
+    }
+    out
+}
+
+/// The imagination starts at the last held-out frame of each episode: the episodes'
+/// windows through the trainer's batch path, one world-model pass, the starts there.
+fn episode_starts(g: &Gpu, agent: &Agent, cfg: &TrainConfig, ep: &Episodes) -> Starts {
+    let n = ep.reward.len();
+    let t = CATCH_LAST - AHEAD + 1;
+    let hb = HostBatch {
+        obs: ep.frames.clone(),
+        actions: ep.led_to.clone(),
+        rewards: vec![0.0; n * t],
+        continues: vec![1.0; n * t],
+        is_first: (0..n * t).map(|i| (i % t == 0) as u8 as f32).collect(),
+        continued: vec![false; n],
+    };
+    let batch = batch_tensors(g, &hb, n, t, cfg.wm.actions).expect("episode batch");
+    g.no_grad(|| -> emerald_wgpu::Result<Starts> {
+        let f = agent.wm.losses_full(&batch, None, cfg.seed, 1 << 41)?;
+        starts_from(&f.posterior, &batch.continues, cfg.wm.context, t - 1, t)
+    })
+    .expect("episode starts")
+}
+
+fn one_hot(g: &Gpu, idx: &[u8], classes: usize) -> Tensor {
+    let mut v = vec![0.0f32; idx.len() * classes];
+    for (i, &a) in idx.iter().enumerate() {
+        v[i * classes + a as usize] = 1.0;
+    }
+    g.upload("actions", &[idx.len(), classes], &v)
+        .expect("upload")
+}
+
+/// The reward the world model predicts at the last state of each imagined trajectory.
+fn final_rewards(agent: &Agent, st: &Starts, cfg: &TrainConfig, actions: Actions<'_>) -> Vec<f32> {
+    imagined_rewards(agent, st, cfg, actions)
+        .pop()
+        .expect("a step")
+}
+
+/// The rewards and continue logits the world model predicts at each imagined state after
+/// the start: per step, (n) rewards; the continue logits printed as a summary.
+fn imagined_rewards(
+    agent: &Agent,
+    st: &Starts,
+    cfg: &TrainConfig,
+    actions: Actions<'_>,
+) -> Vec<Vec<f32>> {
+    let g = st.z.gpu().clone();
+    g.no_grad(|| -> emerald_wgpu::Result<Vec<Vec<f32>>> {
+        let tr = imagine_actions(
+            &agent.wm,
+            &agent.ac,
+            st,
+            actions,
+            &cfg.agent,
+            cfg.seed,
+            1 << 42,
+            0,
+        )?;
+        let mut out = vec![];
+        for k in 1..tr.z.len() {
+            let prev = Previous {
+                z: &tr.z[k - 1],
+                action: &tr.actions[k - 1],
+            };
+            let r = agent.wm.predicted_reward(&tr.z[k], &tr.h[k], Some(prev))?;
+            out.push(r.to_vec()?);
+        }
+        Ok(out)
+    })
+    .expect("imagination")
+}
+
+/// Trains the actor and critic `updates` steps on the frozen world model, from the
+/// posterior states of replay batches, as the trainer's update does after its world-model
+/// step. Calls `probe(update)` before the first and every 50.
+fn train_actor_critic(
+    g: &Gpu,
+    agent: &mut Agent,
+    cfg: &TrainConfig,
+    data: &mut Replay,
+    updates: u64,
+    mut probe: impl FnMut(&Agent, u64),
+) {
+    let no_wm = Losses {
+        total: 0.0,
+        rec: 0.0,
+        rew: 0.0,
+        con: 0.0,
+        dyn_: 0.0,
+        rep: 0.0,
+        mask: 0.0,
+        rew_err: 0.0,
+    };
+    for u in 0..updates {
+        if u % 50 == 0 {
+            probe(agent, u);
+        }
+        let hb = data.sample(cfg.seq).expect("sample");
+        let batch: Batch =
+            batch_tensors(g, &hb, cfg.batch, cfg.seq, cfg.wm.actions).expect("batch");
+        let st = g
+            .no_grad(|| -> emerald_wgpu::Result<Starts> {
+                let f = agent.wm.losses_full(&batch, None, cfg.seed, u)?;
+                starts(
+                    &f.posterior,
+                    &batch.continues,
+                    cfg.wm.context,
+                    cfg.agent.img_stride,
+                )
+            })
+            .expect("starts");
+        let r = agent
+            .actor_critic_step(&st, no_wm, cfg.seed, u)
+            .expect("actor-critic step");
+        assert!(
+            r.actor.is_finite() && r.critic.is_finite(),
+            "update {u}: actor loss {} critic loss {}",
+            r.actor,
+            r.critic
+        );
+    }
+    probe(agent, updates);
+}
+
+/// The policy's probability of each action (unimix included) at `st`: (n, actions).
+fn policy_probs(agent: &Agent, cfg: &TrainConfig, st: &Starts) -> Vec<f32> {
+    let g = st.z.gpu().clone();
+    let a_n = cfg.wm.actions as f32;
+    let u = cfg.agent.unimix;
+    g.no_grad(|| -> emerald_wgpu::Result<Vec<f32>> {
+        let p = ops::softmax(&agent.ac.policy_logits(&st.z, &st.h)?)?.to_vec()?;
+        Ok(p.iter().map(|&x| (1.0 - u) * x + u / a_n).collect())
+    })
+    .expect("policy")
+}
+
+/// Catch's world model trained alone on random-policy data, with the held-out episodes of
+/// the open-loop check and a way to run it.
+struct CatchModel {
+    g: Gpu,
+    cfg: TrainConfig,
+    agent: Agent,
+    /// The data it was trained on (the actor's starts come from it too) and held-out data.
+    train: Replay,
+    held: Replay,
+    episodes: Episodes,
+    given: Vec<Tensor>,
+    _dir: Scratch,
+}
+
+impl CatchModel {
+    /// The `learn` world model (`head_init = "prefill"`, and `sets`) after `updates` updates
+    /// on 4 × 2 500 random-policy steps; the open-loop figure printed every 200.
+    fn train(name: &str, sets: &[(&str, &str)], updates: u64) -> CatchModel {
+        let g = Gpu::from_arg(None).expect("adapter");
+        let mut all = vec![("env", "catch"), ("head_init", "prefill")];
+        all.extend_from_slice(sets);
+        let cfg = config(3, &all);
+        let dir = Scratch::new(name);
+        let mut train = replay(&dir, "train.bin", &cfg, 4, 2_500);
+        record_task(&mut train, Task::Catch, 4, 2_500, 7);
+        let mut held = replay(&dir, "held.bin", &cfg, 4, 500);
+        record_task(&mut held, Task::Catch, 4, 500, 1_000_000);
+        let episodes = held_out_catch(100, 2_000_000);
+        let given: Vec<Tensor> = (0..AHEAD)
+            .map(|k| {
+                let a: Vec<u8> = episodes.after.iter().map(|x| x[k]).collect();
+                one_hot(&g, &a, 3)
+            })
+            .collect();
+        let agent = Agent::new(&g, cfg.wm.clone(), cfg.agent, cfg.seed).expect("agent");
+        let mut m = CatchModel {
+            g,
+            cfg,
+            agent,
+            train,
+            held,
+            episodes,
+            given,
+            _dir: dir,
+        };
+        let CatchModel {
+            g,
+            cfg,
+            agent,
+            train,
+            episodes: ep,
+            given,
+            ..
+        } = &mut m;
+        let n = ep.reward.len();
+        train_world_model(g, agent, cfg, train, updates, |a, u| {
+            let (right, _, big) = open_loop(g, a, cfg, ep, given);
+            eprintln!(
+                "  world model, update {u}: open loop right in {right} of {n}; imagined rewards above 0.5 in size per step {big:?} (only the last should have any)"
+            );
+        });
+        m
+    }
+}
+
+/// Open loop from 4 steps before the end of each held-out episode under its real actions:
+/// (the final reward's sign right, the starts, per imagined step the number of rewards
+/// above 0.5 in size — only the last step's should be: the earlier are not terminal).
+fn open_loop(
+    g: &Gpu,
+    agent: &Agent,
+    cfg: &TrainConfig,
+    ep: &Episodes,
+    given: &[Tensor],
+) -> (usize, Starts, Vec<usize>) {
+    let st = episode_starts(g, agent, cfg, ep);
+    let per_step = imagined_rewards(agent, &st, cfg, Actions::Given(given));
+    let big: Vec<usize> = per_step
+        .iter()
+        .map(|r| r.iter().filter(|x| x.abs() > 0.5).count())
+        .collect();
+    let right = per_step[AHEAD - 1]
+        .iter()
+        .zip(&ep.reward)
+        .filter(|(i, r)| (**i > 0.0) == (**r > 0.0))
+        .count();
+    (right, st, big)
+}
+
+/// Catch's world model alone learns the reward and the end of an episode (held out).
+#[test]
+fn catch_world_model_learns_reward_and_continuation_alone() {
+    if !common::adapter_ready() {
+        return;
+    }
+    const UPDATES: u64 = 600;
+    let mut m = CatchModel::train("catch", &[], UPDATES);
+    let (err, con) = held_out_losses(&m.g, &m.agent, &m.cfg, &mut m.held, 4, 8);
+    eprintln!(
+        "catch's world model after {UPDATES} updates: held-out reward error {err:.4}, continue loss {con:.4}"
+    );
+    assert!(err <= 0.05, "held-out reward error {err} > 0.05");
+    assert!(con <= 0.05, "held-out continue loss {con} > 0.05");
+}
+
+/// Open loop on catch's world model, and an actor trained in it frozen: what issue 34 asks
+/// of them (≥ 90 % of final rewards' signs right from 4 steps before the end; a greedy
+/// policy catching ≥ 80 % in imagination) is not reached within the CI budget yet.
+#[test]
+#[ignore = "issue 34: catch's open loop is right in 80 % of 200 episodes after 1 400 world-model updates (~4 min here), not 90 % (BENCHMARKS.md)"]
+fn catch_open_loop_and_an_actor_in_it() {
+    if !common::adapter_ready() {
+        return;
+    }
+    const UPDATES: u64 = 1_400;
+    // The free nats over the whole frame (64 tokens): 160 of 200 right after 1 200 and
+    // 1 400 updates, against a position's 4 tokens' 121 and 142.
+    let mut m = CatchModel::train("catch-open", &[("wm.free_nats_tokens", "64")], UPDATES);
+    let n = m.episodes.reward.len();
+    let (right, st, _) = open_loop(&m.g, &m.agent, &m.cfg, &m.episodes, &m.given);
+    eprintln!(
+        "after {UPDATES} updates: open loop ({AHEAD} steps): the final reward's sign right in {right} of {n}"
+    );
+    let count = |r: &[f32]| r.iter().filter(|&&x| x > 0.0).count();
+    let before = count(&final_rewards(
+        &m.agent,
+        &st,
+        &m.cfg,
+        Actions::Greedy(AHEAD),
+    ));
+    let CatchModel {
+        g,
+        cfg,
+        agent,
+        train,
+        ..
+    } = &mut m;
+    train_actor_critic(g, agent, cfg, train, 200, |a, u| {
+        let caught = count(&final_rewards(a, &st, cfg, Actions::Greedy(AHEAD)));
+        eprintln!("  actor-critic, update {u}: greedy imagined catches {caught} of {n}");
+    });
+    let after = count(&final_rewards(
+        &m.agent,
+        &st,
+        &m.cfg,
+        Actions::Greedy(AHEAD),
+    ));
+    eprintln!(
+        "greedy imagined catches from {AHEAD} steps before the end: {before} of {n} before the actor's 200 updates, {after} after"
+    );
+    assert!(
+        right * 10 >= n * 9,
+        "open loop: the sign of the imagined final reward right in {right} of {n} (< 90 %)"
+    );
+    assert!(
+        after * 10 >= n * 8,
+        "the greedy policy catches the ball in {after} of {n} imagined episodes (< 80 %)"
+    );
+}
+
+/// The colour a frame of the bandit shows after each action (and at the start).
+const BANDIT_COLOURS: [[u8; 3]; 4] = [[230, 60, 40], [40, 200, 80], [50, 80, 230], [128, 128, 128]];
+/// The reward of a step after action 1; the others earn nothing.
+const BANDIT_REWARD: f32 = 0.05;
+
+/// A one-state bandit whose frame shows the last action's colour: each step earns
+/// `BANDIT_REWARD` after action 1 and nothing after 0 or 2; episodes of 16 steps, then a
+/// reset to the grey start (continuing: no terminal). Random actions, the trainer's
+/// convention as in `record_task`.
+fn record_bandit(replay: &mut Replay, streams: usize, steps: usize, seed: u64) {
+    let frame = |c: usize| -> Vec<u8> { BANDIT_COLOURS[c].repeat(FRAME / 3) };
+    let mut rng = Lcg(seed ^ 0xBA4D);
+    for i in 0..streams {
+        let (mut shown, mut action, mut reward, mut first, mut len) = (3, 0u8, 0f32, true, 0);
+        for _ in 0..steps {
+            replay.reserve_step().expect("reserve");
+            let obs = frame(shown);
+            let step = Step {
+                obs: &obs,
+                action,
+                reward,
+                cont: true,
+                first,
+            };
+            replay.push(i, &step).expect("push");
+            let a = rng.below(3);
+            len += 1;
+            if len == 16 {
+                (shown, action, reward, first, len) = (3, 0, 0.0, true, 0);
+            } else {
+                shown = a;
+                action = a as u8;
+                reward = if a == 1 { BANDIT_REWARD } else { 0.0 };
+                first = false;
+            }
+        }
+    }
+}
+
+/// The actor-critic alone on a frozen world model whose imagined reward is known.
+#[test]
+fn actor_learns_the_rewarded_action_on_a_frozen_model() {
+    if !common::adapter_ready() {
+        return;
+    }
+    let g = Gpu::from_arg(None).expect("adapter");
+    let cfg = config(3, &[("head_init", "prefill"), ("agent.actor_lr", "3e-4")]);
+    let dir = Scratch::new("bandit");
+    let mut data = replay(&dir, "train.bin", &cfg, 4, 1_000);
+    record_bandit(&mut data, 4, 1_000, 11);
+    let mut agent = Agent::new(&g, cfg.wm.clone(), cfg.agent, cfg.seed).expect("agent");
+    const WM_UPDATES: u64 = 200;
+    train_world_model(&g, &mut agent, &cfg, &mut data, WM_UPDATES, |_, _| {});
+
+    // Starts: every state of two held-out batches (the start, and each colour).
+    let mut held = replay(&dir, "held.bin", &cfg, 4, 200);
+    record_bandit(&mut held, 4, 200, 1_000_000);
+    let hb = held.sample(cfg.seq).expect("sample");
+    let batch = batch_tensors(&g, &hb, cfg.batch, cfg.seq, 3).expect("batch");
+    let st = g
+        .no_grad(|| -> emerald_wgpu::Result<Starts> {
+            let f = agent.wm.losses_full(&batch, None, cfg.seed, 1 << 41)?;
+            starts(&f.posterior, &batch.continues, cfg.wm.context, 1)
+        })
+        .expect("starts");
+    let n = st.len();
+
+    // The model's imagined reward is the bandit's: a step after action 1 earns 0.05.
+    for a in 0..3u8 {
+        let acts: Vec<Tensor> = (0..2).map(|_| one_hot(&g, &vec![a; n], 3)).collect();
+        let r = final_rewards(&agent, &st, &cfg, Actions::Given(&acts));
+        let mean = r.iter().sum::<f32>() / n as f32;
+        let want = if a == 1 { BANDIT_REWARD } else { 0.0 };
+        eprintln!(
+            "world model after {WM_UPDATES} updates: imagined reward after action {a}: {mean:.4} (the bandit's {want})"
+        );
+        assert!(
+            (mean - want).abs() <= 0.01,
+            "the world model's imagined reward after action {a} is {mean}, not {want}: the model, not the actor, failed"
+        );
+    }
+
+    let least = |agent: &Agent| -> f32 {
+        let p = policy_probs(agent, &cfg, &st);
+        (0..n).map(|i| p[i * 3 + 1]).fold(f32::INFINITY, f32::min)
+    };
+    train_actor_critic(&g, &mut agent, &cfg, &mut data, 200, |a, u| {
+        eprintln!(
+            "  actor-critic, update {u}: P(action 1) ≥ {:.3} at every start",
+            least(a)
+        );
+    });
+    let p = least(&agent);
+    assert!(
+        p >= 0.9,
+        "after 200 actor-critic updates the rewarded action's probability is {p} at some start (< 0.9)"
+    );
+}
+
+/// Identity's reward, [a_{t−1} = symbol_{t−1}], learned by the world model alone from
+/// random-policy data when its reward head reads the previous step (`wm.reward_prev`): what
+/// h alone does not keep (issue 24's measurements, BENCHMARKS.md).
+#[test]
+fn identity_reward_is_learned_with_the_previous_step_read() {
+    if !common::adapter_ready() {
+        return;
+    }
+    let g = Gpu::from_arg(None).expect("adapter");
+    let task = Task::Identity;
+    let cfg = config(
+        task.num_actions(),
+        &[
+            ("env", "identity"),
+            ("head_init", "prefill"),
+            ("wm.reward_prev", "true"),
+        ],
+    );
+    let dir = Scratch::new("identity");
+    let mut train = replay(&dir, "train.bin", &cfg, 4, 2_500);
+    record_task(&mut train, task, 4, 2_500, 7);
+    let mut held = replay(&dir, "held.bin", &cfg, 4, 500);
+    record_task(&mut held, task, 4, 500, 1_000_000);
+    let mut agent = Agent::new(&g, cfg.wm.clone(), cfg.agent, cfg.seed).expect("agent");
+    const UPDATES: u64 = 300;
+    train_world_model(&g, &mut agent, &cfg, &mut train, UPDATES, |_, _| {});
+    let (err, _) = held_out_losses(&g, &agent, &cfg, &mut held, 4, 8);
+    eprintln!("identity's world model after {UPDATES} updates: held-out reward error {err:.4}");
+    assert!(err <= 0.05, "identity: held-out reward error {err} > 0.05");
+}
+
+/// The reward loss trains the transformer: its gradient reaches every block's parameters
+/// (a reward head cut off from h — its input detached — would learn no reward that only h
+/// carries, and none of the tests above would notice on their tasks, whose rewards the head
+/// can read off z_t or the previous step).
+#[test]
+fn the_reward_loss_reaches_the_transformer() {
+    if !common::adapter_ready() {
+        return;
+    }
+    let g = Gpu::from_arg(None).expect("adapter");
+    for reward_prev in ["false", "true"] {
+        let cfg = config(3, &[("wm.reward_prev", reward_prev)]);
+        let dir = Scratch::new(&format!("grad-{reward_prev}"));
+        let mut data = replay(&dir, "data.bin", &cfg, 4, 100);
+        record_bandit(&mut data, 4, 100, 3);
+        let hb = data.sample(cfg.seq).expect("sample");
+        let batch = batch_tensors(&g, &hb, cfg.batch, cfg.seq, 3).expect("batch");
+        let agent = Agent::new(&g, cfg.wm.clone(), cfg.agent, cfg.seed).expect("agent");
+        // A reward head with a non-zero output layer: the paper's zero-initialised one passes
+        // no gradient back at its first step.
+        for (name, _) in WorldModel::listing(&cfg.wm).expect("listing") {
+            if name.starts_with("reward.out") {
+                let p = agent.wm.params.get(&name).expect("param");
+                let v: Vec<f32> = (0..p.numel())
+                    .map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.01)
+                    .collect();
+                p.overwrite(&v).expect("overwrite");
+            }
+        }
+        let tape = g.tape().expect("tape");
+        let f = agent
+            .wm
+            .losses_full(&batch, None, cfg.seed, 0)
+            .expect("forward");
+        tape.backward(&f.parts[1])
+            .expect("backward of the reward loss");
+        let mut reached = 0;
+        for (name, _) in WorldModel::listing(&cfg.wm).expect("listing") {
+            if !name.contains("transformer") {
+                continue;
+            }
+            let p = agent.wm.params.get(&name).expect("param");
+            let norm: f32 = p
+                .grad()
+                .map(|gr| gr.to_vec().expect("grad").iter().map(|x| x * x).sum())
+                .unwrap_or(0.0);
+            assert!(
+                norm > 0.0,
+                "reward_prev={reward_prev}: the reward loss leaves `{name}` without a gradient"
+            );
+            reached += 1;
+        }
+        assert!(reached > 0, "no transformer parameters found");
+    }
+}
