@@ -660,22 +660,55 @@ fn actor_learns_the_rewarded_action_on_a_frozen_model() {
     );
 }
 
+/// The colour at a frame's centre (identity draws its symbol's colour there).
+fn centre(obs: &[u8]) -> [u8; 3] {
+    let i = (32 * 64 + 32) * 3;
+    [obs[i], obs[i + 1], obs[i + 2]]
+}
+
+/// Identity's symbols by their centre colour: the action a random policy was rewarded for
+/// under each colour.
+fn identity_symbols(seed: u64) -> Vec<([u8; 3], usize)> {
+    let mut env = Task::Identity.make(seed);
+    let mut rng = Lcg(seed);
+    let mut out: Vec<([u8; 3], usize)> = Vec::new();
+    let mut obs = env.reset(None).to_vec();
+    for _ in 0..2_000 {
+        let a = rng.below(Task::Identity.num_actions());
+        let c = centre(&obs);
+        let t = env.step(a);
+        if t.reward > 0.0 && !out.iter().any(|(k, _)| *k == c) {
+            out.push((c, a));
+        }
+        obs = if t.done {
+            env.reset(None).to_vec()
+        } else {
+            t.obs.to_vec()
+        };
+    }
+    out
+}
+
 /// Identity's reward, [a_{t−1} = symbol_{t−1}], learned by the world model alone from
 /// random-policy data when its reward head reads the previous step (`wm.reward_prev`): what
-/// h alone does not keep (issue 24's measurements, BENCHMARKS.md).
+/// h alone does not keep (issue 24's measurements, BENCHMARKS.md). Then the actor-critic on
+/// that model, frozen: the rewarded action differs by state, so an action paired with the
+/// wrong state shows here (a one-state bandit's best action is the same everywhere).
 #[test]
-fn identity_reward_is_learned_with_the_previous_step_read() {
+fn identity_reward_is_learned_with_the_previous_step_read_and_an_actor_in_it() {
     if !common::adapter_ready() {
         return;
     }
     let g = Gpu::from_arg(None).expect("adapter");
     let task = Task::Identity;
+    let a_n = task.num_actions();
     let cfg = config(
-        task.num_actions(),
+        a_n,
         &[
             ("env", "identity"),
             ("head_init", "prefill"),
             ("wm.reward_prev", "true"),
+            ("agent.actor_lr", "3e-4"),
         ],
     );
     let dir = Scratch::new("identity");
@@ -689,6 +722,48 @@ fn identity_reward_is_learned_with_the_previous_step_read() {
     let (err, _) = held_out_losses(&g, &agent, &cfg, &mut held, 4, 8);
     eprintln!("identity's world model after {UPDATES} updates: held-out reward error {err:.4}");
     assert!(err <= 0.05, "identity: held-out reward error {err} > 0.05");
+
+    // The actor-critic alone on it: from every held-out state, the action its symbol rewards.
+    let symbols = identity_symbols(3_000_000);
+    assert_eq!(symbols.len(), a_n, "every symbol seen rewarded");
+    let hb = held.sample(cfg.seq).expect("sample");
+    let batch = batch_tensors(&g, &hb, cfg.batch, cfg.seq, a_n).expect("batch");
+    let st = g
+        .no_grad(|| -> emerald_wgpu::Result<Starts> {
+            let f = agent.wm.losses_full(&batch, None, cfg.seed, 1 << 41)?;
+            starts(&f.posterior, &batch.continues, cfg.wm.context, 1)
+        })
+        .expect("starts");
+    let want: Vec<usize> = (0..st.len())
+        .map(|i| {
+            let c = centre(&hb.obs[i * FRAME..(i + 1) * FRAME]);
+            symbols
+                .iter()
+                .find(|(k, _)| *k == c)
+                .map(|(_, a)| *a)
+                .expect("a symbol's colour")
+        })
+        .collect();
+    let least = |agent: &Agent| -> f32 {
+        let p = policy_probs(agent, &cfg, &st);
+        (0..want.len())
+            .map(|i| p[i * a_n + want[i]])
+            .fold(f32::INFINITY, f32::min)
+    };
+    train_actor_critic(&g, &mut agent, &cfg, &mut train, 200, |a, u| {
+        eprintln!(
+            "  actor-critic, update {u}: P(the rewarded action) ≥ {:.3} at every start",
+            least(a)
+        );
+    });
+    // Twice the uniform policy's 0.25 at every start: state-dependent learning (measured
+    // 0.125 → 0.699 in 200 updates; an actor whose actions are paired with the wrong
+    // states learns no such thing).
+    let p = least(&agent);
+    assert!(
+        p >= 0.5,
+        "after 200 actor-critic updates on identity's model the rewarded action's probability is {p} at some start (< 0.5, twice uniform)"
+    );
 }
 
 /// The reward loss trains the transformer: its gradient reaches every block's parameters
