@@ -12,6 +12,7 @@ fn sample(key: &str) -> &'static str {
         "env" => "crafter",
         "kernels" => "",
         "head_init" => "prefill",
+        "wm.reward_prev" => "true",
         k if k.ends_with("lr")
             || [
                 "agent.gamma",

@@ -389,6 +389,33 @@ fn train_actor_critic(
     probe(agent, updates);
 }
 
+/// Trains the actor-critic 200 updates on the frozen model and returns the least, over
+/// `st`'s starts, of the policy's probability of the start's rewarded action `want[i]`,
+/// printed every 50 updates.
+fn least_rewarded_probability(
+    g: &Gpu,
+    agent: &mut Agent,
+    cfg: &TrainConfig,
+    data: &mut Replay,
+    st: &Starts,
+    want: &[usize],
+) -> f32 {
+    let a_n = cfg.wm.actions;
+    let least = |agent: &Agent| -> f32 {
+        let p = policy_probs(agent, cfg, st);
+        (0..want.len())
+            .map(|i| p[i * a_n + want[i]])
+            .fold(f32::INFINITY, f32::min)
+    };
+    train_actor_critic(g, agent, cfg, data, 200, |a, u| {
+        eprintln!(
+            "  actor-critic, update {u}: P(the rewarded action) ≥ {:.3} at every start",
+            least(a)
+        );
+    });
+    least(agent)
+}
+
 /// The policy's probability of each action (unimix included) at `st`: (n, actions).
 fn policy_probs(agent: &Agent, cfg: &TrainConfig, st: &Starts) -> Vec<f32> {
     let g = st.z.gpu().clone();
@@ -643,17 +670,7 @@ fn actor_learns_the_rewarded_action_on_a_frozen_model() {
         );
     }
 
-    let least = |agent: &Agent| -> f32 {
-        let p = policy_probs(agent, &cfg, &st);
-        (0..n).map(|i| p[i * 3 + 1]).fold(f32::INFINITY, f32::min)
-    };
-    train_actor_critic(&g, &mut agent, &cfg, &mut data, 200, |a, u| {
-        eprintln!(
-            "  actor-critic, update {u}: P(action 1) ≥ {:.3} at every start",
-            least(a)
-        );
-    });
-    let p = least(&agent);
+    let p = least_rewarded_probability(&g, &mut agent, &cfg, &mut data, &st, &vec![1; n]);
     assert!(
         p >= 0.9,
         "after 200 actor-critic updates the rewarded action's probability is {p} at some start (< 0.9)"
@@ -744,22 +761,10 @@ fn identity_reward_is_learned_with_the_previous_step_read_and_an_actor_in_it() {
                 .expect("a symbol's colour")
         })
         .collect();
-    let least = |agent: &Agent| -> f32 {
-        let p = policy_probs(agent, &cfg, &st);
-        (0..want.len())
-            .map(|i| p[i * a_n + want[i]])
-            .fold(f32::INFINITY, f32::min)
-    };
-    train_actor_critic(&g, &mut agent, &cfg, &mut train, 200, |a, u| {
-        eprintln!(
-            "  actor-critic, update {u}: P(the rewarded action) ≥ {:.3} at every start",
-            least(a)
-        );
-    });
     // Twice the uniform policy's 0.25 at every start: state-dependent learning (measured
     // 0.125 → 0.699 in 200 updates; an actor whose actions are paired with the wrong
     // states learns no such thing).
-    let p = least(&agent);
+    let p = least_rewarded_probability(&g, &mut agent, &cfg, &mut train, &st, &want);
     assert!(
         p >= 0.5,
         "after 200 actor-critic updates on identity's model the rewarded action's probability is {p} at some start (< 0.5, twice uniform)"

@@ -267,6 +267,17 @@ pub enum Actions<'a> {
     Given(&'a [Tensor]),
 }
 
+impl Actions<'_> {
+    /// Steps a rollout takes: the horizon when sampled, else as many as asked or given.
+    fn steps(&self, horizon: usize) -> usize {
+        match self {
+            Actions::Sampled => horizon,
+            Actions::Greedy(n) => *n,
+            Actions::Given(a) => a.len(),
+        }
+    }
+}
+
 /// `imagine` with the actions of `actions`. The learning tests hold a trained world model to
 /// the real outcomes of real action sequences (`Given`) and measure what an actor does in
 /// it (`Greedy`) with it; the trajectory's `policy_logits` are the actor's at each state.
@@ -281,11 +292,7 @@ pub fn imagine_actions(
     step: u64,
     chunk: usize,
 ) -> Result<Trajectory> {
-    let steps = match actions {
-        Actions::Sampled => cfg.horizon,
-        Actions::Greedy(n) => n,
-        Actions::Given(a) => a.len(),
-    };
+    let steps = actions.steps(cfg.horizon);
     let mut out = Trajectory {
         z: vec![starts.z.clone()],
         h: vec![starts.h.clone()],
@@ -326,11 +333,7 @@ fn rollout(
             bad.shape()
         )));
     }
-    let steps = match actions {
-        Actions::Sampled => cfg.horizon,
-        Actions::Greedy(k) => k,
-        Actions::Given(g) => g.len(),
-    };
+    let steps = actions.steps(cfg.horizon);
     gpu.clone().half_precision(|| -> Result<()> {
         let w = wm.cfg.width;
         let p = &wm.params;
