@@ -71,6 +71,27 @@ fn config(actions: usize, sets: &[(&str, &str)]) -> TrainConfig {
     cfg
 }
 
+/// One step into stream `i` of `replay`, room reserved first (as `Trainer::env_step` does).
+fn push(
+    replay: &mut Replay,
+    i: usize,
+    obs: &[u8],
+    action: u8,
+    reward: f32,
+    cont: bool,
+    first: bool,
+) {
+    replay.reserve_step().expect("reserve");
+    let step = Step {
+        obs,
+        action,
+        reward,
+        cont,
+        first,
+    };
+    replay.push(i, &step).expect("push");
+}
+
 /// Records `steps` steps of each of `streams` envs of `task` under a uniform random policy
 /// into `replay`, in the trainer's convention (`Trainer::env_step`): each frame with the
 /// action that led to it and the reward and continue received with it; an episode's last
@@ -82,28 +103,13 @@ fn record_task(replay: &mut Replay, task: Task, streams: usize, steps: usize, se
         let mut obs = env.reset(None).to_vec();
         let (mut action, mut reward, mut first) = (0u8, 0f32, true);
         for _ in 0..steps {
-            replay.reserve_step().expect("reserve");
-            let step = Step {
-                obs: &obs,
-                action,
-                reward,
-                cont: true,
-                first,
-            };
-            replay.push(i, &step).expect("push");
+            push(replay, i, &obs, action, reward, true, first);
             let a = rng.below(task.num_actions());
             let t = env.step(a);
             if t.done {
                 let cont = t.info.discount > 0.0;
                 let (last, r) = (t.obs.to_vec(), t.reward as f32);
-                let step = Step {
-                    obs: &last,
-                    action: a as u8,
-                    reward: r,
-                    cont,
-                    first: false,
-                };
-                replay.push(i, &step).expect("push");
+                push(replay, i, &last, a as u8, r, cont, false);
                 obs = env.reset(None).to_vec();
                 (action, reward, first) = (0, 0.0, true);
             } else {
@@ -598,21 +604,12 @@ const BANDIT_REWARD: f32 = 0.05;
 /// reset to the grey start (continuing: no terminal). Random actions, the trainer's
 /// convention as in `record_task`.
 fn record_bandit(replay: &mut Replay, streams: usize, steps: usize, seed: u64) {
-    let frame = |c: usize| -> Vec<u8> { BANDIT_COLOURS[c].repeat(FRAME / 3) };
+    let frames: Vec<Vec<u8>> = BANDIT_COLOURS.iter().map(|c| c.repeat(FRAME / 3)).collect();
     let mut rng = Lcg(seed ^ 0xBA4D);
     for i in 0..streams {
         let (mut shown, mut action, mut reward, mut first, mut len) = (3, 0u8, 0f32, true, 0);
         for _ in 0..steps {
-            replay.reserve_step().expect("reserve");
-            let obs = frame(shown);
-            let step = Step {
-                obs: &obs,
-                action,
-                reward,
-                cont: true,
-                first,
-            };
-            replay.push(i, &step).expect("push");
+            push(replay, i, &frames[shown], action, reward, true, first);
             let a = rng.below(3);
             len += 1;
             if len == 16 {

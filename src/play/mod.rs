@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::model::{ActState, Previous};
 use crate::trainer::TrainConfig;
 use crate::trainer::acting::{FRAME, make_envs, mode_actions, observe, policy_actions};
-use crate::trainer::dream::{open_loop_step, to_bytes};
+use crate::trainer::dream::{one_hot_action, open_loop_step, to_bytes};
 use std::time::Instant;
 
 /// Who acts.
@@ -288,19 +288,19 @@ impl Session {
         let p = &wm.params;
         let g = d.state.z.gpu().clone();
         let (state, frame, reward, cont) = g.no_grad(|| -> Result<_> {
+            // The action once: mixed into the step and read by a reward head that reads
+            // the previous step.
+            let hot = one_hot_action(&g, wm.cfg.actions, action)?;
             let (zn, hn, memory) = open_loop_step(
                 agent,
                 cfg,
                 &d.state.z,
                 &d.state.memory,
-                action,
+                &hot,
                 self.seed,
                 |s, kind| rng::stream_id(d.k, 0x9A10 + 2 * s as u32 + kind),
             )?;
             let frame = wm.decoder.forward(p, &zn, &hn)?;
-            let mut hot = vec![0.0f32; wm.cfg.actions];
-            hot[action] = 1.0;
-            let hot = g.upload("action", &[1, wm.cfg.actions], &hot)?;
             let previous = Previous {
                 z: &d.state.z,
                 action: &hot,

@@ -22,26 +22,35 @@ pub(crate) fn to_bytes(t: &Tensor) -> Result<Vec<u8>> {
         .collect())
 }
 
+/// `action` of `actions` as a one-hot (1, actions) on the device.
+pub(crate) fn one_hot_action(
+    g: &crate::engine::Gpu,
+    actions: usize,
+    action: usize,
+) -> Result<Tensor> {
+    let mut a = vec![0.0f32; actions];
+    a[action] = 1.0;
+    g.upload("action", &[1, actions], &a)
+}
+
 /// One open-loop step of the world model for one start (`dream`, `play --dream`): from the
 /// latent `z` (1, g², G, K) on show and the transformer's `memory`, the one-hot `action`
-/// mixed in, one transformer step, MaskGIT's decode of the next latent (random stream
-/// `stream(s, kind)` for its refinement step s), no dropout. No tape: call it under `no_grad`.
-/// Returns (z′, h′ (1, W), the memory with this step).
+/// (1, actions: `one_hot_action`) mixed in, one transformer step, MaskGIT's decode of the
+/// next latent (random stream `stream(s, kind)` for its refinement step s), no dropout. No
+/// tape: call it under `no_grad`. Returns (z′, h′ (1, W), the memory with this step).
 pub(crate) fn open_loop_step(
     agent: &Agent,
     cfg: &TrainConfig,
     z: &Tensor,
     memory: &Memory,
-    action: usize,
+    action: &Tensor,
     seed: u64,
     stream: impl Fn(usize, u32) -> u64,
 ) -> Result<(Tensor, Tensor, Memory)> {
     let wm = &agent.wm;
     let (p, c) = (&wm.params, &wm.cfg);
     let g = z.gpu();
-    let mut a = vec![0.0f32; c.actions];
-    a[action] = 1.0;
-    let a = g.upload("action", &[1, 1, c.actions], &a)?;
+    let a = action.reshape(&[1, 1, c.actions])?;
     let e = wm.proj.forward(p, z)?.reshape(&[1, 1, c.width])?;
     let x = wm.mixer.forward(p, &e, &a)?;
     let off = Dropout {
@@ -189,10 +198,10 @@ pub fn dream_frames(
         let mut mem = memory;
         let mut out = Vec::new();
         for k in 0..dreamed {
-            let (zn, hn, m) =
-                open_loop_step(agent, cfg, &z, &mem, led[context + k], seed, |s, kind| {
-                    rng::stream_id(k as u64, 0x0D10 + 2 * s as u32 + kind)
-                })?;
+            let a = one_hot_action(z.gpu(), c.actions, led[context + k])?;
+            let (zn, hn, m) = open_loop_step(agent, cfg, &z, &mem, &a, seed, |s, kind| {
+                rng::stream_id(k as u64, 0x0D10 + 2 * s as u32 + kind)
+            })?;
             out.push(wm.decoder.forward(p, &zn, &hn)?);
             (z, mem) = (zn, m);
         }
