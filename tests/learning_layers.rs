@@ -225,6 +225,8 @@ struct Episodes {
     /// Per episode, the actions that led to frames 0..=CATCH_LAST − AHEAD (0 at the start).
     led_to: Vec<u8>,
     after: Vec<[u8; AHEAD]>,
+    /// Per episode, the AHEAD real frames after its start (the open loop's truth).
+    future: Vec<u8>,
     reward: Vec<f32>,
 }
 
@@ -235,11 +237,13 @@ fn held_out_catch(per_outcome: usize, seed: u64) -> Episodes {
         frames: vec![],
         led_to: vec![],
         after: vec![],
+        future: vec![],
         reward: vec![],
     };
     let (mut caught, mut missed) = (0, 0);
     while caught < per_outcome || missed < per_outcome {
         let mut frames = env.reset(None).to_vec();
+        let mut future = vec![];
         let mut acts = vec![0u8];
         let mut r = 0.0;
         for k in 0..CATCH_LAST {
@@ -247,6 +251,8 @@ fn held_out_catch(per_outcome: usize, seed: u64) -> Episodes {
             let t = env.step(a);
             if k < CATCH_LAST - AHEAD {
                 frames.extend_from_slice(t.obs);
+            } else {
+                future.extend_from_slice(t.obs);
             }
             acts.push(a as u8);
             assert_eq!(
@@ -263,6 +269,7 @@ fn held_out_catch(per_outcome: usize, seed: u64) -> Episodes {
         *keep += 1;
         let n0 = CATCH_LAST - AHEAD + 1;
         out.frames.extend_from_slice(&frames);
+        out.future.extend_from_slice(&future);
         out.led_to.extend_from_slice(&acts[..n0]);
         let mut after = [0u8; AHEAD];
         after.copy_from_slice(&acts[n0..]);
@@ -490,28 +497,73 @@ impl CatchModel {
         } = &mut m;
         let n = ep.reward.len();
         train_world_model(g, agent, cfg, train, updates, |a, u| {
-            let (right, _, big) = open_loop(g, a, cfg, ep, given);
+            let ol = open_loop(g, a, cfg, ep, given, false);
             eprintln!(
-                "  world model, update {u}: open loop right in {right} of {n}; imagined rewards above 0.5 in size per step {big:?} (only the last should have any)"
+                "  world model, update {u}: open loop right in {} of {n}; imagined rewards above 0.5 in size per step {:?} (only the last should have any)",
+                ol.right, ol.early
             );
         });
         m
     }
 }
 
-/// Open loop from 4 steps before the end of each held-out episode under its real actions:
-/// (the final reward's sign right, the starts, per imagined step the number of rewards
-/// above 0.5 in size — only the last step's should be: the earlier are not terminal).
+/// What an open-loop check found: the final reward's sign right in `right` episodes; the
+/// starts; per imagined step the number of rewards above 0.5 in size (only the last step's
+/// should be: the earlier are not terminal); with `pieces`, where the imagined frames put
+/// catch's pieces (`piece_report`).
+struct OpenLoop {
+    right: usize,
+    starts: Starts,
+    early: Vec<usize>,
+    pieces: Option<String>,
+}
+
+/// Per imagined step, one vector over the episodes.
+type PerStep = Vec<Vec<f32>>;
+
+/// Open loop from 4 steps before the end of each held-out episode under its real actions,
+/// through `imagine_actions` (the actor's rollout, with the given actions); `pieces`: decode
+/// every imagined frame and say where it puts the ball and paddle.
 fn open_loop(
     g: &Gpu,
     agent: &Agent,
     cfg: &TrainConfig,
     ep: &Episodes,
     given: &[Tensor],
-) -> (usize, Starts, Vec<usize>) {
+    pieces: bool,
+) -> OpenLoop {
     let st = episode_starts(g, agent, cfg, ep);
-    let per_step = imagined_rewards(agent, &st, cfg, Actions::Given(given));
-    let big: Vec<usize> = per_step
+    let (per_step, frames) = g
+        .no_grad(|| -> emerald_wgpu::Result<(PerStep, PerStep)> {
+            let tr = imagine_actions(
+                &agent.wm,
+                &agent.ac,
+                &st,
+                Actions::Given(given),
+                &cfg.agent,
+                cfg.seed,
+                1 << 42,
+                0,
+            )?;
+            let mut rewards = vec![];
+            let mut frames = vec![];
+            for k in 0..tr.z.len() {
+                if pieces {
+                    frames.push(agent.wm.reconstruct(&tr.z[k], &tr.h[k])?.to_vec()?);
+                }
+                if k > 0 {
+                    let prev = Previous {
+                        z: &tr.z[k - 1],
+                        action: &tr.actions[k - 1],
+                    };
+                    let r = agent.wm.predicted_reward(&tr.z[k], &tr.h[k], Some(prev))?;
+                    rewards.push(r.to_vec()?);
+                }
+            }
+            Ok((rewards, frames))
+        })
+        .expect("open-loop imagination");
+    let early = per_step
         .iter()
         .map(|r| r.iter().filter(|x| x.abs() > 0.5).count())
         .collect();
@@ -520,8 +572,117 @@ fn open_loop(
         .zip(&ep.reward)
         .filter(|(i, r)| (**i > 0.0) == (**r > 0.0))
         .count();
-    (right, st, big)
+    OpenLoop {
+        right,
+        starts: st,
+        early,
+        pieces: pieces.then(|| piece_report(ep, &frames)),
+    }
 }
+
+/// Catch's board in a frame of bytes: (ball column, ball row among 0..=8, paddle column),
+/// each the cell that looks most like the piece (the ball white, the paddle cyan; a ball in
+/// the bottom row, which shares the paddle's cells, is not looked for).
+fn catch_pieces(f: &[u8]) -> (usize, usize, usize) {
+    use emerald_wgpu::envs::tasks::catch::{COLUMNS, ROWS};
+    let px = |x: usize, y: usize| {
+        let i = (y * 64 + x) * 3;
+        (f[i] as f32, f[i + 1] as f32, f[i + 2] as f32)
+    };
+    // The board's geometry (`catch.rs`): 12 × 6 cells from (2, 2); the ball inset by a
+    // pixel left and right, the paddle a pixel below its cell's top.
+    let (cw, ch, o) = (12, 6, 2);
+    let score = |xs: std::ops::Range<usize>,
+                 ys: std::ops::Range<usize>,
+                 f: &dyn Fn(f32, f32, f32) -> f32| {
+        ys.flat_map(|y| xs.clone().map(move |x| (x, y)))
+            .map(|(x, y)| {
+                let (r, g, b) = px(x, y);
+                f(r, g, b)
+            })
+            .sum::<f32>()
+    };
+    let white = |r: f32, g: f32, b: f32| r.min(g).min(b);
+    let cyan = |r: f32, g: f32, b: f32| (g + b) / 2.0 - r;
+    let mut ball = (f32::MIN, 0, 0);
+    for row in 0..ROWS - 1 {
+        for col in 0..COLUMNS {
+            let (x, y) = (o + col * cw, o + row * ch);
+            let s = score(x + 1..x + cw - 1, y..y + ch, &white);
+            if s > ball.0 {
+                ball = (s, col, row);
+            }
+        }
+    }
+    let mut paddle = (f32::MIN, 0);
+    let y = o + (ROWS - 1) * ch;
+    for col in 0..COLUMNS {
+        let x = o + col * cw;
+        let s = score(x..x + cw, y + 1..y + ch, &cyan);
+        if s > paddle.0 {
+            paddle = (s, col);
+        }
+    }
+    (ball.1, ball.2, paddle.1)
+}
+
+/// Per imagined step, in how many episodes the decoded frame has the ball's row and column
+/// and the paddle's column of the real frame, and in how many the imagined frames' outcome
+/// (the paddle at the end under the ball's column the step before) is the real one.
+fn piece_report(ep: &Episodes, frames: &[Vec<f32>]) -> String {
+    let n = ep.reward.len();
+    let bytes = |k: usize, i: usize| -> Vec<u8> {
+        frames[k][i * FRAME..(i + 1) * FRAME]
+            .iter()
+            .map(|&v| ((v + 0.5) * 255.0).round().clamp(0.0, 255.0) as u8)
+            .collect()
+    };
+    let real = |k: usize, i: usize| -> (usize, usize, usize) {
+        let t = CATCH_LAST - AHEAD + 1;
+        match k {
+            0 => catch_pieces(&ep.frames[(i * t + t - 1) * FRAME..][..FRAME]),
+            _ => catch_pieces(&ep.future[(i * AHEAD + k - 1) * FRAME..][..FRAME]),
+        }
+    };
+    let mut out = String::new();
+    for k in 0..=AHEAD {
+        let (mut row, mut col, mut pad) = (0, 0, 0);
+        for i in 0..n {
+            let (im, re) = (catch_pieces(&bytes(k, i)), real(k, i));
+            row += (im.1 == re.1) as usize;
+            col += (im.0 == re.0) as usize;
+            pad += (im.2 == re.2) as usize;
+        }
+        if k < AHEAD {
+            out += &format!("step {k}: ball row {row}, column {col}, paddle {pad}; ");
+        } else {
+            out += &format!("step {k}: paddle {pad}; ");
+        }
+    }
+    let outcome = (0..n)
+        .filter(|&i| {
+            let caught = catch_pieces(&bytes(AHEAD - 1, i)).0 == catch_pieces(&bytes(AHEAD, i)).2;
+            caught == (ep.reward[i] > 0.0)
+        })
+        .count();
+    out + &format!("the outcome the frames show right in {outcome} of {n}")
+}
+
+/// The catch world model's configuration in `catch_open_loop_and_an_actor_in_it`:
+/// the `learn` preset's with each key's measurement in BENCHMARKS.md (2026-12-21, eighth
+/// session). The free nats summed over the whole frame (the spec's `[?]`), MaskGIT's loss
+/// 8× the paper's weight (the imagination's own predictor), the reward head reading the
+/// previous step, the world model's rate 4e-3 (6e-3 diverged), 8 MaskGIT decoding passes
+/// in imagination (the paper's S = 3 and its ablation's 8); the actor at 3e-4, as in the
+/// frozen-bandit test.
+const CATCH_SETS: [(&str, &str); 6] = [
+    ("wm.free_nats_tokens", "64"),
+    ("wm.mask_scale", "4"),
+    ("wm.reward_prev", "true"),
+    ("agent.wm_lr", "4e-3"),
+    ("agent.mask_steps", "8"),
+    ("agent.actor_lr", "3e-4"),
+];
 
 /// Catch's world model alone learns the reward and the end of an episode (held out).
 #[test]
@@ -539,31 +700,35 @@ fn catch_world_model_learns_reward_and_continuation_alone() {
     assert!(con <= 0.05, "held-out continue loss {con} > 0.05");
 }
 
-/// Open loop on catch's world model, and an actor trained in it frozen: what issue 34 asks
-/// of them (≥ 90 % of final rewards' signs right from 4 steps before the end; a greedy
-/// policy catching ≥ 80 % in imagination) is not reached within the CI budget yet.
+/// Catch's world model alone, open loop from 4 steps before the end (and the reward and
+/// continuation on held-out batches); then the actor-critic trained in it, frozen: its
+/// greedy policy catches the ball in its imagination. What issue 34 asks of them (≥ 90 %
+/// of the final rewards' signs right, ≥ 80 % greedy catches) is met at some update counts
+/// and seeds, not at all: the figures in the `ignore` reason.
 #[test]
-#[ignore = "issue 34: catch's open loop is right in 80 % of 200 episodes after 1 400 world-model updates (~4 min here), not 90 % (BENCHMARKS.md)"]
+#[ignore = "issue 34: open loop right in 188 (seed 0) and 180 (seed 1) of 200 at 1 400 updates, but 174-177 at 1 600-2 000 (seed 0); greedy imagined catches 173 and 135 of 200 (BENCHMARKS.md)"]
 fn catch_open_loop_and_an_actor_in_it() {
     if !common::adapter_ready() {
         return;
     }
     const UPDATES: u64 = 1_400;
-    // The free nats over the whole frame (64 tokens): 160 of 200 right after 1 200 and
-    // 1 400 updates, against a position's 4 tokens' 121 and 142.
-    let mut m = CatchModel::train("catch-open", &[("wm.free_nats_tokens", "64")], UPDATES);
-    let n = m.episodes.reward.len();
-    let (right, st, _) = open_loop(&m.g, &m.agent, &m.cfg, &m.episodes, &m.given);
+    let mut m = CatchModel::train("catch-open", &CATCH_SETS, UPDATES);
+    let (err, con) = held_out_losses(&m.g, &m.agent, &m.cfg, &mut m.held, 4, 8);
     eprintln!(
-        "after {UPDATES} updates: open loop ({AHEAD} steps): the final reward's sign right in {right} of {n}"
+        "catch's world model after {UPDATES} updates: held-out reward error {err:.4}, continue loss {con:.4}"
     );
+    let n = m.episodes.reward.len();
+    let ol = open_loop(&m.g, &m.agent, &m.cfg, &m.episodes, &m.given, true);
+    let right = ol.right;
+    eprintln!(
+        "open loop ({AHEAD} steps): the final reward's sign right in {right} of {n}; the imagined frames: {}",
+        ol.pieces.as_deref().unwrap_or("")
+    );
+    let st = ol.starts;
     let count = |r: &[f32]| r.iter().filter(|&&x| x > 0.0).count();
-    let before = count(&final_rewards(
-        &m.agent,
-        &st,
-        &m.cfg,
-        Actions::Greedy(AHEAD),
-    ));
+    let greedy =
+        |a: &Agent, cfg: &TrainConfig| count(&final_rewards(a, &st, cfg, Actions::Greedy(AHEAD)));
+    let before = greedy(&m.agent, &m.cfg);
     let CatchModel {
         g,
         cfg,
@@ -572,18 +737,17 @@ fn catch_open_loop_and_an_actor_in_it() {
         ..
     } = &mut m;
     train_actor_critic(g, agent, cfg, train, 200, |a, u| {
-        let caught = count(&final_rewards(a, &st, cfg, Actions::Greedy(AHEAD)));
-        eprintln!("  actor-critic, update {u}: greedy imagined catches {caught} of {n}");
+        eprintln!(
+            "  actor-critic, update {u}: greedy imagined catches {} of {n}",
+            greedy(a, cfg)
+        );
     });
-    let after = count(&final_rewards(
-        &m.agent,
-        &st,
-        &m.cfg,
-        Actions::Greedy(AHEAD),
-    ));
+    let after = greedy(&m.agent, &m.cfg);
     eprintln!(
         "greedy imagined catches from {AHEAD} steps before the end: {before} of {n} before the actor's 200 updates, {after} after"
     );
+    assert!(err <= 0.05, "held-out reward error {err} > 0.05");
+    assert!(con <= 0.05, "held-out continue loss {con} > 0.05");
     assert!(
         right * 10 >= n * 9,
         "open loop: the sign of the imagined final reward right in {right} of {n} (< 90 %)"

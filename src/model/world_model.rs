@@ -234,6 +234,12 @@ impl WorldModel {
         ops::twohot_mean(&self.reward.forward(&self.params, z, h, prev)?)
     }
 
+    /// The decoder's frame at states z (N, grid², G, K), h (N, W) → (N, 64, 64, 3) in
+    /// [−0.5, 0.5] (what `dream` draws).
+    pub fn reconstruct(&self, z: &Tensor, h: &Tensor) -> Result<Tensor> {
+        self.decoder.forward(&self.params, z, h)
+    }
+
     /// The continue head's logit at states z, h → (N, 1) (continue ⇔ logit > 0).
     pub fn continue_logit(&self, z: &Tensor, h: &Tensor) -> Result<Tensor> {
         self.cont.forward(&self.params, z, h, None)
