@@ -61,6 +61,68 @@ fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
     assert_ne!(before.3, after.3, "slow critic unchanged");
 }
 
+/// `agent.actor_wait`: the first updates train the world model alone (the actor, critic
+/// and slow critic untouched, their figures NaN), then the actor-critic starts.
+#[test]
+fn actor_wait_trains_the_world_model_alone_first() {
+    let Some(g) = model_ref::gpu() else { return };
+    let cfg = WmConfig::tiny();
+    let mut ac_cfg = AgentConfig::paper();
+    ac_cfg.horizon = 5;
+    ac_cfg.actor_adam.lr = 1e-2;
+    ac_cfg.critic_adam.lr = 1e-2;
+    ac_cfg.actor_wait = 2;
+    let mut agent = Agent::new(&g, cfg.clone(), ac_cfg, 5).expect("agent");
+    let b = model_ref::batch(&g, &cfg, 2, 12, 11);
+    let snapshot = |a: &Agent| {
+        (
+            values(&a.wm.params),
+            values(&a.ac.actor_params),
+            values(&a.ac.critic_params),
+            values(&a.ac.slow_params),
+        )
+    };
+    let mut memory: Option<Memory> = None;
+    for step in 0..3 {
+        let before = snapshot(&agent);
+        let (r, m) = agent
+            .train_step(&b, memory.as_ref(), 1, step)
+            .expect("step");
+        memory = Some(m);
+        let after = snapshot(&agent);
+        assert!(
+            r.wm.total.is_finite() && r.grad_norms[0].is_finite(),
+            "{r:?}"
+        );
+        assert_ne!(before.0, after.0, "step {step}: world model unchanged");
+        if step < 2 {
+            assert!(
+                !r.actor_trained && r.actor.is_nan() && r.entropy.is_nan(),
+                "{r:?}"
+            );
+            assert_eq!(
+                before.1, after.1,
+                "step {step}: the actor moved while waiting"
+            );
+            assert_eq!(
+                before.2, after.2,
+                "step {step}: the critic moved while waiting"
+            );
+            assert_eq!(
+                before.3, after.3,
+                "step {step}: the slow critic moved while waiting"
+            );
+        } else {
+            assert!(
+                r.actor_trained && r.actor.is_finite() && r.entropy > 0.0,
+                "{r:?}"
+            );
+            assert_ne!(before.1, after.1, "step {step}: actor unchanged");
+            assert_ne!(before.2, after.2, "step {step}: critic unchanged");
+        }
+    }
+}
+
 #[test]
 fn slow_critic_is_an_exact_ema_of_the_critic() {
     let Some(g) = model_ref::gpu() else { return };

@@ -498,6 +498,38 @@ fn non_finite_updates_are_skipped_then_stop_the_run() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// `agent.actor_wait`: a run whose actor waits for the world model is not stopped by its
+/// unmeasured (NaN) actor figures, records them as null in metrics.jsonl while it waits,
+/// and trains the actor after.
+#[test]
+fn a_waiting_actor_is_recorded_as_null_then_trains() {
+    if !common::trainer_ready() {
+        return;
+    }
+    let d = dir("actor-wait");
+    let out = tiny_train(&d, 96, &["agent.actor_wait=3", "log_every=1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("non-finite"), "{err}");
+    let metrics = std::fs::read_to_string(d.join("metrics.jsonl")).expect("metrics.jsonl");
+    let rows: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert!(rows.len() >= 4, "{metrics}");
+    for r in &rows {
+        let u = r["updates"].as_u64().expect("updates");
+        let waiting = u <= 3;
+        assert_eq!(r["loss_actor"].is_null(), waiting, "update {u}: {r}");
+        assert_eq!(r["entropy"].is_null(), waiting, "update {u}: {r}");
+        assert!(
+            r["loss_wm"].as_f64().is_some_and(f64::is_finite),
+            "update {u}: {r}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// The kernel variants a run computes with are recorded in config.toml and the checkpoint;
 /// `--resume` applies them, and says so when `EMERALD_KERNELS` overrides one.
 /// A checkpoint whose bytes changed on disk is refused, never loaded: every truncation of the

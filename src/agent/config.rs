@@ -24,6 +24,10 @@ pub struct AgentConfig {
     pub retnorm_limit: f32,
     /// Unimix of the policy and of the imagined latents (1 %).
     pub unimix: f32,
+    /// Updates of the world model alone before the actor and critic start (0, the paper's:
+    /// from the first). At small scale a policy trained on a model that cannot yet imagine
+    /// the task collapses before the model can (issue 35).
+    pub actor_wait: u64,
     pub wm_adam: AdamConfig,
     pub actor_adam: AdamConfig,
     pub critic_adam: AdamConfig,
@@ -51,6 +55,7 @@ impl AgentConfig {
             retnorm_quantiles: (0.05, 0.95),
             retnorm_limit: 1.0,
             unimix: 0.01,
+            actor_wait: 0,
             wm_adam: AdamConfig {
                 lr: 1e-4,
                 beta1: 0.9,

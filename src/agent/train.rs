@@ -47,6 +47,9 @@ pub struct AgentReport {
     /// Global gradient norms (before clipping) of the world model, actor and critic; a
     /// non-finite one means Adam skipped that group's update.
     pub grad_norms: [f32; 3],
+    /// False while the actor and critic wait for the world model (`actor_wait`): their
+    /// figures above are then NaN, not measured.
+    pub actor_trained: bool,
 }
 
 pub struct Agent {
@@ -239,6 +242,10 @@ impl Agent {
         let (wm_losses, memory, post) =
             self.wm
                 .train_step_full(batch, memory, &cfg.wm_adam, seed, step)?;
+        if step < cfg.actor_wait {
+            let wm_norm = self.wm.params.group.grad_norm().to_vec()?[0];
+            return Ok((AgentReport::world_model_only(wm_losses, wm_norm), memory));
+        }
         let st = starts(&post, &batch.continues, self.wm.cfg.context, cfg.img_stride)?;
         drop(post);
         let report = self.actor_critic_step(&st, wm_losses, seed, step)?;
@@ -300,6 +307,28 @@ impl Agent {
             adv_sd: (v[7] - v[6] * v[6]).max(0.0).sqrt(),
             critic_error: v[8],
             grad_norms: [v[9], v[10], v[11]],
+            actor_trained: true,
         })
+    }
+}
+
+impl AgentReport {
+    /// An update that trained the world model alone (`actor_wait`).
+    fn world_model_only(wm: Losses, wm_grad_norm: f32) -> AgentReport {
+        let none = f32::NAN;
+        AgentReport {
+            wm,
+            actor: none,
+            critic: none,
+            entropy: none,
+            ret: none,
+            reward: none,
+            scale: none,
+            adv_mean: none,
+            adv_sd: none,
+            critic_error: none,
+            grad_norms: [wm_grad_norm, none, none],
+            actor_trained: false,
+        }
     }
 }

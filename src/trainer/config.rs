@@ -478,6 +478,7 @@ config_file! {
         slow_reg: Number => agent.slow_reg;
         slow_rate: Number => agent.slow_rate;
         unimix: Number => agent.unimix;
+        actor_wait: u64 => agent.actor_wait;
         wm_lr: Number => agent.wm_adam.lr;
         actor_lr: Number => agent.actor_adam.lr;
         critic_lr: Number => agent.critic_adam.lr;

@@ -441,14 +441,18 @@ impl Trainer {
             ("dynamics KL loss", w.dyn_),
             ("representation KL loss", w.rep),
             ("MaskGIT KL loss", w.mask),
+            ("world-model gradient", report.grad_norms[0]),
             ("actor loss", report.actor),
             ("critic loss", report.critic),
-            ("world-model gradient", report.grad_norms[0]),
             ("actor gradient", report.grad_norms[1]),
             ("critic gradient", report.grad_norms[2]),
         ];
+        // While the actor waits (`agent.actor_wait`) its figures (the last four) are NaN by
+        // design.
+        let checked = if report.actor_trained { 12 } else { 8 };
         let bad: Vec<&str> = named
             .iter()
+            .take(checked)
             .filter(|(_, v)| !v.is_finite())
             .map(|(n, _)| *n)
             .collect();
@@ -655,15 +659,24 @@ impl Trainer {
                     None => "measuring".into(),
                 };
                 let rate = |r: &RecentRate| r.rate().map_or("…".into(), |v| format!("{v:.2}"));
+                let ac = match r {
+                    Some(r) if !r.actor_trained => {
+                        format!("actor waits until update {}", self.cfg.agent.actor_wait)
+                    }
+                    _ => format!(
+                        "actor {:.3} critic {:.2}",
+                        r.map_or(f32::NAN, |r| r.actor),
+                        r.map_or(f32::NAN, |r| r.critic)
+                    ),
+                };
                 eprint!(
-                    "\rframes {}/{} | {} fps | {} upd/s | wm {:.2} actor {:.3} critic {:.2} | return {} | ETA {}   ",
+                    "\rframes {}/{} | {} fps | {} upd/s | wm {:.2} {} | return {} | ETA {}   ",
                     self.counters.env_frames,
                     self.cfg.steps,
                     rate(&recent_frames),
                     rate(&recent_updates),
                     r.map_or(f32::NAN, |r| r.wm.total),
-                    r.map_or(f32::NAN, |r| r.actor),
-                    r.map_or(f32::NAN, |r| r.critic),
+                    ac,
                     if rr.is_empty() {
                         "–".to_string()
                     } else {
