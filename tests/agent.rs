@@ -15,17 +15,24 @@ fn values(p: &emerald_wgpu::nn::Params) -> Vec<f32> {
         .collect()
 }
 
-#[test]
-fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
-    let Some(g) = model_ref::gpu() else { return };
+/// The tiny agent (horizon 5, `actor_wait`) with learning rates large enough that one step
+/// visibly moves every group, and a batch (2, 12) for it.
+fn tiny_agent(g: &emerald_wgpu::Gpu, actor_wait: u64) -> (Agent, emerald_wgpu::model::Batch) {
     let cfg = WmConfig::tiny();
     let mut ac_cfg = AgentConfig::paper();
     ac_cfg.horizon = 5;
-    // Large learning rates so one step visibly moves every group.
     ac_cfg.actor_adam.lr = 1e-2;
     ac_cfg.critic_adam.lr = 1e-2;
-    let mut agent = Agent::new(&g, cfg.clone(), ac_cfg, 5).expect("agent");
-    let b = model_ref::batch(&g, &cfg, 2, 12, 11);
+    ac_cfg.actor_wait = actor_wait;
+    let agent = Agent::new(g, cfg.clone(), ac_cfg, 5).expect("agent");
+    let b = model_ref::batch(g, &cfg, 2, 12, 11);
+    (agent, b)
+}
+
+#[test]
+fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
+    let Some(g) = model_ref::gpu() else { return };
+    let (mut agent, b) = tiny_agent(&g, 0);
     let before = (
         values(&agent.wm.params),
         values(&agent.ac.actor_params),
@@ -66,14 +73,7 @@ fn tiny_agent_step_updates_every_network_and_reports_finite_values() {
 #[test]
 fn actor_wait_trains_the_world_model_alone_first() {
     let Some(g) = model_ref::gpu() else { return };
-    let cfg = WmConfig::tiny();
-    let mut ac_cfg = AgentConfig::paper();
-    ac_cfg.horizon = 5;
-    ac_cfg.actor_adam.lr = 1e-2;
-    ac_cfg.critic_adam.lr = 1e-2;
-    ac_cfg.actor_wait = 2;
-    let mut agent = Agent::new(&g, cfg.clone(), ac_cfg, 5).expect("agent");
-    let b = model_ref::batch(&g, &cfg, 2, 12, 11);
+    let (mut agent, b) = tiny_agent(&g, 2);
     let snapshot = |a: &Agent| {
         (
             values(&a.wm.params),
