@@ -21,7 +21,7 @@ mod common;
 use emerald_wgpu::Gpu;
 use emerald_wgpu::agent::{Actions, Agent, Starts, imagine_actions, starts, starts_from};
 use emerald_wgpu::engine::{Tensor, ops};
-use emerald_wgpu::envs::tasks::Task;
+use emerald_wgpu::envs::tasks::{Task, memory};
 use emerald_wgpu::model::{Batch, Losses, Memory, Previous, WorldModel};
 use emerald_wgpu::replay::{HostBatch, Replay, Step};
 use emerald_wgpu::trainer::{TrainConfig, batch_tensors};
@@ -986,4 +986,209 @@ fn the_reward_loss_reaches_the_transformer() {
         }
         assert!(reached > 0, "no transformer parameters found");
     }
+}
+
+/// Memory: an episode is the cue frame, the blanks, the query frame and the terminal frame
+/// (the query's answer recorded with it): 10 frames, the reward on the last.
+const MEMORY_LEN: usize = memory::BLANKS + 3;
+
+/// Held-out memory episodes, whole (their cue inside the window, as when a run acts):
+/// `per_kind` of each (cue, answer) pair, the blanks' actions random. Returns the trainer's
+/// host batch of them (B = 4·per_kind, T = MEMORY_LEN) and each episode's cue.
+fn held_out_memory(per_kind: usize, seed: u64) -> (HostBatch, Vec<usize>) {
+    let mut rng = Lcg(seed ^ 0x3E30);
+    let mut env = Task::Memory.make(seed);
+    let t = MEMORY_LEN;
+    let mut hb = HostBatch {
+        obs: vec![],
+        actions: vec![],
+        rewards: vec![],
+        continues: vec![],
+        is_first: vec![],
+        continued: vec![],
+    };
+    let mut cues = vec![];
+    let mut count = [[0usize; 2]; 2];
+    while count.iter().flatten().any(|&c| c < per_kind) {
+        let first = env.reset(None).to_vec();
+        let cue = centre_cue(&first);
+        let answer = count[cue].iter().position(|&c| c < per_kind);
+        let Some(answer) = answer else { continue };
+        count[cue][answer] += 1;
+        let mut obs = first;
+        let (mut action, mut reward) = (0u8, 0f32);
+        for k in 0..t {
+            hb.obs.extend_from_slice(&obs);
+            hb.actions.push(action);
+            hb.rewards.push(reward);
+            hb.continues.push((k + 1 < t) as u8 as f32);
+            hb.is_first.push((k == 0) as u8 as f32);
+            if k + 1 == t {
+                break;
+            }
+            let a = if k + 2 == t {
+                if answer == 0 { cue } else { 1 - cue }
+            } else {
+                rng.below(2)
+            };
+            let s = env.step(a);
+            assert_eq!(s.done, k + 2 == t, "memory lasts {} steps", t - 1);
+            (obs, action, reward) = (s.obs.to_vec(), a as u8, s.reward as f32);
+        }
+        hb.continued.push(false);
+        cues.push(cue);
+    }
+    (hb, cues)
+}
+
+/// Memory's cue by its frame: symbol 0 or 1, told apart by the colour at the centre.
+fn centre_cue(obs: &[u8]) -> usize {
+    let symbols = memory_symbols();
+    let c = centre(obs);
+    symbols
+        .iter()
+        .position(|k| *k == c)
+        .expect("a cue frame shows symbol 0 or 1")
+}
+
+/// The centre colours of memory's two cues (its symbols are identity's first two).
+fn memory_symbols() -> [[u8; 3]; 2] {
+    let mut out = [[0u8; 3]; 2];
+    let mut seen = [false; 2];
+    let mut env = Task::Memory.make(99);
+    let mut rng = Lcg(99);
+    while !(seen[0] && seen[1]) {
+        let obs = env.reset(None).to_vec();
+        let c = centre(&obs);
+        for _ in 0..memory::BLANKS + 1 {
+            env.step(rng.below(2));
+        }
+        let a = rng.below(2);
+        let r = env.step(a).reward;
+        // The rewarded answer names the cue.
+        let cue = if r > 0.0 { a } else { 1 - a };
+        out[cue] = c;
+        seen[cue] = true;
+    }
+    out
+}
+
+/// What the world model's reward head says at the end of whole held-out memory episodes:
+/// the mean absolute reward error at the terminal step (0.5 of the time +1, else −1: a
+/// head blind to the cue says ~0 and errs by ~1), and how far h at the query's answer lies
+/// between the two cues (the distance of the cue means over the mean spread of h there).
+fn memory_probe(g: &Gpu, agent: &Agent, cfg: &TrainConfig, hb: &HostBatch) -> (f32, f32) {
+    let t = MEMORY_LEN;
+    let n = hb.continued.len();
+    let batch = batch_tensors(g, hb, n, t, cfg.wm.actions).expect("episode batch");
+    let w = cfg.wm.width;
+    let (rew, h) = g
+        .no_grad(|| -> emerald_wgpu::Result<(Vec<f32>, Vec<f32>)> {
+            let f = agent.wm.losses_full(&batch, None, cfg.seed, 1 << 43)?;
+            let last = |x: &Tensor| -> emerald_wgpu::Result<Tensor> {
+                let s = x.shape().to_vec();
+                let mut one = s.clone();
+                one.remove(1);
+                ops::slice(x, 1, t - 1, 1)?.reshape(&one)
+            };
+            let before = |x: &Tensor| -> emerald_wgpu::Result<Tensor> {
+                let s = x.shape().to_vec();
+                let mut one = s.clone();
+                one.remove(1);
+                ops::slice(x, 1, t - 2, 1)?.reshape(&one)
+            };
+            let z = last(&f.posterior.z)?;
+            let h = last(&f.posterior.h)?;
+            let zp = before(&f.posterior.z)?;
+            let acts: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
+            let a = one_hot(g, &acts, cfg.wm.actions);
+            let prev = Previous { z: &zp, action: &a };
+            let r = agent.wm.predicted_reward(&z, &h, Some(prev))?;
+            Ok((r.to_vec()?, h.to_vec()?))
+        })
+        .expect("memory probe");
+    if let Ok(f) = std::env::var("EMERALD_LAYERS_DUMP") {
+        let acts: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
+        let rs: Vec<f32> = (0..n).map(|i| hb.rewards[i * t + t - 1]).collect();
+        let cues: Vec<usize> = (0..n)
+            .map(|i| centre_cue(&hb.obs[i * t * FRAME..(i * t + 1) * FRAME]))
+            .collect();
+        let j = serde_json::json!({"h": h, "rew": rew, "actions": acts, "rewards": rs, "cues": cues, "width": w});
+        std::fs::write(f, j.to_string()).expect("dump");
+    }
+    let err = (0..n)
+        .map(|i| (rew[i] - hb.rewards[i * t + t - 1]).abs())
+        .sum::<f32>()
+        / n as f32;
+    let cues: Vec<usize> = (0..n)
+        .map(|i| centre_cue(&hb.obs[i * t * FRAME..(i * t + 1) * FRAME]))
+        .collect();
+    let mut mean = vec![vec![0f32; w]; 2];
+    let mut k = [0usize; 2];
+    for i in 0..n {
+        k[cues[i]] += 1;
+        for j in 0..w {
+            mean[cues[i]][j] += h[i * w + j];
+        }
+    }
+    for c in 0..2 {
+        mean[c].iter_mut().for_each(|m| *m /= k[c] as f32);
+    }
+    let dist = (0..w)
+        .map(|j| (mean[0][j] - mean[1][j]).powi(2))
+        .sum::<f32>()
+        .sqrt();
+    let spread = (0..n)
+        .map(|i| {
+            (0..w)
+                .map(|j| (h[i * w + j] - mean[cues[i]][j]).powi(2))
+                .sum::<f32>()
+                .sqrt()
+        })
+        .sum::<f32>()
+        / n as f32;
+    (err, dist / spread.max(1e-9))
+}
+
+/// Memory's world model alone, from random-policy data: the reward at the query's answer
+/// depends on the cue 9 frames back, which only h can carry.
+#[test]
+#[ignore = "diagnostic (issue 35): memory's reward from the cue"]
+fn memory_world_model_learns_the_cue_reward_alone() {
+    if !common::adapter_ready() {
+        return;
+    }
+    let g = Gpu::from_arg(None).expect("adapter");
+    let task = Task::Memory;
+    let mut sets: Vec<(String, String)> = [("env", "memory"), ("head_init", "prefill")]
+        .iter()
+        .chain(CATCH_SETS.iter())
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    if let Ok(extra) = std::env::var("EMERALD_LAYERS_SETS") {
+        for kv in extra.split(',').filter(|s| !s.is_empty()) {
+            let (k, v) = kv.split_once('=').expect("k=v");
+            sets.push((k.into(), v.into()));
+        }
+    }
+    let pairs: Vec<(&str, &str)> = sets.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+    let cfg = config(task.num_actions(), &pairs);
+    let dir = Scratch::new("memory");
+    let mut train = replay(&dir, "train.bin", &cfg, 4, 1_500);
+    record_task(&mut train, task, 4, 1_500, 7);
+    let (held, _) = held_out_memory(16, 2_000_000);
+    let mut agent = Agent::new(&g, cfg.wm.clone(), cfg.agent, cfg.seed).expect("agent");
+    let updates: u64 = std::env::var("EMERALD_LAYERS_UPDATES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1_000);
+    let (e0, s0) = memory_probe(&g, &agent, &cfg, &held);
+    eprintln!("memory before training: terminal reward error {e0:.3}, cue separation in h {s0:.3}");
+    train_world_model(&g, &mut agent, &cfg, &mut train, updates, |a, u| {
+        let (e, s) = memory_probe(&g, a, &cfg, &held);
+        eprintln!("  memory, update {u}: terminal reward error {e:.3}, cue separation in h {s:.3}");
+    });
+    let (e, s) = memory_probe(&g, &agent, &cfg, &held);
+    eprintln!("memory after {updates} updates: terminal reward error {e:.3}, cue separation in h {s:.3}");
+    assert!(e <= 0.3, "memory: terminal reward error {e} > 0.3");
 }

@@ -41,6 +41,7 @@ impl AgentConfig {
             beta2: 0.999,
             eps: 1e-5,
             clip: Some(100.0),
+            warmup: 0,
         };
         AgentConfig {
             horizon: 15,
@@ -62,6 +63,7 @@ impl AgentConfig {
                 beta2: 0.999,
                 eps: 1e-8,
                 clip: Some(1000.0),
+                warmup: 0,
             },
             actor_adam: ac,
             critic_adam: ac,
