@@ -12,7 +12,7 @@ fn sample(key: &str) -> &'static str {
         "env" => "crafter",
         "kernels" => "",
         "head_init" => "prefill",
-        "wm.reward_prev" | "wm.reward_by_action" => "true",
+        "wm.reward_prev" => "true",
         k if k.ends_with("lr")
             || [
                 "agent.gamma",
@@ -24,7 +24,6 @@ fn sample(key: &str) -> &'static str {
                 "wm.dropout",
                 "wm.rec_scale",
                 "wm.mask_scale",
-                "wm.rew_scale",
             ]
             .contains(&k) =>
         {

@@ -1009,9 +1009,10 @@ fn held_out_memory(per_kind: usize, seed: u64) -> (HostBatch, Vec<usize>) {
     };
     let mut cues = vec![];
     let mut count = [[0usize; 2]; 2];
+    let symbols = memory_symbols();
     while count.iter().flatten().any(|&c| c < per_kind) {
         let first = env.reset(None).to_vec();
-        let cue = centre_cue(&first);
+        let cue = centre_cue(&first, &symbols);
         let answer = count[cue].iter().position(|&c| c < per_kind);
         let Some(answer) = answer else { continue };
         count[cue][answer] += 1;
@@ -1042,8 +1043,7 @@ fn held_out_memory(per_kind: usize, seed: u64) -> (HostBatch, Vec<usize>) {
 }
 
 /// Memory's cue by its frame: symbol 0 or 1, told apart by the colour at the centre.
-fn centre_cue(obs: &[u8]) -> usize {
-    let symbols = memory_symbols();
+fn centre_cue(obs: &[u8], symbols: &[[u8; 3]; 2]) -> usize {
     let c = centre(obs);
     symbols
         .iter()
@@ -1077,7 +1077,13 @@ fn memory_symbols() -> [[u8; 3]; 2] {
 /// the mean absolute reward error at the terminal step (0.5 of the time +1, else −1: a
 /// head blind to the cue says ~0 and errs by ~1), and how far h at the query's answer lies
 /// between the two cues (the distance of the cue means over the mean spread of h there).
-fn memory_probe(g: &Gpu, agent: &Agent, cfg: &TrainConfig, hb: &HostBatch) -> (f32, f32) {
+fn memory_probe(
+    g: &Gpu,
+    agent: &Agent,
+    cfg: &TrainConfig,
+    hb: &HostBatch,
+    cues: &[usize],
+) -> (f32, f32) {
     let t = MEMORY_LEN;
     let n = hb.continued.len();
     let batch = batch_tensors(g, hb, n, t, cfg.wm.actions).expect("episode batch");
@@ -1085,21 +1091,15 @@ fn memory_probe(g: &Gpu, agent: &Agent, cfg: &TrainConfig, hb: &HostBatch) -> (f
     let (rew, h) = g
         .no_grad(|| -> emerald_wgpu::Result<(Vec<f32>, Vec<f32>)> {
             let f = agent.wm.losses_full(&batch, None, cfg.seed, 1 << 43)?;
-            let last = |x: &Tensor| -> emerald_wgpu::Result<Tensor> {
-                let s = x.shape().to_vec();
-                let mut one = s.clone();
+            // Step k of every episode: (B, T, …) → (B, …).
+            let at = |x: &Tensor, k: usize| -> emerald_wgpu::Result<Tensor> {
+                let mut one = x.shape().to_vec();
                 one.remove(1);
-                ops::slice(x, 1, t - 1, 1)?.reshape(&one)
+                ops::slice(x, 1, k, 1)?.reshape(&one)
             };
-            let before = |x: &Tensor| -> emerald_wgpu::Result<Tensor> {
-                let s = x.shape().to_vec();
-                let mut one = s.clone();
-                one.remove(1);
-                ops::slice(x, 1, t - 2, 1)?.reshape(&one)
-            };
-            let z = last(&f.posterior.z)?;
-            let h = last(&f.posterior.h)?;
-            let zp = before(&f.posterior.z)?;
+            let z = at(&f.posterior.z, t - 1)?;
+            let h = at(&f.posterior.h, t - 1)?;
+            let zp = at(&f.posterior.z, t - 2)?;
             let acts: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
             let a = one_hot(g, &acts, cfg.wm.actions);
             let prev = Previous { z: &zp, action: &a };
@@ -1110,9 +1110,6 @@ fn memory_probe(g: &Gpu, agent: &Agent, cfg: &TrainConfig, hb: &HostBatch) -> (f
     if let Ok(f) = std::env::var("EMERALD_LAYERS_DUMP") {
         let acts: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
         let rs: Vec<f32> = (0..n).map(|i| hb.rewards[i * t + t - 1]).collect();
-        let cues: Vec<usize> = (0..n)
-            .map(|i| centre_cue(&hb.obs[i * t * FRAME..(i * t + 1) * FRAME]))
-            .collect();
         let j = serde_json::json!({"h": h, "rew": rew, "actions": acts, "rewards": rs, "cues": cues, "width": w});
         std::fs::write(f, j.to_string()).expect("dump");
     }
@@ -1120,9 +1117,6 @@ fn memory_probe(g: &Gpu, agent: &Agent, cfg: &TrainConfig, hb: &HostBatch) -> (f
         .map(|i| (rew[i] - hb.rewards[i * t + t - 1]).abs())
         .sum::<f32>()
         / n as f32;
-    let cues: Vec<usize> = (0..n)
-        .map(|i| centre_cue(&hb.obs[i * t * FRAME..(i * t + 1) * FRAME]))
-        .collect();
     let mut mean = vec![vec![0f32; w]; 2];
     let mut k = [0usize; 2];
     for i in 0..n {
@@ -1150,10 +1144,15 @@ fn memory_probe(g: &Gpu, agent: &Agent, cfg: &TrainConfig, hb: &HostBatch) -> (f
     (err, dist / spread.max(1e-9))
 }
 
-/// Memory's world model alone, from random-policy data: the reward at the query's answer
-/// depends on the cue 9 frames back, which only h can carry.
+/// Memory's world model alone, from random-policy data (`CATCH_SETS`): the reward at the
+/// query's answer depends on the cue 9 frames back, which only h can carry. A diagnostic
+/// for issue 35: it prints, every 200 updates, the terminal reward error on whole held-out
+/// episodes and how far apart h lies for the two cues there. For trying a change without
+/// a rebuild, `EMERALD_LAYERS_SETS=key=value,…` adds `--set`s, `EMERALD_LAYERS_UPDATES` sets
+/// the update count (1 000) and `EMERALD_LAYERS_DUMP=FILE` writes each probe's h, cues,
+/// answers and predicted rewards as JSON.
 #[test]
-#[ignore = "diagnostic (issue 35): memory's reward from the cue"]
+#[ignore = "issue 35: the terminal reward error stays 1.000 (a head blind to the cue), through 400 updates here and 600-2 000 with each variant tried; h's spread across episodes collapses within 20 updates at wm_lr 4e-3 whichever loss dominates (BENCHMARKS.md, ninth session)"]
 fn memory_world_model_learns_the_cue_reward_alone() {
     if !common::adapter_ready() {
         return;
@@ -1176,19 +1175,21 @@ fn memory_world_model_learns_the_cue_reward_alone() {
     let dir = Scratch::new("memory");
     let mut train = replay(&dir, "train.bin", &cfg, 4, 1_500);
     record_task(&mut train, task, 4, 1_500, 7);
-    let (held, _) = held_out_memory(16, 2_000_000);
+    let (held, cues) = held_out_memory(16, 2_000_000);
     let mut agent = Agent::new(&g, cfg.wm.clone(), cfg.agent, cfg.seed).expect("agent");
     let updates: u64 = std::env::var("EMERALD_LAYERS_UPDATES")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1_000);
-    let (e0, s0) = memory_probe(&g, &agent, &cfg, &held);
+    let (e0, s0) = memory_probe(&g, &agent, &cfg, &held, &cues);
     eprintln!("memory before training: terminal reward error {e0:.3}, cue separation in h {s0:.3}");
     train_world_model(&g, &mut agent, &cfg, &mut train, updates, |a, u| {
-        let (e, s) = memory_probe(&g, a, &cfg, &held);
+        let (e, s) = memory_probe(&g, a, &cfg, &held, &cues);
         eprintln!("  memory, update {u}: terminal reward error {e:.3}, cue separation in h {s:.3}");
     });
-    let (e, s) = memory_probe(&g, &agent, &cfg, &held);
-    eprintln!("memory after {updates} updates: terminal reward error {e:.3}, cue separation in h {s:.3}");
+    let (e, s) = memory_probe(&g, &agent, &cfg, &held, &cues);
+    eprintln!(
+        "memory after {updates} updates: terminal reward error {e:.3}, cue separation in h {s:.3}"
+    );
     assert!(e <= 0.3, "memory: terminal reward error {e} > 0.3");
 }

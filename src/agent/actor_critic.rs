@@ -26,19 +26,19 @@ impl ActorCritic {
     /// (dotted name, element count) of the actor's and the critic's parameters.
     pub fn listing(cfg: &WmConfig) -> Vec<(String, usize)> {
         let mut pb = ParamBuilder::new(0);
-        Head::new(&mut pb, "actor", cfg, cfg.actions, false, false, false);
-        Head::new(&mut pb, "critic", cfg, cfg.bins, true, false, false);
+        Head::new(&mut pb, "actor", cfg, cfg.actions, false, false);
+        Head::new(&mut pb, "critic", cfg, cfg.bins, true, false);
         pb.listing()
     }
 
     pub fn new(gpu: &Gpu, cfg: &WmConfig, seed: u64) -> Result<ActorCritic> {
         let mut pa = ParamBuilder::new(seed);
-        let actor = Head::new(&mut pa, "actor", cfg, cfg.actions, false, false, false);
+        let actor = Head::new(&mut pa, "actor", cfg, cfg.actions, false, false);
         let mut pc = ParamBuilder::new(seed);
-        let critic = Head::new(&mut pc, "critic", cfg, cfg.bins, true, false, false);
+        let critic = Head::new(&mut pc, "critic", cfg, cfg.bins, true, false);
         // The same declarations under the same seed: the slow critic starts as a copy.
         let mut ps = ParamBuilder::new(seed);
-        Head::new(&mut ps, "critic", cfg, cfg.bins, true, false, false);
+        Head::new(&mut ps, "critic", cfg, cfg.bins, true, false);
         Ok(ActorCritic {
             actor,
             critic,

@@ -41,7 +41,6 @@ impl AgentConfig {
             beta2: 0.999,
             eps: 1e-5,
             clip: Some(100.0),
-            warmup: 0,
         };
         AgentConfig {
             horizon: 15,
@@ -63,7 +62,6 @@ impl AgentConfig {
                 beta2: 0.999,
                 eps: 1e-8,
                 clip: Some(1000.0),
-                warmup: 0,
             },
             actor_adam: ac,
             critic_adam: ac,

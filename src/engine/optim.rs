@@ -23,9 +23,6 @@ pub struct AdamConfig {
     pub eps: f32,
     /// Clip the group's gradient to this global L2 norm; `None` (or ≤ 0): no clipping.
     pub clip: Option<f32>,
-    /// The rate rises linearly from lr/warmup at the first step to lr at step `warmup`
-    /// (0: constant, the paper's).
-    pub warmup: u64,
 }
 
 impl Default for AdamConfig {
@@ -36,18 +33,6 @@ impl Default for AdamConfig {
             beta2: 0.999,
             eps: 1e-8,
             clip: None,
-            warmup: 0,
-        }
-    }
-}
-
-impl AdamConfig {
-    /// The rate of step `step` (1-based) under the warm-up.
-    pub fn lr_at(&self, step: u64) -> f32 {
-        if self.warmup == 0 || step >= self.warmup {
-            self.lr
-        } else {
-            self.lr * step as f32 / self.warmup as f32
         }
     }
 }
@@ -238,7 +223,7 @@ impl ParamGroup {
             let p = Params::new()
                 .u(c.len)
                 .u(self.norm.off())
-                .f(cfg.lr_at(self.step))
+                .f(cfg.lr)
                 .f(cfg.beta1)
                 .f(cfg.beta2)
                 .f(cfg.eps)

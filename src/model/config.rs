@@ -40,21 +40,12 @@ pub struct WmConfig {
     /// Weights of the reconstruction (1) and MaskGIT (0.5) loss terms (spec §6).
     pub rec_scale: f32,
     pub mask_scale: f32,
-    /// Weight of the reward loss (1, the paper's). A reward that depends on something seen
-    /// steps before (memory's cue) is asked of h by this term alone, against the
-    /// reconstruction's 12 288 squared errors a frame.
-    pub rew_scale: f32,
     /// The reward head also reads the previous step, z_{t−1} (through a latent projection of
     /// its own) and the one-hot a_{t−1}, beside z_t and h_t (false: the paper's head). A
     /// reward of the previous step (identity's [a_{t−1} = symbol_{t−1}]) is otherwise only
     /// in h, which the other losses flatten before the reward is learned (BENCHMARKS.md,
     /// issue 24 and 34).
     pub reward_prev: bool,
-    /// The reward head's output is one 255-bin distribution per action, the one of a_{t−1}
-    /// read (false: one for all, the paper's head). Needs `reward_prev` (the head's a_{t−1}).
-    /// A reward that names the action against something only h holds (memory's cue) is
-    /// then linear in h per action (BENCHMARKS.md, issue 35).
-    pub reward_by_action: bool,
     /// Latent tokens whose KL is summed before the free-nats clip of L_dyn and L_rep (spec
     /// §6 `[?]`): 0 for a grid position's G tokens (our reading of the paper), else this
     /// many (1: each token; grid²·G: the whole frame, as DreamerV3 sums its latent).
@@ -88,9 +79,7 @@ impl WmConfig {
             bins: 255,
             rec_scale: 1.0,
             mask_scale: 0.5,
-            rew_scale: 1.0,
             reward_prev: false,
-            reward_by_action: false,
             free_nats_tokens: 0,
         }
     }
@@ -145,9 +134,7 @@ impl WmConfig {
             bins: 255,
             rec_scale: 1.0,
             mask_scale: 0.5,
-            rew_scale: 1.0,
             reward_prev: false,
-            reward_by_action: false,
             free_nats_tokens: 0,
         }
     }
@@ -173,12 +160,6 @@ impl WmConfig {
                 self.channels.len(),
                 self.grid
             ));
-        }
-        if self.reward_by_action && !self.reward_prev {
-            return Err(
-                "wm.reward_by_action reads a_{t−1} through the previous step: set wm.reward_prev = true too"
-                    .into(),
-            );
         }
         if self.free_nats_tokens > 0 && !self.tokens().is_multiple_of(self.free_nats_tokens) {
             return Err(format!(

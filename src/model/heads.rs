@@ -16,10 +16,6 @@ pub struct Head {
     prev: Option<LatentProjection>,
     mlp: Mlp,
     out: Linear,
-    /// With `WmConfig::reward_by_action` (the reward head only): the number of actions. The
-    /// output layer then gives a shared set of logits and one offset per action; a_{t−1}'s
-    /// offset is added (none at an episode's first step, whose a_{t−1} is zero).
-    by_action: Option<usize>,
 }
 
 /// The previous step a head reads with `WmConfig::reward_prev`: z_{t−1} (N, grid², G, K)
@@ -39,7 +35,6 @@ impl Head {
         outputs: usize,
         zero_out: bool,
         reads_prev: bool,
-        by_action: bool,
     ) -> Head {
         pb.scope(name, |pb| {
             let proj = LatentProjection::new(pb, "proj", cfg);
@@ -57,34 +52,28 @@ impl Head {
                 cfg.head_layers,
                 1e-3,
             );
-            let by_action = by_action.then_some(cfg.actions);
-            let width = outputs * (1 + by_action.unwrap_or(0));
             let init = if zero_out {
                 Init::Zeros
             } else {
                 Init::XavierUniform {
                     fan_in: cfg.head_width,
-                    fan_out: width,
+                    fan_out: outputs,
                 }
             };
-            let out = Linear::new(pb, "out", cfg.head_width, width, true, init);
+            let out = Linear::new(pb, "out", cfg.head_width, outputs, true, init);
             Head {
                 proj,
                 prev,
                 mlp,
                 out,
-                by_action,
             }
         })
     }
 
-    /// Overwrites the output layer's bias (outputs; the shared logits with
-    /// `reward_by_action`, the actions' offsets zero).
+    /// Overwrites the output layer's bias (outputs).
     pub fn set_output_bias(&self, p: &Params, values: &[f32]) -> Result<()> {
-        let mut values = values.to_vec();
-        values.resize(values.len() * (1 + self.by_action.unwrap_or(0)), 0.0);
         match self.out.bias(p)? {
-            Some(b) if b.numel() == values.len() => b.overwrite(&values),
+            Some(b) if b.numel() == values.len() => b.overwrite(values),
             _ => Err(crate::error::Error::Shape(format!(
                 "head output bias: {} values for a layer of {} outputs",
                 values.len(),
@@ -115,26 +104,6 @@ impl Head {
                 ));
             }
         };
-        let y = self.out.forward(p, &self.mlp.forward(p, &x)?)?;
-        match (self.by_action, prev) {
-            (None, _) => Ok(y),
-            // shared + (N, 1, A) · (N, A, outputs): a_{t−1}'s offset added. A reward that is a
-            // product of the action and something h holds (memory's [a = cue]) is then
-            // linear in h per action, so its gradient reaches h at first order (through the
-            // shared logits alone it is an XOR the MLP must build first, whose first-order
-            // gradient is zero by symmetry).
-            (Some(a), Some(pr)) => {
-                let n = y.shape()[0];
-                let outputs = y.shape()[1] / (1 + a);
-                let shared = ops::slice(&y, 1, 0, outputs)?;
-                let offsets = ops::slice(&y, 1, outputs, a * outputs)?.reshape(&[n, a, outputs])?;
-                let pick = pr.action.reshape(&[n, 1, a])?;
-                shared.add(&ops::matmul(&pick, &offsets, false, false)?.reshape(&[n, outputs])?)
-            }
-            (Some(_), None) => Err(Error::Invalid(
-                "this reward head reads a_{t−1} (wm.reward_by_action): pass the previous step"
-                    .into(),
-            )),
-        }
+        self.out.forward(p, &self.mlp.forward(p, &x)?)
     }
 }

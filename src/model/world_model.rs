@@ -20,7 +20,6 @@ pub struct LossConfig {
     pub dyn_scale: f32,
     pub rep_scale: f32,
     pub mask_scale: f32,
-    pub rew_scale: f32,
     pub free_nats: f32,
     /// Tokens summed before the free-nats clip (spec §6 [?]): 1 token, G (a position) or the
     /// whole frame.
@@ -35,7 +34,6 @@ impl LossConfig {
             dyn_scale: 0.5,
             rep_scale: 0.1,
             mask_scale: cfg.mask_scale,
-            rew_scale: cfg.rew_scale,
             free_nats: 1.0,
             tokens_per_clip: match cfg.free_nats_tokens {
                 0 => cfg.groups,
@@ -147,16 +145,8 @@ impl WorldModel {
         let transformer = pb.scope("tssm", |pb| TemporalTransformer::new(pb, cfg));
         let maskgit = pb.scope("tssm", |pb| MaskGit::new(pb, cfg));
         let init_deter = pb.declare("tssm.initial", &[cfg.width], crate::nn::Init::Zeros);
-        let reward = Head::new(
-            pb,
-            "reward",
-            cfg,
-            cfg.bins,
-            true,
-            cfg.reward_prev,
-            cfg.reward_by_action,
-        );
-        let cont = Head::new(pb, "continue", cfg, 1, false, false, false);
+        let reward = Head::new(pb, "reward", cfg, cfg.bins, true, cfg.reward_prev);
+        let cont = Head::new(pb, "continue", cfg, 1, false, false);
         (
             encoder,
             decoder,
@@ -412,13 +402,8 @@ impl WorldModel {
         } else {
             l_rec.mul_scalar(self.loss.rec_scale)?
         };
-        let rew_term = if self.loss.rew_scale == 1.0 {
-            l_rew.clone()
-        } else {
-            l_rew.mul_scalar(self.loss.rew_scale)?
-        };
         let total = rec_term
-            .add(&rew_term)?
+            .add(&l_rew)?
             .add(&l_con)?
             .add(&l_dyn.mul_scalar(self.loss.dyn_scale)?)?
             .add(&l_rep.mul_scalar(self.loss.rep_scale)?)?
@@ -550,8 +535,8 @@ impl WorldModel {
     pub fn agent_listing(cfg: &WmConfig) -> Result<Vec<(String, usize)>> {
         let mut pb = ParamBuilder::new(0);
         Self::declare(&mut pb, cfg);
-        Head::new(&mut pb, "actor", cfg, cfg.actions, false, false, false);
-        Head::new(&mut pb, "critic", cfg, cfg.bins, true, false, false);
+        Head::new(&mut pb, "actor", cfg, cfg.actions, false, false);
+        Head::new(&mut pb, "critic", cfg, cfg.bins, true, false);
         Ok(pb.listing())
     }
 

@@ -480,7 +480,6 @@ config_file! {
         unimix: Number => agent.unimix;
         actor_wait: u64 => agent.actor_wait;
         wm_lr: Number => agent.wm_adam.lr;
-        wm_warmup: u64 => agent.wm_adam.warmup;
         actor_lr: Number => agent.actor_adam.lr;
         critic_lr: Number => agent.critic_adam.lr;
     }
@@ -498,9 +497,7 @@ config_file! {
         mask_ffn: usize => wm.mask_ffn;
         rec_scale: Number => wm.rec_scale;
         mask_scale: Number => wm.mask_scale;
-        rew_scale: Number => wm.rew_scale;
         reward_prev: bool => wm.reward_prev;
-        reward_by_action: bool => wm.reward_by_action;
         free_nats_tokens: usize => wm.free_nats_tokens;
     }
 }
