@@ -1152,7 +1152,7 @@ fn memory_probe(
 /// the update count (1 000) and `EMERALD_LAYERS_DUMP=FILE` writes each probe's h, cues,
 /// answers and predicted rewards as JSON.
 #[test]
-#[ignore = "issue 35: the terminal reward error stays 1.000 (a head blind to the cue), through 400 updates here and 600-2 000 with each variant tried; h's spread across episodes collapses within 20 updates at wm_lr 4e-3 whichever loss dominates (BENCHMARKS.md, ninth session)"]
+#[ignore = "issue 35: the terminal reward error stays 1.000 (a head blind to the cue), through 400 updates here and 200-1 800 with each variant tried; h's spread across episodes collapses within 20 updates at wm_lr 4e-3 whichever loss dominates (BENCHMARKS.md, ninth session)"]
 fn memory_world_model_learns_the_cue_reward_alone() {
     if !common::adapter_ready() {
         return;
