@@ -1191,5 +1191,7 @@ fn memory_world_model_learns_the_cue_reward_alone() {
     eprintln!(
         "memory after {updates} updates: terminal reward error {e:.3}, cue separation in h {s:.3}"
     );
+    // A head blind to the cue errs by 1 on average, one that reads it by ≪ 1; 0.3 is the
+    // diagnostic's bar between them (one of the four kinds left blind alone costs 0.25).
     assert!(e <= 0.3, "memory: terminal reward error {e} > 0.3");
 }
