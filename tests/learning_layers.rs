@@ -21,7 +21,7 @@ mod common;
 use emerald_wgpu::Gpu;
 use emerald_wgpu::agent::{Actions, Agent, Starts, imagine_actions, starts, starts_from};
 use emerald_wgpu::engine::{Tensor, ops};
-use emerald_wgpu::envs::tasks::{Task, memory};
+use emerald_wgpu::envs::tasks::{Task, canvas, memory};
 use emerald_wgpu::model::{Batch, Losses, Memory, Previous, WorldModel};
 use emerald_wgpu::replay::{HostBatch, Replay, Step};
 use emerald_wgpu::trainer::{TrainConfig, batch_tensors};
@@ -1009,10 +1009,9 @@ fn held_out_memory(per_kind: usize, seed: u64) -> (HostBatch, Vec<usize>) {
     };
     let mut cues = vec![];
     let mut count = [[0usize; 2]; 2];
-    let symbols = memory_symbols();
     while count.iter().flatten().any(|&c| c < per_kind) {
         let first = env.reset(None).to_vec();
-        let cue = centre_cue(&first, &symbols);
+        let cue = cue_shown(&first);
         let answer = count[cue].iter().position(|&c| c < per_kind);
         let Some(answer) = answer else { continue };
         count[cue][answer] += 1;
@@ -1042,35 +1041,13 @@ fn held_out_memory(per_kind: usize, seed: u64) -> (HostBatch, Vec<usize>) {
     (hb, cues)
 }
 
-/// Memory's cue by its frame: symbol 0 or 1, told apart by the colour at the centre.
-fn centre_cue(obs: &[u8], symbols: &[[u8; 3]; 2]) -> usize {
+/// Memory's cue by its frame: symbol k is drawn in `canvas::PALETTE[k]`, its centre in it.
+fn cue_shown(obs: &[u8]) -> usize {
     let c = centre(obs);
-    symbols
+    canvas::PALETTE[..2]
         .iter()
         .position(|k| *k == c)
         .expect("a cue frame shows symbol 0 or 1")
-}
-
-/// The centre colours of memory's two cues (its symbols are identity's first two).
-fn memory_symbols() -> [[u8; 3]; 2] {
-    let mut out = [[0u8; 3]; 2];
-    let mut seen = [false; 2];
-    let mut env = Task::Memory.make(99);
-    let mut rng = Lcg(99);
-    while !(seen[0] && seen[1]) {
-        let obs = env.reset(None).to_vec();
-        let c = centre(&obs);
-        for _ in 0..memory::BLANKS + 1 {
-            env.step(rng.below(2));
-        }
-        let a = rng.below(2);
-        let r = env.step(a).reward;
-        // The rewarded answer names the cue.
-        let cue = if r > 0.0 { a } else { 1 - a };
-        out[cue] = c;
-        seen[cue] = true;
-    }
-    out
 }
 
 /// What the world model's reward head says at the end of whole held-out memory episodes:
@@ -1088,6 +1065,9 @@ fn memory_probe(
     let n = hb.continued.len();
     let batch = batch_tensors(g, hb, n, t, cfg.wm.actions).expect("episode batch");
     let w = cfg.wm.width;
+    // The answer (the action that led to the terminal frame) and its reward, per episode.
+    let answers: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
+    let rewards: Vec<f32> = (0..n).map(|i| hb.rewards[i * t + t - 1]).collect();
     let (rew, h) = g
         .no_grad(|| -> emerald_wgpu::Result<(Vec<f32>, Vec<f32>)> {
             let f = agent.wm.losses_full(&batch, None, cfg.seed, 1 << 43)?;
@@ -1100,23 +1080,17 @@ fn memory_probe(
             let z = at(&f.posterior.z, t - 1)?;
             let h = at(&f.posterior.h, t - 1)?;
             let zp = at(&f.posterior.z, t - 2)?;
-            let acts: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
-            let a = one_hot(g, &acts, cfg.wm.actions);
+            let a = one_hot(g, &answers, cfg.wm.actions);
             let prev = Previous { z: &zp, action: &a };
             let r = agent.wm.predicted_reward(&z, &h, Some(prev))?;
             Ok((r.to_vec()?, h.to_vec()?))
         })
         .expect("memory probe");
     if let Ok(f) = std::env::var("EMERALD_LAYERS_DUMP") {
-        let acts: Vec<u8> = (0..n).map(|i| hb.actions[i * t + t - 1]).collect();
-        let rs: Vec<f32> = (0..n).map(|i| hb.rewards[i * t + t - 1]).collect();
-        let j = serde_json::json!({"h": h, "rew": rew, "actions": acts, "rewards": rs, "cues": cues, "width": w});
+        let j = serde_json::json!({"h": h, "rew": rew, "actions": answers, "rewards": rewards, "cues": cues, "width": w});
         std::fs::write(f, j.to_string()).expect("dump");
     }
-    let err = (0..n)
-        .map(|i| (rew[i] - hb.rewards[i * t + t - 1]).abs())
-        .sum::<f32>()
-        / n as f32;
+    let err = (0..n).map(|i| (rew[i] - rewards[i]).abs()).sum::<f32>() / n as f32;
     let mut mean = vec![vec![0f32; w]; 2];
     let mut k = [0usize; 2];
     for i in 0..n {
