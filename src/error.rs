@@ -26,7 +26,15 @@ pub enum Error {
     /// A file of a run could not be written (a full disk, a quota, an I/O error): which
     /// file, what it needed and what is free.
     Disk(String),
+    /// Something another process holds (a run directory a trainer has locked): who holds
+    /// it and what to do. The binary exits with `IN_USE_EXIT_CODE` for it.
+    InUse(String),
 }
+
+/// The exit status for `Error::InUse`: sysexits' EX_TEMPFAIL (a temporary failure: the
+/// same command may succeed later), so a script can tell "busy" from "wrong" (1) and from
+/// a bad command line (2, clap's).
+pub const IN_USE_EXIT_CODE: u8 = 75;
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
@@ -52,6 +60,7 @@ impl fmt::Display for Error {
             Error::Gpu(s) => write!(f, "GPU error: {s}"),
             Error::Invalid(s) => write!(f, "invalid argument: {s}"),
             Error::Disk(s) => write!(f, "cannot write the run: {s}"),
+            Error::InUse(s) => write!(f, "{s}"),
         }
     }
 }

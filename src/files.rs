@@ -107,9 +107,10 @@ pub fn write_failure(what: &str, path: &Path, needed: u64, e: &std::io::Error) -
     format!("{what} {}: {e}{space}", path.display())
 }
 
-/// An exclusive lock on a run directory (`run.lock`, holding the holder's pid): an OS file
-/// lock, so the kernel releases it when the process ends, however it ends — a SIGKILLed
-/// trainer leaves no stale lock. Held as long as this value lives.
+/// An exclusive lock on a run directory (`run.lock`, holding the holder's pid on its first
+/// line and the Unix time it took the lock on its second): an OS file lock, so the kernel
+/// releases it when the process ends, however it ends — a SIGKILLed trainer leaves no stale
+/// lock. Held as long as this value lives.
 #[derive(Debug)]
 pub struct DirLock {
     _file: std::fs::File,
@@ -120,7 +121,48 @@ pub fn lock_path(dir: &Path) -> PathBuf {
     dir.join("run.lock")
 }
 
-/// Takes `dir`'s lock, or says who holds it.
+/// `95` → `1 min 35 s`: how long ago, for people.
+fn ago(secs: u64) -> String {
+    match secs {
+        0..60 => format!("{secs} s"),
+        60..3600 => format!("{} min {} s", secs / 60, secs % 60),
+        _ => format!("{} h {} min", secs / 3600, secs % 3600 / 60),
+    }
+}
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// The refusal for a run directory another process holds, from its lock file's text.
+fn in_use(dir: &Path, path: &Path, held: &str) -> crate::Error {
+    let mut lines = held.lines().map(str::trim);
+    let pid = lines.next().unwrap_or("").to_string();
+    let since = lines
+        .next()
+        .and_then(|t| t.parse::<u64>().ok())
+        .map(|t| format!("started {} ago; ", ago(unix_now().saturating_sub(t))))
+        .unwrap_or_default();
+    let (who, stop) = if pid.is_empty() {
+        ("another process".to_string(), "stop it first".to_string())
+    } else {
+        (
+            format!("process {pid}"),
+            format!("stop it first (`kill {pid}` checkpoints and exits)"),
+        )
+    };
+    crate::Error::InUse(format!(
+        "{} is in use: {who} is training it ({since}it holds {}). A second trainer would \
+         overwrite its checkpoints: {stop}, or train into another --run-dir. eval, dream, \
+         plot and play can read the run meanwhile",
+        dir.display(),
+        path.display()
+    ))
+}
+
+/// Takes `dir`'s lock, or says who holds it (`Error::InUse`).
 pub fn lock_dir(dir: &Path) -> crate::Result<DirLock> {
     use std::io::{Read, Seek};
     let path = lock_path(dir);
@@ -135,25 +177,15 @@ pub fn lock_dir(dir: &Path) -> crate::Result<DirLock> {
     match f.try_lock() {
         Ok(()) => {}
         Err(std::fs::TryLockError::WouldBlock) => {
-            let mut pid = String::new();
-            let _ = f.read_to_string(&mut pid);
-            let pid = pid.trim();
-            let who = if pid.is_empty() {
-                "another process".to_string()
-            } else {
-                format!("process {pid}")
-            };
-            return Err(crate::Error::Invalid(format!(
-                "{} is being trained by {who} (it holds {}); a second trainer would overwrite                  its checkpoints. Stop that one first (`kill {pid}` checkpoints and exits), or                  train into another --run-dir; eval, dream, plot and play can read it meanwhile",
-                dir.display(),
-                path.display()
-            )));
+            let mut held = String::new();
+            let _ = f.read_to_string(&mut held);
+            return Err(in_use(dir, &path, &held));
         }
         Err(std::fs::TryLockError::Error(e)) => return Err(err(e)),
     }
     f.set_len(0).map_err(err)?;
     f.rewind().map_err(err)?;
-    write!(f, "{}", std::process::id()).map_err(err)?;
+    write!(f, "{}\n{}\n", std::process::id(), unix_now()).map_err(err)?;
     f.flush().map_err(err)?;
     Ok(DirLock { _file: f })
 }
@@ -188,17 +220,41 @@ mod tests {
     }
 
     #[test]
+    fn a_lock_written_by_an_older_binary_or_half_written_is_still_read() {
+        let (d, p) = (Path::new("runs/x"), Path::new("runs/x/run.lock"));
+        let e = in_use(d, p, "192").to_string();
+        assert!(
+            e.starts_with(
+                "runs/x is in use: process 192 is training it (it holds runs/x/run.lock)"
+            ),
+            "{e}"
+        );
+        let e = in_use(d, p, "").to_string();
+        assert!(e.contains("another process is training it"), "{e}");
+        assert!(!e.contains("kill"), "{e}");
+        let t = unix_now() - 3 * 3600 - 125;
+        let e = in_use(d, p, &format!("192\n{t}\n")).to_string();
+        assert!(e.contains("(started 3 h 2 min ago; it holds"), "{e}");
+        assert_eq!(ago(59), "59 s");
+        assert_eq!(ago(95), "1 min 35 s");
+    }
+
+    #[test]
     fn a_directory_lock_is_exclusive_names_its_holder_and_ends_with_its_value() {
         let dir = std::env::temp_dir().join(format!("emerald-files-lock-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let held = lock_dir(&dir).expect("first lock");
-        let e = lock_dir(&dir)
-            .expect_err("a second lock is refused")
-            .to_string();
-        assert!(
-            e.contains(&format!("process {}", std::process::id())),
-            "{e}"
+        let e = lock_dir(&dir).expect_err("a second lock is refused");
+        assert!(matches!(e, crate::Error::InUse(_)), "{e:?}");
+        let e = e.to_string();
+        let want = format!(
+            "{} is in use: process {} is training it (started ",
+            dir.display(),
+            std::process::id()
         );
+        assert!(e.starts_with(&want), "{e}");
+        assert!(e.contains("another --run-dir"), "{e}");
+        assert!(!e.contains("  "), "one space between words: {e}");
         drop(held);
         let _again = lock_dir(&dir).expect("free once dropped");
         std::fs::remove_dir_all(&dir).unwrap();

@@ -23,7 +23,6 @@ fn tmp(name: &str) -> PathBuf {
 fn run(args: &[&str], envs: &[(&str, &str)], cache: &Path) -> Output {
     let mut c = Command::new(BIN);
     c.args(args)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .env("EMERALD_CACHE_DIR", cache)
         .env("EMERALD_TUNE", "off")
         .env_remove("EMERALD_KERNELS")
@@ -324,7 +323,6 @@ fn gpu_check_quick_runs_end_to_end() {
         .env("CRAFTER_ASSETS", &tex)
         .env("TRAIN_S", "8")
         .env("COLD_S", "8")
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .env("EMERALD_TUNE", "off")
         .env_remove("EMERALD_KERNELS")
         .output()

@@ -29,7 +29,6 @@ fn dir(name: &str) -> PathBuf {
 fn command(args: &[&str]) -> Command {
     let mut c = Command::new(BIN);
     c.args(args)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .env("EMERALD_TUNE", "off")
         .env_remove("EMERALD_KERNELS");
     c
@@ -283,7 +282,7 @@ fn a_second_trainer_is_refused_naming_the_holder_which_is_unharmed() {
     let pid = first.id().to_string();
     let lock = d.join("run.lock");
     wait_for("the first trainer's lock", Duration::from_secs(120), || {
-        std::fs::read_to_string(&lock).is_ok_and(|s| s.trim() == pid)
+        std::fs::read_to_string(&lock).is_ok_and(|s| s.lines().next() == Some(pid.as_str()))
     });
     for args in [resume_args(&d, 200), train_args(&d, 200, &[])] {
         let out = run(&strs(&args));
@@ -292,9 +291,18 @@ fn a_second_trainer_is_refused_naming_the_holder_which_is_unharmed() {
             !out.status.success(),
             "a second trainer must be refused: {err}"
         );
+        let refusal = err.lines().find(|l| l.starts_with("error:")).unwrap_or("");
         assert!(
-            err.contains(&format!("being trained by process {pid}")),
+            refusal.starts_with(&format!(
+                "error: {} is in use: process {pid} is training it (started ",
+                d.display()
+            )),
             "{err}"
+        );
+        assert_eq!(
+            out.status.code(),
+            Some(emerald_wgpu::error::IN_USE_EXIT_CODE as i32),
+            "its own exit code: {err}"
         );
     }
     let status = first.wait().expect("wait");
@@ -324,5 +332,5 @@ fn a_sigkilled_trainers_lock_does_not_block_the_next_start() {
     let out = run(&strs(&resume_args(&d, 48)));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(!err.contains("being trained by"), "{err}");
+    assert!(!err.contains("is in use"), "{err}");
 }

@@ -19,7 +19,6 @@ const EVAL_SEED: u64 = 1_000_000;
 fn run(args: &[String]) -> (String, String) {
     let out = Command::new(BIN)
         .args(args)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
         .expect("run the binary");
     let (so, se) = (

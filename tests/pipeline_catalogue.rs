@@ -54,7 +54,6 @@ fn every_pipeline_a_run_compiles_is_in_the_catalogue() {
         for args in commands {
             let out = Command::new(BIN)
                 .args(args)
-                .env("XDG_RUNTIME_DIR", std::env::temp_dir())
                 .env("EMERALD_PIPELINE_LOG", &log)
                 .env("EMERALD_KERNELS", kernels)
                 .env("EMERALD_TUNE", "off")

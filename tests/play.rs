@@ -28,7 +28,7 @@ fn dir(name: &str) -> PathBuf {
 
 fn run(args: &[&str], display: Option<&str>) -> Output {
     let mut c = Command::new(BIN);
-    c.args(args).env("XDG_RUNTIME_DIR", std::env::temp_dir());
+    c.args(args);
     match display {
         Some(d) => c.env("DISPLAY", d),
         None => c.env_remove("DISPLAY"),
@@ -126,6 +126,35 @@ fn frame_on_screen(shot: &Path) -> Vec<u8> {
     f
 }
 
+/// Every screenshot in `shots` has nothing but the background right of
+/// `screen::PANEL_RIGHT`: the panel's text (laid out to end before it) is not cut off at
+/// the window's edge.
+fn assert_panel_fits(shots: &Path, what: &str) {
+    let mut n = 0;
+    for e in std::fs::read_dir(shots).expect("screenshots") {
+        let path = e.expect("entry").path();
+        let dec = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(&path).expect("screenshot"),
+        ));
+        let mut r = dec.read_info().expect("png");
+        let mut buf = vec![0; r.output_buffer_size()];
+        r.next_frame(&mut buf).expect("frame");
+        for y in 0..screen::HEIGHT {
+            for x in screen::PANEL_RIGHT as usize..screen::WIDTH {
+                let i = (y * screen::WIDTH + x) * 3;
+                assert_eq!(
+                    buf[i..i + 3],
+                    screen::BACK,
+                    "{what}: text reaches the window's edge at ({x}, {y}) in {}",
+                    path.display()
+                );
+            }
+        }
+        n += 1;
+    }
+    assert!(n > 0, "{what}: no screenshots in {}", shots.display());
+}
+
 /// Frames and sizes of a GIF file.
 fn gif_frames(path: &Path) -> (usize, (usize, usize)) {
     let mut o = gif::DecodeOptions::new();
@@ -184,6 +213,7 @@ fn scripted_session_shows_the_env(env: &str, script: &str, actions: &[usize], se
     let (seed_s, gif_s) = (seed.to_string(), gif.display().to_string());
     let args = ["--env", env, "--seed", &seed_s, "--record", &gif_s];
     let shots = play_script(&x, &d, "shots", script, &args);
+    assert_panel_fits(&shots, &format!("play --env {env}"));
     let want = env_frames(env, seed, actions);
     for (k, frame) in want.iter().enumerate() {
         let shot = shots.join(format!("shot-{k:04}.png"));
@@ -242,13 +272,13 @@ fn play_without_a_display_says_so() {
     );
 }
 
-/// A tiny catch run for the agent, dream and GIF tests (seconds on lavapipe).
-fn tiny_catch_run(d: &Path) {
+/// A tiny run of `env` for the agent, dream and GIF tests (seconds on lavapipe).
+fn tiny_run(d: &Path, env: &str) {
     let out = run(
         &[
             "train",
             "--env",
-            "catch",
+            env,
             "--preset",
             "tiny",
             "--seed",
@@ -277,7 +307,7 @@ fn play_agent_and_dream_of_a_tiny_run_eval_video_and_dream_gif() {
     }
     let d = dir("run");
     let run_dir = d.join("catch");
-    tiny_catch_run(&run_dir);
+    tiny_run(&run_dir, "catch");
     let rd = run_dir.display().to_string();
 
     // eval --video: the first 2 of 3 episodes, 9 steps each → 10 frames (the first and
@@ -342,6 +372,7 @@ fn play_agent_and_dream_of_a_tiny_run_eval_video_and_dream_gif() {
         );
     }
     assert!(!shots.join("shot-0006.png").exists());
+    assert_panel_fits(&shots, "play --agent (catch)");
 
     // A dream: 3 imagined steps, back to a real frame (enter), one more imagined. The real
     // frame after enter is the env's third episode start (the session's first reset is
@@ -358,5 +389,23 @@ fn play_agent_and_dream_of_a_tiny_run_eval_video_and_dream_gif() {
     );
     assert!(shots.join("shot-0004.png").exists());
     assert!(!shots.join("shot-0005.png").exists());
+    assert_panel_fits(&shots, "play --dream (catch)");
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn play_panels_fit_the_window_on_crafter_for_the_agent_and_a_dream() {
+    if !common::adapter_ready() || common::textures().is_none() {
+        return;
+    }
+    let d = dir("crafter-run");
+    let run_dir = d.join("crafter");
+    tiny_run(&run_dir, "crafter");
+    let rd = run_dir.display().to_string();
+    let Some(x) = xvfb() else { return };
+    let shots = play_script(&x, &d, "agent", "step*3", &["--agent", &rd]);
+    assert_panel_fits(&shots, "play --agent (crafter)");
+    let shots = play_script(&x, &d, "dream", "w space enter a", &["--dream", &rd]);
+    assert_panel_fits(&shots, "play --dream (crafter)");
     std::fs::remove_dir_all(&d).ok();
 }

@@ -506,7 +506,6 @@ fn training_survives_one_worker_failure_and_stops_cleanly_at_the_second() {
             "--run-dir",
             &ds,
         ])
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .env("EMERALD_VENV", venv_dir())
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
@@ -564,7 +563,6 @@ fn training_survives_one_worker_failure_and_stops_cleanly_at_the_second() {
             "1",
             "--quiet",
         ])
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .env("EMERALD_VENV", venv_dir())
         .output()
         .unwrap();
@@ -586,7 +584,6 @@ fn a_missing_python_is_a_clear_error() {
         .args(["eval", "--random", "--env", "atari:Pong", "--episodes", "1"])
         .env("EMERALD_VENV", &empty)
         .env("EMERALD_PYTHON", "/nonexistent/python3")
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&out.stderr);

@@ -25,7 +25,6 @@ fn dir(name: &str) -> PathBuf {
 fn run(args: &[&str]) -> Output {
     let out = Command::new(BIN)
         .args(args)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
         .expect("run the binary");
     let err = String::from_utf8_lossy(&out.stderr);
@@ -136,7 +135,6 @@ fn tiny_train_runs_end_to_end_and_resumes_bit_identically_after_sigkill() {
     let args: Vec<String> = train_args(&b);
     let mut child = Command::new(BIN)
         .args(&args)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -621,7 +619,6 @@ fn runs_record_their_kernel_variants_and_resume_with_them() {
     let go = |args: &[&str], kernels: Option<&str>| {
         let mut c = Command::new(BIN);
         c.args(args)
-            .env("XDG_RUNTIME_DIR", std::env::temp_dir())
             .env("EMERALD_TUNE", "off")
             .env_remove("EMERALD_KERNELS");
         if let Some(k) = kernels {

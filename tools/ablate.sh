@@ -43,10 +43,6 @@ if [ ! -x "$bin" ]; then
     echo "ablate.sh: $bin not found; build it with cargo build --release" >&2
     exit 2
 fi
-if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
-    XDG_RUNTIME_DIR="$(mktemp -d)"
-    export XDG_RUNTIME_DIR
-fi
 mkdir -p "$out"
 names=()
 while [ $# -gt 0 ]; do

@@ -44,7 +44,6 @@ RUNS=$(mktemp -d "${TMPDIR:-/tmp}/emerald-gpu-check.XXXXXX")
 trap 'rm -rf "$RUNS"' EXIT
 # Our own autotune cache, so clearing it never touches the user's.
 export EMERALD_CACHE_DIR=$OUT/autotune-cache
-export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$RUNS}
 if [ $QUICK = 1 ]; then
     PRESET=tiny; TRAIN_S=${TRAIN_S:-20}; COLD_S=${COLD_S:-20}; BENCH=(--quick)
 else

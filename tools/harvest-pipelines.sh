@@ -28,9 +28,6 @@ trap 'rm -rf "$work"' EXIT
 export EMERALD_PIPELINE_LOG="$work/log"
 export EMERALD_TUNE=off
 : >"$EMERALD_PIPELINE_LOG"
-if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
-    export XDG_RUNTIME_DIR="$work"
-fi
 
 echo "harvest: building"
 cargo build --release --quiet

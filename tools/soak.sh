@@ -46,10 +46,6 @@ if [ "$check_only" = 0 ]; then
         echo "soak.sh: $out exists; remove it or pass another --out" >&2
         exit 2
     fi
-    if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
-        XDG_RUNTIME_DIR="$(mktemp -d)"
-        export XDG_RUNTIME_DIR
-    fi
     frames=$((32 + 4 * updates))
     echo "soak: $updates tiny updates ($frames frames) into $out, a sample every $log updates ($(date -u +%H:%M))"
     start=$(date +%s)

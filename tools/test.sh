@@ -12,12 +12,6 @@ tools/install-spirv-tools.sh
 # play's window tests need a virtual X server; without one they skip (and fail under CI=true).
 tools/install-xvfb.sh || echo "test.sh: no Xvfb: play's window tests will say SKIPPED (fail under CI=true)"
 tools/setup-python.sh
-# The Vulkan loader warns on every device open without it; compute needs no display.
-if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
-    XDG_RUNTIME_DIR="$(mktemp -d)"
-    export XDG_RUNTIME_DIR
-fi
-
 # Tests and CI select kernel variants by rule, never by timing: the same kernels, so the
 # same arithmetic, on every machine (a user's run tunes once per adapter and caches it).
 export EMERALD_TUNE="${EMERALD_TUNE:-off}"

@@ -8,10 +8,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 tools/install-lavapipe.sh
-if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
-    XDG_RUNTIME_DIR="$(mktemp -d)"
-    export XDG_RUNTIME_DIR
-fi
 echo "== cargo build --release"
 cargo build --release --quiet
 exec target/release/emerald-wgpu train "$@"

@@ -95,6 +95,34 @@ fn instance_backends() -> wgpu::Backends {
     wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all())
 }
 
+/// The switch in the manifest of Mesa's implicit Vulkan layer `VK_LAYER_MESA_device_select`
+/// (its `disable_environment`) that keeps the loader from loading it.
+pub const DEVICE_SELECT_SWITCH: &str = "NODEVICE_SELECT";
+
+/// Keeps Mesa's device-selection layer out of this process. A value the user gave its switch
+/// is left as it is (the loader drops the layer for any value).
+///
+/// The layer comes with lavapipe and Mesa's GPU drivers and is loaded into every Vulkan
+/// instance. It only reorders the physical devices, which `ranked_adapters` ranks itself
+/// (by the adapter's type and backend; ties keep the loader's order). But to look for a
+/// Wayland compositor it opens libwayland-client on every enumeration, and without
+/// `XDG_RUNTIME_DIR` (a headless box, a container, ssh without a login session) that prints
+/// `error: XDG_RUNTIME_DIR is invalid or not set in the environment.` twice on a healthy
+/// run. Of the ways to drop it, the switch its manifest offers is the narrowest: the
+/// loader's layer filter (`VK_LOADER_LAYERS_DISABLE`) is an environment variable too, and
+/// setting `XDG_RUNTIME_DIR` ourselves would only hide the message by sending libwayland to
+/// a directory that is not a session's.
+///
+/// # Safety
+/// Sets an environment variable: call it before the process has a second thread (first
+/// thing in `main`), as `std::env::set_var` requires.
+pub unsafe fn disable_device_select_layer() {
+    if std::env::var_os(DEVICE_SELECT_SWITCH).is_none() {
+        // SAFETY: the caller guarantees no other thread exists to read the environment.
+        unsafe { std::env::set_var(DEVICE_SELECT_SWITCH, "1") };
+    }
+}
+
 pub(crate) fn make_instance() -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     desc.backends = instance_backends();

@@ -17,13 +17,58 @@ const PANEL_X: i64 = (FRAME_X + SIDE * SCALE + 12) as i64;
 pub const WIDTH: usize = FRAME_X + SIDE * SCALE + 12 + 300;
 pub const HEIGHT: usize = 540;
 
-const BACK: Rgb = [22, 22, 26];
+/// The window's background, which the panel's text is drawn on.
+pub const BACK: Rgb = [22, 22, 26];
 const INK: Rgb = [225, 225, 225];
 const DIM: Rgb = [140, 140, 150];
 const GREEN: Rgb = [70, 200, 100];
 const RED: Rgb = [230, 80, 80];
 const BAR: Rgb = [80, 140, 230];
 const BAR_TOP: Rgb = [240, 190, 60];
+
+/// No text is drawn right of this: the window's edge less a margin (a tests/play.rs check
+/// reads the strip beyond it off the screen).
+pub const PANEL_RIGHT: i64 = WIDTH as i64 - 6;
+/// The second of the panel's two columns starts this far right of the first; an item
+/// wider than a column less a gap takes a whole line.
+const COLUMN: i64 = 150;
+const COLUMN_GAP: i64 = 6;
+
+/// `s` broken at spaces into lines at most `width` pixels wide at `size` (a word wider
+/// than that alone is cut where it must be).
+fn wrap(s: &str, width: i64, size: TextSize) -> Vec<String> {
+    let fits = |t: &str| Picture::text_width(t, size) <= width;
+    let mut lines: Vec<String> = Vec::new();
+    let mut cur = String::new();
+    for word in s.split(' ') {
+        let joined = if cur.is_empty() {
+            word.to_string()
+        } else {
+            format!("{cur} {word}")
+        };
+        if fits(&joined) {
+            cur = joined;
+            continue;
+        }
+        if !cur.is_empty() {
+            lines.push(std::mem::take(&mut cur));
+        }
+        // The word alone: cut it into pieces that fit.
+        for ch in word.chars() {
+            let mut next = cur.clone();
+            next.push(ch);
+            if !fits(&next) && !cur.is_empty() {
+                lines.push(std::mem::take(&mut cur));
+                next = ch.to_string();
+            }
+            cur = next;
+        }
+    }
+    if !cur.is_empty() || lines.is_empty() {
+        lines.push(cur);
+    }
+    lines
+}
 
 /// What the window adds to the session's state: its title line and whether it is paused.
 pub struct Overlay<'a> {
@@ -33,32 +78,52 @@ pub struct Overlay<'a> {
     pub pace: &'a str,
 }
 
+/// Where the panel's next line goes; its methods lay text out to fit the panel.
 struct Cursor<'a> {
     pic: &'a mut Picture,
     y: i64,
 }
 
 impl Cursor<'_> {
+    /// `s` at the panel's left edge, on as many lines as it needs to fit.
+    fn wrapped(&mut self, s: &str, c: Rgb, size: TextSize, step: i64) {
+        for l in wrap(s, PANEL_RIGHT - PANEL_X, size) {
+            self.pic.text(PANEL_X, self.y, &l, c, Anchor::Left, size);
+            self.y += step;
+        }
+    }
     fn line(&mut self, s: &str, c: Rgb) {
-        self.pic
-            .text(PANEL_X, self.y, s, c, Anchor::Left, TextSize::Small);
-        self.y += 11;
+        self.wrapped(s, c, TextSize::Small, 11);
     }
     fn title(&mut self, s: &str) {
         self.y += 3;
-        self.pic
-            .text(PANEL_X, self.y, s, DIM, Anchor::Left, TextSize::Small);
-        self.y += 11;
+        self.wrapped(s, DIM, TextSize::Small, 11);
     }
-    /// Items in two columns.
+    /// Items in two columns, in order; one too wide for a column gets a line of its own.
     fn columns(&mut self, items: &[String], c: Rgb) {
-        for pair in items.chunks(2) {
-            self.pic
-                .text(PANEL_X, self.y, &pair[0], c, Anchor::Left, TextSize::Small);
-            if let Some(b) = pair.get(1) {
-                self.pic
-                    .text(PANEL_X + 150, self.y, b, c, Anchor::Left, TextSize::Small);
+        let fits = |s: &str| Picture::text_width(s, TextSize::Small) <= COLUMN - COLUMN_GAP;
+        let mut i = 0;
+        while i < items.len() {
+            let a = &items[i];
+            if !fits(a) {
+                self.wrapped(a, c, TextSize::Small, 10);
+                i += 1;
+                continue;
             }
+            self.pic
+                .text(PANEL_X, self.y, a, c, Anchor::Left, TextSize::Small);
+            if let Some(b) = items.get(i + 1).filter(|b| fits(b)) {
+                self.pic.text(
+                    PANEL_X + COLUMN,
+                    self.y,
+                    b,
+                    c,
+                    Anchor::Left,
+                    TextSize::Small,
+                );
+                i += 1;
+            }
+            i += 1;
             self.y += 10;
         }
     }
@@ -102,9 +167,8 @@ pub fn draw(s: &Session, o: &Overlay) -> Picture {
         pic: &mut pic,
         y: FRAME_Y as i64,
     };
-    c.pic
-        .text(PANEL_X, c.y, o.title, INK, Anchor::Left, TextSize::Large);
-    c.y += 16;
+    c.wrapped(o.title, INK, TextSize::Large, 14);
+    c.y += 2;
     c.line(
         &format!(
             "episode {}   step {}   return {:.2}",
@@ -195,4 +259,28 @@ pub fn draw(s: &Session, o: &Overlay) -> Picture {
     help.push("esc   quit".into());
     c.columns(&help, DIM);
     pic
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrapped_lines_fit_keep_every_word_and_cut_only_a_word_too_long_alone() {
+        let w = COLUMN - COLUMN_GAP;
+        let s = "enter back to a real frame";
+        let lines = wrap(s, w, TextSize::Small);
+        assert_eq!(lines, ["enter back to a real", "frame"]);
+        assert_eq!(wrap("esc   quit", w, TextSize::Small), ["esc   quit"]);
+        let long = "x".repeat(60);
+        let lines = wrap(&format!("a {long} b"), w, TextSize::Small);
+        assert_eq!(lines.concat().replace(' ', ""), format!("a{long}b"));
+        for l in &lines {
+            assert!(Picture::text_width(l, TextSize::Small) <= w, "{l}");
+        }
+        assert_eq!(lines.len(), 4, "{lines:?}");
+        assert_eq!(wrap("", w, TextSize::Small), [""]);
+        assert_eq!(Picture::text_width("abc", TextSize::Small), 18);
+        assert_eq!(Picture::text_width("abc", TextSize::Large), 21);
+    }
 }

@@ -3,8 +3,8 @@
 //! needed and the binary stays self-contained).
 
 use crate::error::{Error, Result};
-use embedded_graphics::mono_font::MonoTextStyle;
 use embedded_graphics::mono_font::ascii::{FONT_6X10, FONT_7X13};
+use embedded_graphics::mono_font::{MonoFont, MonoTextStyle};
 use embedded_graphics::pixelcolor::Rgb888;
 use embedded_graphics::prelude::*;
 use embedded_graphics::primitives::{Line, PrimitiveStyle, Rectangle};
@@ -33,6 +33,13 @@ pub struct Picture {
     pub w: usize,
     pub h: usize,
     px: Vec<u8>,
+}
+
+fn font(size: TextSize) -> &'static MonoFont<'static> {
+    match size {
+        TextSize::Small => &FONT_6X10,
+        TextSize::Large => &FONT_7X13,
+    }
 }
 
 fn color(c: Rgb) -> Rgb888 {
@@ -76,12 +83,16 @@ impl Picture {
             .draw(self);
     }
 
+    /// How many pixels wide `s` is drawn at `size` (the fonts are monospaced).
+    pub fn text_width(s: &str, size: TextSize) -> i64 {
+        let font = font(size);
+        let advance = font.character_size.width + font.character_spacing;
+        s.chars().count() as i64 * advance as i64
+    }
+
     /// `s` with the top of its anchor at (x, y).
     pub fn text(&mut self, x: i64, y: i64, s: &str, c: Rgb, anchor: Anchor, size: TextSize) {
-        let font = match size {
-            TextSize::Small => &FONT_6X10,
-            TextSize::Large => &FONT_7X13,
-        };
+        let font = font(size);
         let style = TextStyleBuilder::new()
             .alignment(match anchor {
                 Anchor::Left => Alignment::Left,
