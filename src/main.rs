@@ -102,8 +102,6 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    // SAFETY: the first statement of `main`: no other thread exists yet.
-    unsafe { emerald_wgpu::engine::device::disable_device_select_layer() };
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

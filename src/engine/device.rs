@@ -99,8 +99,9 @@ fn instance_backends() -> wgpu::Backends {
 /// (its `disable_environment`) that keeps the loader from loading it.
 pub const DEVICE_SELECT_SWITCH: &str = "NODEVICE_SELECT";
 
-/// Keeps Mesa's device-selection layer out of this process. A value the user gave its switch
-/// is left as it is (the loader drops the layer for any value).
+/// Keeps Mesa's device-selection layer out of every process that links this crate (the
+/// binary, the tests, a program of the user's), before `main`. A value the user gave its
+/// switch is left as it is (the loader drops the layer for any value).
 ///
 /// The layer comes with lavapipe and Mesa's GPU drivers and is loaded into every Vulkan
 /// instance. It only reorders the physical devices, which `ranked_adapters` ranks itself
@@ -113,12 +114,17 @@ pub const DEVICE_SELECT_SWITCH: &str = "NODEVICE_SELECT";
 /// setting `XDG_RUNTIME_DIR` ourselves would only hide the message by sending libwayland to
 /// a directory that is not a session's.
 ///
-/// # Safety
-/// Sets an environment variable: call it before the process has a second thread (first
-/// thing in `main`), as `std::env::set_var` requires.
-pub unsafe fn disable_device_select_layer() {
+/// Why before `main`: the variable must be set before the first Vulkan instance, and
+/// `std::env::set_var` is sound only while no other thread may read the environment. In
+/// `main` that holds for the binary but not for the test harness, which makes GPUs on many
+/// threads; before `main` it holds for both.
+// SAFETY (of `unsafe`): it runs before `main`, with one thread, and touches only the
+// environment, which the C runtime has set up by then (this crate is linked as an rlib, so
+// never `dlopen`ed into a running, threaded process).
+#[ctor::ctor(unsafe)]
+fn disable_device_select_layer() {
     if std::env::var_os(DEVICE_SELECT_SWITCH).is_none() {
-        // SAFETY: the caller guarantees no other thread exists to read the environment.
+        // SAFETY: single-threaded, before main (above).
         unsafe { std::env::set_var(DEVICE_SELECT_SWITCH, "1") };
     }
 }
