@@ -60,37 +60,38 @@ fn clean(args: &[&str], cache: &Path) {
     );
 }
 
-#[test]
-fn info_and_kernels_print_no_error_or_warning_headless() {
+/// Each of `commands` clean headless, with a cache folder of their own (`name`).
+fn all_clean(name: &str, commands: &[&[&str]]) {
     if !common::adapter_ready() {
         return;
     }
-    let d = tmp("info");
-    clean(&["info"], &d);
-    clean(&["info", "--preset", "tiny", "--measure-step"], &d);
-    clean(&["kernels"], &d);
+    let d = tmp(name);
+    for args in commands {
+        clean(args, &d);
+    }
     std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn info_and_kernels_print_no_error_or_warning_headless() {
+    all_clean(
+        "info",
+        &[
+            &["info"],
+            &["info", "--all", "--preset", "tiny", "--measure-step"],
+            &["kernels"],
+        ],
+    );
 }
 
 #[test]
 fn selftest_prints_no_error_or_warning_headless() {
-    if !common::adapter_ready() {
-        return;
-    }
-    let d = tmp("selftest");
-    clean(&["selftest"], &d);
-    std::fs::remove_dir_all(&d).ok();
+    all_clean("selftest", &[&["selftest"]]);
 }
 
 #[test]
 fn bench_quick_prints_no_error_or_warning_headless() {
-    if !common::adapter_ready() {
-        return;
-    }
-    let d = tmp("bench");
-    let json = d.join("bench.json").display().to_string();
-    clean(&["bench", "--quick", "--json", &json], &d);
-    std::fs::remove_dir_all(&d).ok();
+    all_clean("bench", &[&["bench", "--quick"]]);
 }
 
 #[test]
