@@ -129,8 +129,12 @@ impl Cursor<'_> {
     }
 }
 
+/// Rewards are shown to two decimals: a smaller one (a dream's predicted −0.0001) is shown,
+/// and marked, as none rather than as "−0.00" in red.
+const SHOWN_ZERO: f64 = 0.005;
+
 fn signed(v: f64) -> String {
-    if v == 0.0 {
+    if v.abs() < SHOWN_ZERO {
         "0".into()
     } else {
         format!("{v:+.2}")
@@ -145,9 +149,9 @@ pub fn draw(s: &Session, o: &Overlay) -> Picture {
         pic.blit_scaled(FRAME_X, FRAME_Y, SIDE, SIDE, &sh.frame, SCALE);
     }
     // A reward is marked by a border round the frame for the step it came on.
-    let mark = if sh.reward > 0.0 {
+    let mark = if sh.reward >= SHOWN_ZERO {
         Some(GREEN)
-    } else if sh.reward < 0.0 {
+    } else if sh.reward <= -SHOWN_ZERO {
         Some(RED)
     } else {
         None
@@ -172,7 +176,13 @@ pub fn draw(s: &Session, o: &Overlay) -> Picture {
     c.line(
         &format!(
             "episode {}   step {}   return {:.2}",
-            sh.episode, sh.step, sh.ret
+            sh.episode,
+            sh.step,
+            if sh.ret.abs() < SHOWN_ZERO {
+                0.0
+            } else {
+                sh.ret
+            }
         ),
         INK,
     );
