@@ -29,6 +29,8 @@ pub enum Error {
     /// Something another process holds (a run directory a trainer has locked): who holds
     /// it and what to do. The binary exits with `IN_USE_EXIT_CODE` for it.
     InUse(String),
+    /// A window was asked for where there is no display: what is missing and how to get one.
+    NoDisplay(String),
 }
 
 /// The exit status for `Error::InUse`: sysexits' EX_TEMPFAIL (a temporary failure: the
@@ -60,7 +62,7 @@ impl fmt::Display for Error {
             Error::Gpu(s) => write!(f, "GPU error: {s}"),
             Error::Invalid(s) => write!(f, "invalid argument: {s}"),
             Error::Disk(s) => write!(f, "cannot write the run: {s}"),
-            Error::InUse(s) => write!(f, "{s}"),
+            Error::InUse(s) | Error::NoDisplay(s) => write!(f, "{s}"),
         }
     }
 }

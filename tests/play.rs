@@ -270,6 +270,10 @@ fn play_without_a_display_says_so() {
         err.contains("needs a display") && err.contains("xvfb-run"),
         "{err}"
     );
+    assert!(
+        err.starts_with("error: play needs a display"),
+        "a missing display is not an invalid argument: {err}"
+    );
 }
 
 /// A tiny run of `env` for the agent, dream and GIF tests (seconds on lavapipe).

@@ -115,7 +115,7 @@ fn check_display() -> Result<()> {
         } else {
             ""
         };
-        return Err(Error::Invalid(format!(
+        return Err(Error::NoDisplay(format!(
             "play needs a display and none is set: DISPLAY is empty{wayland}. On a machine \
              without a screen run it under a virtual X server, e.g. `xvfb-run -s \"-screen 0 \
              1280x1024x24\" emerald-wgpu play …` (Debian: apt install xvfb); `eval --video DIR` \
@@ -209,7 +209,7 @@ pub fn run(adapter: Option<&str>, a: PlayArgs) -> Result<()> {
         WindowOptions::default(),
     )
     .map_err(|e| {
-        Error::Invalid(format!(
+        Error::NoDisplay(format!(
             "play: cannot open a window: {e}. Is an X server running on DISPLAY={}? \
              (headless: xvfb-run emerald-wgpu play …)",
             std::env::var("DISPLAY").unwrap_or_default()
