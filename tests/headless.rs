@@ -1,8 +1,9 @@
 //! Every command on a headless box (issue 36): with neither `XDG_RUNTIME_DIR` nor `DISPLAY`
-//! (nor `WAYLAND_DISPLAY`, nor Mesa's device-selection switch, which the binary sets for
-//! itself), a healthy run prints no line that says `error:` or `warning:`. Such a line on a
-//! run where nothing is wrong teaches users to skip the ones that matter; Mesa's implicit
-//! device-selection layer printed two on every adapter enumeration (src/engine/device.rs).
+//! (nor `WAYLAND_DISPLAY`, nor Mesa's device-selection switch, which the crate sets in every
+//! process linking it), a healthy run prints no line that says `error:` or `warning:`. Such a
+//! line on a run where nothing is wrong teaches users to skip the ones that matter; Mesa's
+//! implicit device-selection layer printed two on every adapter enumeration
+//! (src/engine/device.rs).
 
 mod common;
 

@@ -100,8 +100,8 @@ fn xvfb() -> Option<Xvfb> {
     skip("Xvfb would not start on any display tried".into())
 }
 
-/// The 64×64 frame on a screenshot: the centre pixel of each 7×7 block.
-fn frame_on_screen(shot: &Path) -> Vec<u8> {
+/// A screenshot's RGB bytes, checked to be the window's size.
+fn screenshot(shot: &Path) -> Vec<u8> {
     let dec = png::Decoder::new(std::io::BufReader::new(
         std::fs::File::open(shot).expect("screenshot"),
     ));
@@ -114,6 +114,12 @@ fn frame_on_screen(shot: &Path) -> Vec<u8> {
         "{}",
         shot.display()
     );
+    buf
+}
+
+/// The 64×64 frame on a screenshot: the centre pixel of each 7×7 block.
+fn frame_on_screen(shot: &Path) -> Vec<u8> {
+    let buf = screenshot(shot);
     let mut f = Vec::with_capacity(64 * 64 * 3);
     for y in 0..64 {
         for x in 0..64 {
@@ -133,12 +139,7 @@ fn assert_panel_fits(shots: &Path, what: &str) {
     let mut n = 0;
     for e in std::fs::read_dir(shots).expect("screenshots") {
         let path = e.expect("entry").path();
-        let dec = png::Decoder::new(std::io::BufReader::new(
-            std::fs::File::open(&path).expect("screenshot"),
-        ));
-        let mut r = dec.read_info().expect("png");
-        let mut buf = vec![0; r.output_buffer_size()];
-        r.next_frame(&mut buf).expect("frame");
+        let buf = screenshot(&path);
         for y in 0..screen::HEIGHT {
             for x in screen::PANEL_RIGHT as usize..screen::WIDTH {
                 let i = (y * screen::WIDTH + x) * 3;

@@ -131,10 +131,13 @@ impl Cursor<'_> {
 
 /// Rewards are shown to two decimals: a smaller one (a dream's predicted −0.0001) is shown,
 /// and marked, as none rather than as "−0.00" in red.
-const SHOWN_ZERO: f64 = 0.005;
+fn shown(v: f64) -> f64 {
+    if v.abs() < 0.005 { 0.0 } else { v }
+}
 
 fn signed(v: f64) -> String {
-    if v.abs() < SHOWN_ZERO {
+    let v = shown(v);
+    if v == 0.0 {
         "0".into()
     } else {
         format!("{v:+.2}")
@@ -149,9 +152,9 @@ pub fn draw(s: &Session, o: &Overlay) -> Picture {
         pic.blit_scaled(FRAME_X, FRAME_Y, SIDE, SIDE, &sh.frame, SCALE);
     }
     // A reward is marked by a border round the frame for the step it came on.
-    let mark = if sh.reward >= SHOWN_ZERO {
+    let mark = if shown(sh.reward) > 0.0 {
         Some(GREEN)
-    } else if sh.reward <= -SHOWN_ZERO {
+    } else if shown(sh.reward) < 0.0 {
         Some(RED)
     } else {
         None
@@ -178,11 +181,7 @@ pub fn draw(s: &Session, o: &Overlay) -> Picture {
             "episode {}   step {}   return {:.2}",
             sh.episode,
             sh.step,
-            if sh.ret.abs() < SHOWN_ZERO {
-                0.0
-            } else {
-                sh.ret
-            }
+            shown(sh.ret)
         ),
         INK,
     );

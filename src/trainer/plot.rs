@@ -307,7 +307,7 @@ fn legend(pic: &mut Picture, run_dirs: &[PathBuf]) {
         pic.rect(x, 9, 18, 8, col);
         let name = d.display().to_string();
         pic.text(x + 24, 8, &name, INK, Anchor::Left, TextSize::Small);
-        x += 24 + 6 * name.chars().count() as i64 + 24;
+        x += 24 + Picture::text_width(&name, TextSize::Small) + 24;
     }
     pic.text(
         pic.width() as i64 - 12,
