@@ -6,6 +6,11 @@ machine's drift (±40 % within a session on lavapipe VMs) into every binary's sp
 
 usage: tools/bench-ab.py ROUNDS BIN_A BIN_B [BIN ...] -- BENCH ARGS...
 e.g.   tools/bench-ab.py 5 /tmp/old target/release/emerald-wgpu -- agent-step --preset learn
+
+A BIN may carry environment variables of its own, `NAME=VALUE[,NAME=VALUE...]@PATH`, so one
+binary can be compared with itself on two drivers:
+       tools/bench-ab.py 3 VK_ICD_FILENAMES=$(tools/baseline-lavapipe.sh --icd)@target/release/emerald-wgpu \
+           target/release/emerald-wgpu -- agent-step --preset learn
 """
 import json
 import os
@@ -28,8 +33,12 @@ def main() -> int:
         out = os.path.join(tmp, "bench.json")
         for r in range(rounds):
             for b in bins:
-                cmd = [b, "bench", *args, "--no-baselines", "--json", out]
-                res = subprocess.run(cmd, capture_output=True, text=True)
+                env, path = dict(os.environ), b
+                if "@" in b:
+                    assigns, path = b.split("@", 1)
+                    env.update(kv.split("=", 1) for kv in assigns.split(","))
+                cmd = [path, "bench", *args, "--no-baselines", "--json", out]
+                res = subprocess.run(cmd, capture_output=True, text=True, env=env)
                 if res.returncode != 0:
                     print(f"{' '.join(cmd)} failed:\n{res.stdout}{res.stderr}", file=sys.stderr)
                     return 1
@@ -47,7 +56,7 @@ def main() -> int:
             vals = per[b]
             med = statistics.median(vals)
             print(
-                f"  {b:<40} median {med:10.4f}  min {min(vals):10.4f}  max {max(vals):10.4f}"
+                f"  {b[-60:]:<60} median {med:10.4f}  min {min(vals):10.4f}  max {max(vals):10.4f}"
                 f"  ({med / base:.2f}x of the first)"
             )
     return 0

@@ -34,7 +34,8 @@ pub struct Args<'a> {
 /// The parts `--profile` profiles: those made of many kernels.
 const PROFILED: &[&str] = &["conv", "attention", "imagination", "wm-step", "agent-step"];
 
-/// Kernels `--profile` lists per part, longest first.
+/// Kernels `--profile` lists per part, longest first; all of them when the profile tells
+/// shapes apart (`EMERALD_PROFILE_SHAPES=1`), which is for reading every dispatch.
 const PROFILE_TOP: usize = 15;
 
 pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
@@ -84,6 +85,9 @@ pub fn run(adapter: Option<&str>, a: Args<'_>) -> Result<()> {
         info.driver_info,
         if a.quick { ", quick sizes" } else { "" }
     );
+    if let Some(note) = emerald_wgpu::engine::device::old_lavapipe_note(&info) {
+        println!("{note}");
+    }
     if cpu && preset_name == "paper" && parts.iter().any(|p| p.ends_with("step")) {
         println!(
             "note: on a CPU adapter one `paper` world-model update takes minutes (8 min on a \
@@ -223,7 +227,13 @@ fn profile(gpu: &Gpu, u: &mut Unit, unprofiled_s: f64, floor: f64) -> Result<()>
         "    {:<44} {:>6} {:>9} {:>8} {:>6}",
         "kernel", "disp.", "ms", "ms/disp", "%"
     );
-    for k in prof.iter().take(PROFILE_TOP) {
+    let top = if std::env::var(emerald_wgpu::engine::gpu::PROFILE_SHAPES_ENV).as_deref() == Ok("1")
+    {
+        prof.len()
+    } else {
+        PROFILE_TOP
+    };
+    for k in prof.iter().take(top) {
         println!(
             "    {:<44} {:>6} {:>9.2} {:>8.3} {:>5.1}%",
             k.kernel,
@@ -233,8 +243,8 @@ fn profile(gpu: &Gpu, u: &mut Unit, unprofiled_s: f64, floor: f64) -> Result<()>
             100.0 * k.seconds / total.max(1e-12)
         );
     }
-    if prof.len() > PROFILE_TOP {
-        let rest = &prof[PROFILE_TOP..];
+    if prof.len() > top {
+        let rest = &prof[top..];
         println!(
             "    {:<44} {:>6} {:>9.2}",
             format!("{} other kernels", rest.len()),

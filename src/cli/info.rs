@@ -31,6 +31,9 @@ fn adapter_report(adapter: Option<&str>, all: bool) -> Result<()> {
     println!("type:     {:?}", i.device_type);
     println!("backend:  {:?}", i.backend);
     println!("driver:   {} {}", i.driver, i.driver_info);
+    if let Some(note) = emerald_wgpu::engine::device::old_lavapipe_note(i) {
+        println!("{note}");
+    }
     println!(
         "chosen by: {}",
         adapter

@@ -85,6 +85,9 @@ pub fn run(adapter: Option<&str>, a: TrainArgs) -> Result<()> {
         cfg.seq,
         cfg.steps
     );
+    if let Some(note) = emerald_wgpu::engine::device::old_lavapipe_note(gpu.adapter_info()) {
+        eprintln!("{note}");
+    }
     let mut t = Trainer::create(cfg, gpu, &dir, a.crafter_assets.as_deref())?;
     t.check_disk(a.require_space)?;
     let s = t.run(a.quiet)?;

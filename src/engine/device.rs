@@ -228,6 +228,48 @@ pub(crate) fn open_device(adapter: &Adapter) -> Result<(wgpu::Device, wgpu::Queu
         .map_err(|e| Error::Device(format!("{e} (adapter {})", describe(adapter))))
 }
 
+/// Oldest Mesa whose lavapipe the project is tuned for: Mesa 22.3.6 (Debian 12's own) ran
+/// the `learn` agent update 1.4-2x slower than 25.0.7 (README, "The CPU driver").
+pub const LAVAPIPE_MIN_MESA: u32 = 24;
+
+/// The Mesa release a driver names in its description, `(major, minor, patch)`:
+/// lavapipe's `driver_info` reads `Mesa 25.0.7-2~bpo12+1 (LLVM 15.0.6)`, Mesa's GL drivers'
+/// `4.5 (Core Profile) Mesa 22.3.6`. `None` for drivers that are not Mesa's.
+pub fn mesa_version(info: &wgpu::AdapterInfo) -> Option<(u32, u32, u32)> {
+    let text = format!("{} {}", info.driver, info.driver_info);
+    let at = text.find("Mesa ")? + "Mesa ".len();
+    let mut parts = text[at..]
+        .split(|c: char| !c.is_ascii_digit())
+        .take(3)
+        .map(|p| p.parse::<u32>().ok());
+    let major = parts.next()??;
+    let minor = parts.next().flatten().unwrap_or(0);
+    let patch = parts.next().flatten().unwrap_or(0);
+    Some((major, minor, patch))
+}
+
+/// Whether `info` is lavapipe, Mesa's CPU Vulkan driver.
+pub fn is_lavapipe(info: &wgpu::AdapterInfo) -> bool {
+    info.backend == wgpu::Backend::Vulkan
+        && info.device_type == wgpu::DeviceType::Cpu
+        && (info.name.contains("llvmpipe") || info.driver.contains("llvmpipe"))
+}
+
+/// For lavapipe older than [`LAVAPIPE_MIN_MESA`]: what it costs and the command that
+/// upgrades it, for `info`, `bench` and `train` to print. `None` on any other driver.
+pub fn old_lavapipe_note(info: &wgpu::AdapterInfo) -> Option<String> {
+    let (major, minor, patch) = mesa_version(info)?;
+    if !is_lavapipe(info) || major >= LAVAPIPE_MIN_MESA {
+        return None;
+    }
+    Some(format!(
+        "note: this lavapipe is Mesa {major}.{minor}.{patch}; Mesa {LAVAPIPE_MIN_MESA} or newer \
+         runs this project's updates ~2x faster (the `learn` agent update 0.60 s on 22.3.6, \
+         0.29-0.36 s on 25.0.7). Upgrade it with `tools/install-lavapipe.sh` (as root; on \
+         Debian 12 it takes Mesa from bookworm-backports)."
+    ))
+}
+
 /// One line per adapter wgpu can see, best first (for `emerald-wgpu info --all`).
 pub fn list_adapters() -> Vec<String> {
     ranked_adapters(&make_instance())
@@ -250,6 +292,41 @@ pub fn list_adapters() -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn adapter(driver: &str, driver_info: &str) -> wgpu::AdapterInfo {
+        wgpu::AdapterInfo {
+            name: "llvmpipe (LLVM 15.0.6, 256 bits)".into(),
+            driver: driver.into(),
+            driver_info: driver_info.into(),
+            ..wgpu::AdapterInfo::new(wgpu::DeviceType::Cpu, wgpu::Backend::Vulkan)
+        }
+    }
+
+    #[test]
+    fn mesa_versions_are_read_from_lavapipe_and_gl_descriptions() {
+        let new = adapter("llvmpipe", "Mesa 25.0.7-2~bpo12+1 (LLVM 15.0.6)");
+        assert_eq!(mesa_version(&new), Some((25, 0, 7)));
+        assert!(old_lavapipe_note(&new).is_none());
+        let old = adapter("llvmpipe", "Mesa 22.3.6 (LLVM 15.0.6)");
+        assert_eq!(mesa_version(&old), Some((22, 3, 6)));
+        let note = old_lavapipe_note(&old).expect("22.3.6 is older than 24");
+        assert!(note.contains("22.3.6") && note.contains("tools/install-lavapipe.sh"));
+        let mut gl = adapter("", "4.5 (Core Profile) Mesa 22.3.6");
+        gl.backend = wgpu::Backend::Gl;
+        assert_eq!(mesa_version(&gl), Some((22, 3, 6)));
+        assert!(
+            old_lavapipe_note(&gl).is_none(),
+            "only lavapipe is upgraded by the script"
+        );
+        let mut gpu = adapter("NVIDIA", "580.95.05");
+        gpu.device_type = wgpu::DeviceType::DiscreteGpu;
+        assert_eq!(mesa_version(&gpu), None);
+        assert!(old_lavapipe_note(&gpu).is_none());
+        assert_eq!(
+            mesa_version(&adapter("llvmpipe", "Mesa 24")),
+            Some((24, 0, 0))
+        );
+    }
 
     #[test]
     fn requested_limits_are_webgpus_defaults_but_the_buffer_sizes() {
