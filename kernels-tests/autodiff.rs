@@ -90,6 +90,68 @@ fn gradients_accumulate_until_cleared() {
     assert_eq!(read(&w.grad().expect("g")), vec![0.0, 0.0]);
 }
 
+/// The sweep adds a group's gradients six a dispatch (`accumulate_parts`), sending a batch
+/// early when a parameter comes back (its second gradient must follow its first): 13
+/// parameters, w_0 reached six times (in w_0², w_0³ and c·w_0), give the gradients of the
+/// reference in at most 8 dispatches of `accumulate_parts` and none of `accumulate`, instead
+/// of 18 of `accumulate`.
+#[test]
+fn a_groups_gradients_are_added_six_a_dispatch_and_in_order() {
+    let Some(g) = gpu() else { return };
+    let names: Vec<String> = (0..13).map(|i| format!("w{i}")).collect();
+    let sizes: Vec<[usize; 1]> = (0..13).map(|i| [1 + 3 * i]).collect();
+    let inits = (0..13)
+        .map(|i| ParamInit {
+            name: &names[i],
+            shape: &sizes[i],
+            values: (0..sizes[i][0])
+                .map(|j| 0.5 + (i + j) as f32 * 0.01)
+                .collect(),
+        })
+        .collect();
+    let group = ParamGroup::new(&g, "many", inits).expect("group");
+    let ps = group.params();
+    let tape = g.tape().expect("tape");
+    // loss = Σ_i Σ (c_i · w_i) + Σ w_0² + Σ w_0³ (w_0 reached three times).
+    let mut loss = ops::sum_all(&ps[0].mul(&ps[0]).expect("sq")).expect("s");
+    loss = loss
+        .add(&ops::sum_all(&ps[0].mul(&ps[0]).expect("a").mul(&ps[0]).expect("b")).expect("s"))
+        .expect("add");
+    for (i, p) in ps.iter().enumerate() {
+        let term = ops::sum_all(&p.mul_scalar(i as f32 + 1.0).expect("m")).expect("s");
+        loss = loss.add(&term).expect("add");
+    }
+    g.profile_start().expect("profile");
+    tape.backward(&loss).expect("backward");
+    let prof = g.profile_take();
+    let count = |k: &str| {
+        prof.iter()
+            .find(|t| t.kernel == k)
+            .map_or(0, |t| t.dispatches)
+    };
+    assert_eq!(count("elementwise::accumulate"), 0, "{prof:?}");
+    let batched = count("concat::accumulate_parts");
+    assert!(
+        (3..=8).contains(&batched),
+        "{batched} accumulate_parts dispatches: {prof:?}"
+    );
+    for (i, p) in ps.iter().enumerate() {
+        let got = read(&p.grad().expect("grad"));
+        let w: Vec<f32> = (0..sizes[i][0])
+            .map(|j| 0.5 + (i + j) as f32 * 0.01)
+            .collect();
+        for (j, &gj) in got.iter().enumerate() {
+            let x = f64::from(w[j]);
+            let extra = if i == 0 { 2.0 * x + 3.0 * x * x } else { 0.0 };
+            let want = i as f64 + 1.0 + extra;
+            assert!(
+                (f64::from(gj) - want).abs() <= 1e-5 * want.abs(),
+                "w{i}[{j}]: {gj} against {want}"
+            );
+        }
+    }
+}
+
 /// A 2-layer MLP regression problem: x (64, 8), target (64, 1).
 struct Problem {
     x: CpuTensor,

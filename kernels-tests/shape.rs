@@ -126,6 +126,174 @@ fn slice_split_and_concat_match_cpu_forward_and_backward() {
     assert!(ops::concat(&[&x, &y], 0).is_err());
 }
 
+/// `concat` joins up to six parts a dispatch (shaders/concat.wgsl) and splits its gradient
+/// the same way: 1, 3, 6, 7 and 13 parts (across the group boundary), empty parts, parts
+/// that are views at offsets into one buffer, parts without a gradient among ones with, and
+/// one large join. Exact copies: tolerance 0.
+#[test]
+fn concat_of_many_parts_matches_cpu_in_one_dispatch_per_six() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(53);
+    for (count, inner, axis_len, outer, axis) in [
+        (1, vec![3], 2, vec![], 0),
+        (3, vec![], 1, vec![17], 1),
+        (6, vec![5], 3, vec![2], 1),
+        (7, vec![1], 1, vec![], 0),
+        (13, vec![4], 2, vec![3, 2], 2),
+        (2, vec![257], 33, vec![9], 1),
+    ] {
+        let shape_of = |i: usize| -> Vec<usize> {
+            let mut s: Vec<usize> = outer.clone();
+            // Every fourth part is empty along the axis; the others vary in length.
+            s.push(if i % 4 == 3 { 0 } else { axis_len + i % 3 });
+            s.extend(&inner);
+            s
+        };
+        let shapes: Vec<Vec<usize>> = (0..count).map(shape_of).collect();
+        let mut parts = Vec::new();
+        for (i, s) in shapes.iter().enumerate() {
+            // Parts 2 mod 5 are constants; parts 1 mod 5 are views past the start of a
+            // parameter's buffer (a group's packed gradients and products look like this).
+            let (t, c) = if i % 5 == 2 {
+                pair(&g, &mut r, s, -1.0, 1.0)
+            } else {
+                param_pair(&g, &mut r, s, -1.0, 1.0)
+            };
+            parts.push((t, c));
+        }
+        let tape = g.tape().expect("tape");
+        let holder = param_pair(
+            &g,
+            &mut r,
+            &[7 + shapes[0].iter().product::<usize>()],
+            -1.0,
+            1.0,
+        );
+        let view = ops::slice(&holder.0, 0, 7, shapes[0].iter().product()).expect("view");
+        let view = view.reshape(&shapes[0]).expect("view");
+        let view_c = cpu::slice(&holder.1, 0, 7, shapes[0].iter().product());
+        let view_c = CpuTensor::from_f32(&shapes[0], &view_c.to_f32());
+        let mut ts: Vec<&emerald_wgpu::Tensor> = parts.iter().map(|p| &p.0).collect();
+        let mut cs: Vec<&CpuTensor> = parts.iter().map(|p| &p.1).collect();
+        ts.push(&view);
+        cs.push(&view_c);
+        let want = cpu::concat(&cs, axis);
+        let what = format!("concat of {} parts {:?} along {axis}", ts.len(), want.shape);
+        let d0 = g.exec_stats().dispatches;
+        let y = ops::concat(&ts, axis).expect("concat");
+        let dispatches = g.exec_stats().dispatches - d0;
+        let nonempty = cs.iter().filter(|c| !c.data.is_empty()).count();
+        assert_eq!(
+            dispatches as usize,
+            nonempty.div_ceil(6),
+            "{what}: dispatches"
+        );
+        assert_close(&what, &read(&y), &want, 0.0, 0.0);
+        let w = cpu_rand(&mut r, &want.shape, -1.0, 1.0);
+        let wt = g.upload("w", &w.shape, &w.to_f32()).expect("w");
+        tape.backward(&ops::sum_all(&y.mul(&wt).expect("m")).expect("s"))
+            .expect("backward");
+        let mut start = 0;
+        for (i, c) in cs.iter().enumerate() {
+            let want_g = cpu::slice(&w, axis, start, c.shape[axis]);
+            start += c.shape[axis];
+            if i == cs.len() - 1 {
+                // The view's gradient lands in its holder's, past the first 7.
+                let got = read(&holder.0.grad().expect("holder grad"));
+                assert!(
+                    got[..7].iter().all(|&v| v == 0.0),
+                    "{what}: outside the view"
+                );
+                assert_close(&format!("{what}: view grad"), &got[7..], &want_g, 0.0, 0.0);
+            } else if i % 5 == 2 {
+                assert!(ts[i].grad().is_none(), "{what}: a constant got a gradient");
+            } else {
+                let got = read(&ts[i].grad().expect("grad"));
+                assert_close(&format!("{what}: part {i} grad"), &got, &want_g, 0.0, 0.0);
+            }
+        }
+    }
+}
+
+/// `accumulate_parts`: up to six gradients added into disjoint ranges of one buffer in one
+/// dispatch (a parameter group's gradient views), against a plain loop; sizes 1, 3, 17,
+/// 257, 4 099 and one over a million. Each element is one f32 addition, the same single
+/// rounding as the reference's in f32: tolerance 0.
+#[test]
+fn accumulate_parts_adds_each_gradient_into_its_range() {
+    use emerald_wgpu::engine::optim::{ParamGroup, ParamInit};
+    let Some(g) = gpu() else { return };
+    let mut r = rng(54);
+    for sizes in [
+        vec![1],
+        vec![3, 17, 257],
+        vec![1, 3, 17, 257, 4099, 5],
+        vec![(1 << 20) + 3, 2],
+    ] {
+        let names: Vec<String> = (0..sizes.len()).map(|i| format!("p{i}")).collect();
+        let shapes: Vec<[usize; 1]> = sizes.iter().map(|&n| [n]).collect();
+        let inits = sizes
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| ParamInit {
+                name: &names[i],
+                shape: &shapes[i],
+                values: vec![0.0; n],
+            })
+            .collect();
+        let group = ParamGroup::new(&g, "acc", inits).expect("group");
+        let accs: Vec<emerald_wgpu::Tensor> = group
+            .params()
+            .iter()
+            .map(|p| p.grad().expect("a group's parameter has a gradient view"))
+            .collect();
+        // Start from a gradient already there: the sum adds to it.
+        let mut want = Vec::new();
+        let mut grads = Vec::new();
+        for (acc, &n) in accs.iter().zip(&sizes) {
+            let before = rand_vec(&mut r, n, -1.0, 1.0);
+            let add = rand_vec(&mut r, n, -1.0, 1.0);
+            let b = g.upload("before", &[n], &before).expect("b");
+            ops::accumulate_parts(&[(acc, &b)]).expect("seed");
+            want.push(
+                before
+                    .iter()
+                    .zip(&add)
+                    .map(|(x, y)| x + y)
+                    .collect::<Vec<f32>>(),
+            );
+            grads.push(g.upload("g", &[n], &add).expect("g"));
+        }
+        let pairs: Vec<(&emerald_wgpu::Tensor, &emerald_wgpu::Tensor)> =
+            accs.iter().zip(&grads).collect();
+        let d0 = g.exec_stats().dispatches;
+        ops::accumulate_parts(&pairs).expect("accumulate");
+        assert_eq!(g.exec_stats().dispatches - d0, 1, "{sizes:?}: one dispatch");
+        for (i, acc) in accs.iter().enumerate() {
+            assert_eq!(read(acc), want[i], "{sizes:?}: part {i}");
+        }
+    }
+    // Overlapping ranges, more than six and mismatched shapes are refused by name.
+    let group = ParamGroup::new(
+        &g,
+        "refuse",
+        vec![ParamInit {
+            name: "w",
+            shape: &[4],
+            values: vec![0.0; 4],
+        }],
+    )
+    .expect("group");
+    let acc = group.params()[0].grad().expect("grad");
+    let x = g.zeros(&[4]).expect("x");
+    let e = ops::accumulate_parts(&[(&acc, &x), (&acc, &x)]).expect_err("overlap");
+    assert!(e.to_string().contains("disjoint"), "{e}");
+    let seven: Vec<_> = (0..7).map(|_| (&acc, &x)).collect();
+    assert!(ops::accumulate_parts(&seven).is_err());
+    let y = g.zeros(&[3]).expect("y");
+    assert!(ops::accumulate_parts(&[(&acc, &y)]).is_err());
+}
+
 #[test]
 fn reshape_is_a_view_with_gradient_and_checks_sizes() {
     let Some(g) = gpu() else { return };

@@ -26,6 +26,7 @@ pub const SHADERS: &[(&str, &str)] = &[
         "strided_copy",
         include_str!("../../shaders/strided_copy.wgsl"),
     ),
+    ("concat", include_str!("../../shaders/concat.wgsl")),
     ("index", include_str!("../../shaders/index.wgsl")),
     ("random", include_str!("../../shaders/random.wgsl")),
     ("adam", include_str!("../../shaders/adam.wgsl")),

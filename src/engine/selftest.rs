@@ -65,6 +65,7 @@ type Check = fn(&Gpu, &mut Acc) -> Result<()>;
 /// The families in the order they run: (name, variant family it is checked per, check).
 const FAMILIES: &[(&str, Option<&str>, Check)] = &[
     ("elementwise", None, elementwise),
+    ("shape", None, shape),
     ("reduce", None, reduce),
     ("softmax", None, softmax),
     ("layer_norm", None, layer_norm),
@@ -217,6 +218,85 @@ fn elementwise(g: &Gpu, acc: &mut Acc) -> Result<()> {
             // Broadcast gradients are sums over up to 17 terms.
             acc.check(&format!("da {what}"), &grad(&a)?, &da, 1e-5, 1e-5);
             acc.check(&format!("db {what}"), &grad(&b)?, &db, 1e-5, 1e-5);
+        }
+    }
+    Ok(())
+}
+
+/// Permute, slice and concat (1, 3, 7 and 13 parts: across the six a concat dispatch takes,
+/// one large), forward and backward: exact copies, tolerance 0.
+fn shape(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(12);
+    for (s, perm) in [(vec![3, 17], vec![1, 0]), (vec![2, 3, 257], vec![2, 0, 1])] {
+        let (x, xc) = r.pair(g, &s, -1.0, 1.0, true)?;
+        let want = cpu::permute(&xc, &perm);
+        let w = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &w, || ops::permute(&x, &perm))?;
+        let what = format!("permute {s:?} {perm:?}");
+        acc.check(
+            &what,
+            &read(&g.no_grad(|| ops::permute(&x, &perm))?)?,
+            &want,
+            0.0,
+            0.0,
+        );
+        let mut inv = vec![0; perm.len()];
+        for (d, &p) in perm.iter().enumerate() {
+            inv[p] = d;
+        }
+        acc.check(
+            &format!("d {what}"),
+            &grad(&x)?,
+            &cpu::permute(&w, &inv),
+            0.0,
+            0.0,
+        );
+    }
+    for (s, axis, start, len) in [(vec![17, 3], 0, 16, 1), (vec![3, 257, 2], 1, 100, 157)] {
+        let (x, xc) = r.pair(g, &s, -1.0, 1.0, true)?;
+        let want = cpu::slice(&xc, axis, start, len);
+        let w = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &w, || ops::slice(&x, axis, start, len))?;
+        let what = format!("slice {s:?} axis {axis} {start}..{}", start + len);
+        let y = g.no_grad(|| ops::slice(&x, axis, start, len))?;
+        acc.check(&what, &read(&y)?, &want, 0.0, 0.0);
+        let dw = cpu::slice_backward(&s, axis, start, &w);
+        acc.check(&format!("d {what}"), &grad(&x)?, &dw, 0.0, 0.0);
+    }
+    for (parts, rows, cols, axis) in [
+        (1, 3, 2, 1),
+        (3, 17, 1, 1),
+        (7, 1, 3, 0),
+        (13, 2, 5, 1),
+        (2, 64, 4099, 1),
+    ] {
+        let mut xs = Vec::new();
+        for i in 0..parts {
+            let shape = if axis == 0 {
+                [cols + i % 3, rows]
+            } else {
+                [rows, cols + i % 3]
+            };
+            xs.push(r.pair(g, &shape, -1.0, 1.0, true)?);
+        }
+        let ts: Vec<&super::Tensor> = xs.iter().map(|x| &x.0).collect();
+        let cs: Vec<&CpuTensor> = xs.iter().map(|x| &x.1).collect();
+        let want = cpu::concat(&cs, axis);
+        let w = r.cpu(&want.shape, -1.0, 1.0);
+        backprop(g, &w, || ops::concat(&ts, axis))?;
+        let what = format!("concat of {parts} along {axis} into {:?}", want.shape);
+        acc.check(
+            &what,
+            &read(&g.no_grad(|| ops::concat(&ts, axis))?)?,
+            &want,
+            0.0,
+            0.0,
+        );
+        let mut start = 0;
+        for (t, c) in &xs {
+            let dw = cpu::slice(&w, axis, start, c.shape[axis]);
+            acc.check(&format!("d {what}, from {start}"), &grad(t)?, &dw, 0.0, 0.0);
+            start += c.shape[axis];
         }
     }
     Ok(())

@@ -124,6 +124,7 @@ fn sweep(gpu: &Gpu, nodes: &[Node], loss: &Tensor, members: Option<&HashSet<u64>
     }
     let mut grads: HashMap<u64, Tensor> = HashMap::new();
     grads.insert(loss.id(), gpu.full(loss.shape(), 1.0)?);
+    let mut pending = Pending::default();
     for node in nodes.iter().rev() {
         let Some(g) = grads.remove(&node.out) else {
             continue;
@@ -137,7 +138,7 @@ fn sweep(gpu: &Gpu, nodes: &[Node], loss: &Tensor, members: Option<&HashSet<u64>
             debug_assert_eq!(gi.shape(), inp.shape(), "gradient shape of {}", inp.name());
             if inp.is_leaf() {
                 if members.is_none_or(|m| m.contains(&inp.id())) {
-                    accumulate_leaf(inp, &gi)?;
+                    accumulate_leaf(inp, gi, &mut pending)?;
                 }
             } else if let Some(prev) = grads.remove(&inp.id()) {
                 grads.insert(inp.id(), super::ops::add(&prev, &gi)?);
@@ -146,17 +147,53 @@ fn sweep(gpu: &Gpu, nodes: &[Node], loss: &Tensor, members: Option<&HashSet<u64>
             }
         }
     }
-    Ok(())
+    pending.flush()
 }
 
-fn accumulate_leaf(leaf: &Tensor, g: &Tensor) -> Result<()> {
+fn accumulate_leaf(leaf: &Tensor, g: Tensor, pending: &mut Pending) -> Result<()> {
     match leaf.grad() {
-        // In place: a parameter group's gradients live in one flat buffer the optimizer reads.
-        Some(acc) => super::ops::accumulate_into(&acc, g),
+        // In place: a parameter group's gradients live in one flat buffer the optimizer
+        // reads; added with others of the sweep, up to six a dispatch (`Pending`).
+        Some(acc) if !acc.same_buffer(&g) => pending.push(acc, g),
+        Some(acc) => super::ops::accumulate_into(&acc, &g),
         // A copy, never `g` itself: other nodes may hold the same tensor.
         None => {
-            leaf.set_grad(Some(super::ops::copy(g)?));
+            leaf.set_grad(Some(super::ops::copy(&g)?));
             Ok(())
         }
+    }
+}
+
+/// Leaf gradients waiting to be added into their accumulators, all in one buffer over
+/// disjoint ranges, at most `CONCAT_PARTS`: one `accumulate_parts` dispatch instead of one
+/// `accumulate` each (the world model's backward adds ~100). A gradient that does not fit
+/// (another buffer, a range already waiting, a full batch) sends the batch first, so every
+/// element receives its additions in the order they were produced: the same sums, bit for
+/// bit. Nothing reads an accumulator during the sweep; the sweep's end sends the rest.
+#[derive(Default)]
+struct Pending {
+    pairs: Vec<(Tensor, Tensor)>,
+}
+
+impl Pending {
+    fn push(&mut self, acc: Tensor, g: Tensor) -> Result<()> {
+        let overlaps =
+            |a: &Tensor, b: &Tensor| a.off() < b.off() + b.numel() && b.off() < a.off() + a.numel();
+        let fits = self.pairs.len() < super::ops::CONCAT_PARTS
+            && self
+                .pairs
+                .iter()
+                .all(|(a, _)| a.same_buffer(&acc) && !overlaps(a, &acc));
+        if !fits {
+            self.flush()?;
+        }
+        self.pairs.push((acc, g));
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        let pairs = std::mem::take(&mut self.pairs);
+        let refs: Vec<(&Tensor, &Tensor)> = pairs.iter().map(|(a, g)| (a, g)).collect();
+        super::ops::accumulate_parts(&refs)
     }
 }

@@ -46,7 +46,10 @@ pub use rel_pos_attention::{
     RelAttention, rel_pos_attention, rel_pos_attention_ring, sinusoid_table,
 };
 pub use returns::{RETURN_NORM_MAX, ReturnConfig, lambda_returns, return_norm};
-pub use shape::{as_strided, broadcast_to, concat, permute, reshape, slice, split, write_slice};
+pub use shape::{
+    CONCAT_PARTS, accumulate_parts, as_strided, broadcast_to, concat, permute, reshape, slice,
+    split, write_slice,
+};
 pub use softmax::{log_softmax, softmax};
 pub use symlog_twohot::{TWOHOT_BINS, symlog_twohot_loss};
 

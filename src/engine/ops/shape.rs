@@ -3,6 +3,7 @@
 
 use super::{check_axis, check_rank, output, strides};
 use crate::engine::params::Params;
+use crate::engine::pool::GpuBuffer;
 use crate::engine::tensor::{Tensor, numel};
 use crate::error::{Error, Result};
 
@@ -223,42 +224,201 @@ pub fn concat(xs: &[&Tensor], axis: usize) -> Result<Tensor> {
     let mut out = first.shape().to_vec();
     out[axis] = xs.iter().map(|t| t.shape()[axis]).sum();
     let y = output(gpu, "concat", &out, xs)?;
-    let ys = strides(&out);
-    let mut start = 0;
-    let mut sizes = Vec::with_capacity(xs.len());
-    for t in xs {
-        strided(
-            t,
-            0,
-            &strides(t.shape()),
-            &y,
-            start * ys[axis],
-            &ys,
-            t.shape(),
-            1.0,
-            false,
-        )?;
-        start += t.shape()[axis];
-        sizes.push(t.shape()[axis]);
+    let layout = ConcatLayout::new(xs, axis);
+    for group in layout.groups() {
+        let mut bufs: Vec<&GpuBuffer> = group.iter().map(|&i| xs[i].buf()).collect();
+        bufs.resize(CONCAT_PARTS, xs[group[0]].buf());
+        bufs.push(y.buf());
+        let offs: Vec<usize> = group.iter().map(|&i| xs[i].off()).collect();
+        layout.dispatch(&y, &group, &offs, "concat_forward", &bufs, 0)?;
     }
     if y.requires_grad() {
+        let shapes: Vec<Vec<usize>> = xs.iter().map(|t| t.shape().to_vec()).collect();
         gpu.record(
             &y,
             xs.iter().map(|t| (*t).clone()).collect(),
-            Box::new(move |g, needs| {
-                let gpu = g.gpu();
-                gpu.no_grad(|| {
-                    let parts = split(g, axis, &sizes)?;
-                    Ok(parts
-                        .into_iter()
-                        .zip(needs)
-                        .map(|(p, n)| n.then_some(p))
-                        .collect())
-                })
-            }),
+            Box::new(move |g, needs| g.gpu().no_grad(|| layout.split(g, &shapes, needs))),
         );
     }
     Ok(y)
+}
+
+/// The most parts one `concat_forward` or `concat_backward` dispatch joins or splits: six
+/// and the joined tensor are the baseline's 7 storage bindings (`variants::BASELINE`).
+pub const CONCAT_PARTS: usize = 6;
+
+/// Where each part of a concatenation lies in the joined tensor, viewed as `outer` rows
+/// (the dimensions before the axis) of `width` columns (shaders/concat.wgsl).
+#[derive(Clone)]
+struct ConcatLayout {
+    outer: usize,
+    width: usize,
+    /// Per part: its row width (its axis and every dimension after it) and first column.
+    w: Vec<usize>,
+    col: Vec<usize>,
+}
+
+impl ConcatLayout {
+    fn new(xs: &[&Tensor], axis: usize) -> ConcatLayout {
+        let outer: usize = xs[0].shape()[..axis].iter().product();
+        let w: Vec<usize> = xs
+            .iter()
+            .map(|t| t.shape()[axis..].iter().product())
+            .collect();
+        let mut col = Vec::with_capacity(w.len());
+        let mut c = 0;
+        for &wi in &w {
+            col.push(c);
+            c += wi;
+        }
+        ConcatLayout {
+            outer,
+            width: c,
+            w,
+            col,
+        }
+    }
+
+    /// The non-empty parts by index, in dispatch-sized groups of consecutive parts.
+    fn groups(&self) -> Vec<Vec<usize>> {
+        if self.outer == 0 {
+            return Vec::new();
+        }
+        let parts: Vec<usize> = (0..self.w.len()).filter(|&i| self.w[i] > 0).collect();
+        parts.chunks(CONCAT_PARTS).map(<[usize]>::to_vec).collect()
+    }
+
+    /// One dispatch of `entry` over `group`'s columns of every joined row: `offs` are the
+    /// group's parts' offsets in their buffers, `bufs` the bindings after the parameters,
+    /// `mask` (backward) the parts written.
+    fn dispatch(
+        &self,
+        joined: &Tensor,
+        group: &[usize],
+        offs: &[usize],
+        entry: &str,
+        bufs: &[&GpuBuffer],
+        mask: usize,
+    ) -> Result<()> {
+        let col0 = self.col[group[0]];
+        let start: Vec<usize> = group.iter().map(|&i| self.col[i] - col0).collect();
+        let w: Vec<usize> = group.iter().map(|&i| self.w[i]).collect();
+        let n = self.outer * w.iter().sum::<usize>();
+        let p = Params::new()
+            .u(n)
+            .u(self.width)
+            .u(w.iter().sum())
+            .u(col0)
+            .u(group.len())
+            .u(joined.off())
+            .u(mask)
+            .arr(&start, 0)
+            .arr(&w, 0)
+            .arr(offs, 0);
+        joined.gpu().dispatch(
+            "concat",
+            entry,
+            &[],
+            bufs,
+            &p,
+            crate::engine::gpu::groups_1d(n),
+        )
+    }
+
+    /// The gradient of each part that `needs` one, from the joined gradient `g`: one
+    /// `concat_backward` dispatch per group of parts with at least one wanted.
+    fn split(
+        &self,
+        g: &Tensor,
+        shapes: &[Vec<usize>],
+        needs: &[bool],
+    ) -> Result<Vec<Option<Tensor>>> {
+        let gpu = g.gpu();
+        let grads: Vec<Option<Tensor>> = shapes
+            .iter()
+            .zip(needs)
+            .map(|(s, &n)| n.then(|| gpu.empty("concat grad", s, false)).transpose())
+            .collect::<Result<_>>()?;
+        for group in self.groups() {
+            // A part no gradient is wanted for binds a wanted one's buffer, unwritten.
+            let Some(wanted) = group.iter().find_map(|&i| grads[i].as_ref()) else {
+                continue;
+            };
+            let mut bufs: Vec<&GpuBuffer> = vec![g.buf()];
+            let mut offs = Vec::with_capacity(group.len());
+            let mut mask = 0;
+            for (j, &i) in group.iter().enumerate() {
+                let t = grads[i].as_ref().unwrap_or(wanted);
+                bufs.push(t.buf());
+                offs.push(t.off());
+                mask |= usize::from(grads[i].is_some()) << j;
+            }
+            bufs.resize(CONCAT_PARTS + 1, wanted.buf());
+            self.dispatch(g, &group, &offs, "concat_backward", &bufs, mask)?;
+        }
+        Ok(grads)
+    }
+}
+
+/// `acc_i += g_i` for up to six (accumulator, gradient) pairs in one dispatch
+/// (shaders/concat.wgsl, `accumulate_parts`): the accumulators are views into one buffer
+/// (a parameter group's flat gradients) over disjoint ranges, each gradient the shape of its
+/// accumulator and in another buffer. The same f32 additions as `accumulate_into` each.
+pub fn accumulate_parts(pairs: &[(&Tensor, &Tensor)]) -> Result<()> {
+    let Some(&(acc0, _)) = pairs.first() else {
+        return Ok(());
+    };
+    let fits = pairs.len() <= CONCAT_PARTS
+        && pairs.iter().all(|(acc, g)| {
+            acc.same_buffer(acc0) && !g.same_buffer(acc0) && acc.shape() == g.shape()
+        });
+    let disjoint = pairs.iter().enumerate().all(|(i, (a, _))| {
+        pairs[..i]
+            .iter()
+            .all(|(b, _)| a.off() + a.numel() <= b.off() || b.off() + b.numel() <= a.off())
+    });
+    if !fits || !disjoint {
+        return Err(Error::Invalid(format!(
+            "accumulate_parts: {} pairs must be at most {CONCAT_PARTS}, into disjoint ranges of \
+             one buffer, from other buffers, shapes equal",
+            pairs.len()
+        )));
+    }
+    let (mut start, mut w, mut offs, mut dst) = (vec![], vec![], vec![], vec![]);
+    let mut n = 0;
+    for (acc, g) in pairs {
+        start.push(n);
+        w.push(g.numel());
+        offs.push(g.off());
+        dst.push(acc.off());
+        n += g.numel();
+    }
+    if n == 0 {
+        return Ok(());
+    }
+    let mut bufs: Vec<&GpuBuffer> = pairs.iter().map(|(_, g)| g.buf()).collect();
+    bufs.resize(CONCAT_PARTS, pairs[0].1.buf());
+    bufs.push(acc0.buf());
+    let p = Params::new()
+        .u(n)
+        .u(n)
+        .u(n)
+        .u(0)
+        .u(pairs.len())
+        .u(0)
+        .u(0)
+        .arr(&start, 0)
+        .arr(&w, 0)
+        .arr(&offs, 0)
+        .arr(&dst, 0);
+    acc0.gpu().dispatch(
+        "concat",
+        "accumulate_parts",
+        &[],
+        &bufs,
+        &p,
+        crate::engine::gpu::groups_1d(n),
+    )
 }
 
 /// Overwrites `dst[…, start..start + len, …]` along `axis` with `src` in place (len =
