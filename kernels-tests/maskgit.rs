@@ -142,3 +142,89 @@ fn training_mask_counts_and_uniformity() {
         assert!((f - mean).abs() < 0.05, "token {t}: {f} vs {mean}");
     }
 }
+
+/// A random 0/1 mask (N, L) with about `p` ones.
+fn random_mask(r: &mut rand::rngs::StdRng, n: usize, l: usize, p: f32) -> Vec<f32> {
+    rand_vec(r, n * l, 0.0, 1.0)
+        .into_iter()
+        .map(|u| if u < p { 1.0 } else { 0.0 })
+        .collect()
+}
+
+/// `maskgit_tokens` against the CPU's where(mask, K, argmax(stoch)): exact (indices). Rows
+/// with ties (several equal maxima: the first wins) as well as one-hot rows; K = 1, 5, 32;
+/// one large case of more than a grid row of workgroups.
+#[test]
+fn pass_tokens_match_cpu_argmax_and_where() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(142);
+    for (n, l, k) in [(1, 1, 1), (3, 17, 5), (2, 257, 32), (64, 1100, 32)] {
+        // Values on a coarse grid, so rows have ties.
+        let sv: Vec<f32> = rand_vec(&mut r, n * l * k, 0.0, 4.0)
+            .into_iter()
+            .map(f32::floor)
+            .collect();
+        let st = g.upload("stoch", &[n, l, k], &sv).expect("stoch");
+        let mv = random_mask(&mut r, n, l, 0.4);
+        let mask = g.upload("mask", &[n, l], &mv).expect("mask");
+        let got = read(&ops::maskgit_tokens(&mask, &st, k).expect("tokens"));
+        let classes = cpu::argmax(&CpuTensor::from_f32(&[n, l, k], &sv));
+        let kt = CpuTensor::from_f32(&[1, 1], &[k as f32]);
+        let want = cpu::where_select(&CpuTensor::from_f32(&[n, l], &mv), &kt, &classes);
+        assert_close(&format!("tokens ({n}, {l}, {k})"), &got, &want, 0.0, 0.0);
+    }
+    let st = g.zeros(&[2, 3, 4]).expect("s");
+    let bad = g.zeros(&[2, 4]).expect("m");
+    assert!(ops::maskgit_tokens(&bad, &st, 4).is_err());
+}
+
+/// `maskgit_merge` against the ops it fuses on this device, bit for bit (the same sampling
+/// code, the same draws), and its kept rows against the CPU exactly; K = 1, 17, 32, with
+/// unimix, and one large case.
+#[test]
+fn pass_merge_is_the_sample_and_two_wheres_it_replaces() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(143);
+    for (n, l, k, mix) in [
+        (1, 1, 1, 0.0),
+        (3, 17, 17, 0.01),
+        (2, 257, 32, 0.01),
+        (64, 1100, 32, 0.0),
+    ] {
+        let (pred, pc) = pair(&g, &mut r, &[n, l, k], -3.0, 3.0);
+        let (logits, lc) = pair(&g, &mut r, &[n, l, k], -3.0, 3.0);
+        let (stoch, sc) = pair(&g, &mut r, &[n, l, k], 0.0, 1.0);
+        let mv = random_mask(&mut r, n, l, 0.5);
+        let mask = g.upload("mask", &[n, l], &mv).expect("mask");
+        let (seed, stream) = (11, 4);
+        let (ml, ms) =
+            ops::maskgit_merge(&mask, &pred, &logits, &stoch, mix, seed, stream).expect("merge");
+        let fresh = ops::categorical_sample(&pred, mix, seed, stream).expect("sample");
+        let m3 = mask.reshape(&[n, l, 1]).expect("m3");
+        let want_l = read(&ops::where_select(&m3, &pred, &logits).expect("w"));
+        let want_s = read(&ops::where_select(&m3, &fresh, &stoch).expect("w"));
+        let what = format!("merge ({n}, {l}, {k})");
+        assert_eq!(read(&ml), want_l, "{what}: logits");
+        assert_eq!(read(&ms), want_s, "{what}: stoch");
+        // And against the CPU: kept rows exactly; re-predicted rows are pred's and one-hot.
+        let mc = CpuTensor::from_f32(&[n, l, 1], &mv);
+        let cl = cpu::where_select(&mc, &pc, &lc);
+        assert_close(&format!("{what}: logits vs cpu"), &read(&ml), &cl, 0.0, 0.0);
+        let got_s = read(&ms);
+        for t in 0..n * l {
+            let row = &got_s[t * k..(t + 1) * k];
+            if mv[t] == 0.0 {
+                let want: Vec<f32> = sc.data[t * k..(t + 1) * k]
+                    .iter()
+                    .map(|&v| v as f32)
+                    .collect();
+                assert_eq!(row, &want[..], "{what}: kept row {t}");
+            } else {
+                assert_eq!(row.iter().sum::<f32>(), 1.0, "{what}: row {t} one-hot");
+            }
+        }
+    }
+    let x = g.zeros(&[2, 3, 4]).expect("x");
+    let bad = g.zeros(&[3, 2]).expect("m");
+    assert!(ops::maskgit_merge(&bad, &x, &x, &x, 0.0, 1, 2).is_err());
+}

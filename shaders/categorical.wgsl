@@ -5,7 +5,11 @@
 //   `categorical_entropy`: H = −Σ p ln p, and `categorical_log_prob`: Σ a_k ln p_k for a
 //     one-hot (or any weight) row a;
 //   `categorical_backward`: the gradients, by MODE: 0 straight-through (g through p),
-//     1 entropy, 2 log-prob.
+//     1 entropy, 2 log-prob;
+//   `maskgit_merge`: a MaskGIT decoding pass's update in one dispatch (issue 43): rows the
+//     pass re-predicted (mask a = 1) take its logits l and their sample (the same draw as
+//     `categorical_sample` of l, row for row), the others keep the previous logits g and
+//     sample `prev_stoch`: a sample and two where_selects before.
 // Every entry point uses the same four bindings (phony reads keep the unused ones in the
 // automatic layout, which the host's binding order relies on).
 
@@ -21,6 +25,9 @@ struct P {
     key0: u32,
     key1: u32,
     mix: f32,
+    // maskgit_merge: the previous sample's and the merged logits' offsets.
+    off_prev: u32,
+    off_merged: u32,
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
@@ -48,14 +55,8 @@ fn soft(base: u32, k: u32, st: vec2<f32>) -> f32 {
     return exp(l[base + k] - st.x - st.y);
 }
 
-@compute @workgroup_size(256)
-fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    _ = a[0];
-    _ = g[0];
-    _ = l[0];
-    let r = lin(gid, nwg);
-    if (r >= p.rows) { return; }
-    let base = p.off_l + r * p.k;
+// The inverse-CDF sample of row r (its first logit at `base`): Σ_{k<K−1} [u > cdf_k].
+fn sample_index(base: u32, r: u32) -> u32 {
     let st = stats(base);
     let u = f32(threefry(p.key0, p.key1, r, 0u).x >> 8u) * (1.0 / 16777216.0);
     let um = p.mix / f32(p.k);
@@ -65,8 +66,42 @@ fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
         cdf = cdf + (1.0 - p.mix) * soft(base, k, st) + um;
         idx = idx + select(0u, 1u, u > cdf);
     }
+    return idx;
+}
+
+@compute @workgroup_size(256)
+fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    _ = a[0];
+    _ = g[0];
+    _ = l[0];
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let idx = sample_index(p.off_l + r * p.k, r);
     for (var k = 0u; k < p.k; k = k + 1u) {
         out[p.off_out + r * p.k + k] = select(0.0, 1.0, k == idx);
+    }
+}
+
+@group(0) @binding(5) var<storage, read> prev_stoch: array<f32>;
+@group(0) @binding(6) var<storage, read_write> merged: array<f32>;
+
+@compute @workgroup_size(256)
+fn maskgit_merge(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let r = lin(gid, nwg);
+    if (r >= p.rows) { return; }
+    let o = r * p.k;
+    if (a[p.off_a + r] != 0.0) {
+        let base = p.off_l + o;
+        let idx = sample_index(base, r);
+        for (var k = 0u; k < p.k; k = k + 1u) {
+            out[p.off_out + o + k] = select(0.0, 1.0, k == idx);
+            merged[p.off_merged + o + k] = l[base + k];
+        }
+    } else {
+        for (var k = 0u; k < p.k; k = k + 1u) {
+            out[p.off_out + o + k] = prev_stoch[p.off_prev + o + k];
+            merged[p.off_merged + o + k] = g[p.off_g + o + k];
+        }
     }
 }
 

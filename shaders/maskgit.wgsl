@@ -11,6 +11,11 @@
 //   counted — the number of the sample's tokens before it in (conf, index) order — with no
 //   workgroup memory and no barrier. O(L) loads per token against the sort's O(log² L)
 //   barriered stages: the variant for short rows (engine/variants.rs, family `maskgit`).
+// `maskgit_tokens`, one invocation per token: a decoding pass's input, the mask token K
+//   where the pass re-predicts, the token's sampled class elsewhere (the first index of the
+//   max of its one-hot row, as `argmax`): argmax and where_select in one dispatch (issue 43).
+//   The pass's other fused step, the merge of its prediction, is categorical.wgsl's
+//   `maskgit_merge` (it samples).
 
 const MAXL: u32 = 1024u;
 
@@ -138,4 +143,31 @@ fn maskgit_select_count(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(
     var n = ps.fixed_n;
     if (ps.has_counts == 1u) { n = u32(counts[ps.off_counts + smp]); }
     mask[t] = select(0.0, 1.0, rank < n);
+}
+
+struct T {
+    tokens: u32,
+    k: u32,
+    off_mask: u32,
+    off_s: u32,
+    mask_token: f32,
+}
+
+@group(0) @binding(0) var<uniform> pt: T;
+@group(0) @binding(1) var<storage, read> tmask: array<f32>;
+@group(0) @binding(2) var<storage, read> tstoch: array<f32>;
+@group(0) @binding(3) var<storage, read_write> tokens: array<f32>;
+
+@compute @workgroup_size(256)
+fn maskgit_tokens(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let t = gid.x + gid.y * nwg.x * 256u;
+    if (t >= pt.tokens) { return; }
+    let b = pt.off_s + t * pt.k;
+    var best = tstoch[b];
+    var arg = 0u;
+    for (var c = 1u; c < pt.k; c = c + 1u) {
+        let v = tstoch[b + c];
+        if (v > best) { best = v; arg = c; }
+    }
+    tokens[t] = select(f32(arg), pt.mask_token, tmask[pt.off_mask + t] != 0.0);
 }

@@ -14,6 +14,7 @@ binary can be compared with itself on two drivers:
 """
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -45,15 +46,23 @@ def main() -> int:
                 with open(out) as f:
                     data = json.load(f)
                 for fig in data["figures"]:
-                    key = (fig["bench"], fig["case"])
+                    # A case names the variant it ran ("… (packed)"): binaries that choose
+                    # differently still share the row.
+                    case = re.sub(r" \([a-z0-9_]+\)$", "", fig["case"])
+                    key = (fig["bench"], case)
                     units[key] = fig["unit"]
                     figs.setdefault(key, {}).setdefault(b, []).append(fig["value"])
             print(f"round {r + 1}/{rounds} done", file=sys.stderr)
     for key, per in figs.items():
         print(f"{key[0]} / {key[1]} ({units[key]}):")
+        if bins[0] not in per:
+            continue
         base = statistics.median(per[bins[0]])
         for b in bins:
-            vals = per[b]
+            vals = per.get(b)
+            if not vals:
+                print(f"  {b[-60:]:<60} (no figure)")
+                continue
             med = statistics.median(vals)
             print(
                 f"  {b[-60:]:<60} median {med:10.4f}  min {min(vals):10.4f}  max {max(vals):10.4f}"

@@ -709,6 +709,60 @@ fn maskgit(g: &Gpu, acc: &mut Acc) -> Result<()> {
             0.0,
         );
     }
+    // A decoding pass's fused steps (exact): tokens = where(mask, K, argmax(stoch)), and the
+    // merge's kept rows (its sampled rows are the categorical family's draw).
+    for (n, l, k) in [(1, 1, 1), (3, 17, 5), (2, 257, 32)] {
+        let (st, sc) = r.pair(g, &[n, l, k], 0.0, 1.0, false)?;
+        let (pred, _) = r.pair(g, &[n, l, k], -2.0, 2.0, false)?;
+        let (lg, lc) = r.pair(g, &[n, l, k], -2.0, 2.0, false)?;
+        let mv: Vec<f32> = r
+            .vec(n * l, 0.0, 1.0)
+            .into_iter()
+            .map(|u| if u < 0.5 { 1.0 } else { 0.0 })
+            .collect();
+        let mask = g.upload("mask", &[n, l], &mv)?;
+        let mc = CpuTensor::from_f32(&[n, l], &mv);
+        let kt = CpuTensor::from_f32(&[1, 1], &[k as f32]);
+        let want = cpu::where_select(&mc, &kt, &cpu::argmax(&sc));
+        let what = format!("tokens ({n}, {l}, {k})");
+        acc.check(
+            &what,
+            &read(&ops::maskgit_tokens(&mask, &st, k)?)?,
+            &want,
+            0.0,
+            0.0,
+        );
+        let (ml, ms) = ops::maskgit_merge(&mask, &pred, &lg, &st, 0.01, 5, 6)?;
+        let (ml, ms) = (read(&ml)?, read(&ms)?);
+        let kept: Vec<usize> = (0..n * l).filter(|&t| mv[t] == 0.0).collect();
+        let pick = |v: &[f32]| -> Vec<f32> {
+            kept.iter()
+                .flat_map(|&t| v[t * k..(t + 1) * k].to_vec())
+                .collect()
+        };
+        let pick_c = |c: &CpuTensor| -> CpuTensor {
+            let d = kept
+                .iter()
+                .flat_map(|&t| c.data[t * k..(t + 1) * k].to_vec())
+                .collect();
+            CpuTensor::new(&[kept.len() * k], d)
+        };
+        let what = format!("merge ({n}, {l}, {k}), kept rows");
+        acc.check(
+            &format!("{what}: logits"),
+            &pick(&ml),
+            &pick_c(&lc),
+            0.0,
+            0.0,
+        );
+        acc.check(
+            &format!("{what}: stoch"),
+            &pick(&ms),
+            &pick_c(&sc),
+            0.0,
+            0.0,
+        );
+    }
     Ok(())
 }
 

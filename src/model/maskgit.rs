@@ -231,26 +231,38 @@ impl MaskGit {
                 None => self.predict(p, tokens, c, off),
             }
         };
-        let mask_tok = gpu.full(&[1, 1], self.mask_token() as f32)?;
         let all_masked = gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?;
         let mut logits = predict(&all_masked)?.reshape(&[n, l, k])?;
         let mut stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
         let mut prev_mask: Option<Tensor> = None;
+        // Off the tape each pass's small steps are fused: its tokens in one dispatch
+        // (argmax + where), its merge in another (sample + two wheres); the same values.
+        // On the tape (the weight is a parameter: recording) the ops, with their gradients.
+        let mask_tok = if gpu.wants_grad(&[self.inp.weight(p)?]) {
+            Some(gpu.full(&[1, 1], self.mask_token() as f32)?)
+        } else {
+            None
+        };
         for (s, &count) in ops::maskgit_schedule(steps, l).iter().enumerate().skip(1) {
             let conf =
                 ops::maskgit_confidence(&logits, &stoch, prev_mask.as_ref(), seed, stream(s, 1))?;
             let mask = ops::maskgit_select(&conf, ops::Count::Fixed(count))?; // (N, L)
-            let classes = ops::argmax(&stoch)?; // (N, L)
-            let tokens = ops::where_select(&mask, &mask_tok, &classes)?.reshape(&[
-                n,
-                self.grid2,
-                self.groups,
-            ])?;
+            let tokens = match &mask_tok {
+                None => ops::maskgit_tokens(&mask, &stoch, self.mask_token())?,
+                Some(t) => ops::where_select(&mask, t, &ops::argmax(&stoch)?)?,
+            }
+            .reshape(&[n, self.grid2, self.groups])?;
             let pred = predict(&tokens)?.reshape(&[n, l, k])?;
-            let fresh = ops::categorical_sample(&pred, mix, seed, stream(s, 0))?;
-            let m3 = mask.reshape(&[n, l, 1])?;
-            logits = ops::where_select(&m3, &pred, &logits)?;
-            stoch = ops::where_select(&m3, &fresh, &stoch)?;
+            (logits, stoch) = if mask_tok.is_none() {
+                ops::maskgit_merge(&mask, &pred, &logits, &stoch, mix, seed, stream(s, 0))?
+            } else {
+                let fresh = ops::categorical_sample(&pred, mix, seed, stream(s, 0))?;
+                let m3 = mask.reshape(&[n, l, 1])?;
+                (
+                    ops::where_select(&m3, &pred, &logits)?,
+                    ops::where_select(&m3, &fresh, &stoch)?,
+                )
+            };
             prev_mask = Some(mask);
         }
         Ok((logits.reshape(&full)?, stoch.reshape(&full)?))

@@ -101,6 +101,70 @@ pub fn categorical_sample(logits: &Tensor, mix: f32, seed: u64, stream: u64) -> 
     Ok(out)
 }
 
+/// A MaskGIT decoding pass's update (`maskgit_merge` in shaders/categorical.wgsl): where
+/// `mask` (N, L) is 1, `pred` (N, L, K) and its unimixed sample (the draw
+/// `categorical_sample(pred, mix, seed, stream)` makes, row for row); elsewhere `logits`
+/// and `stoch`. → (logits, stoch), each (N, L, K); no gradient. One dispatch where a sample
+/// and two `where_select`s were three, with the same values.
+pub fn maskgit_merge(
+    mask: &Tensor,
+    pred: &Tensor,
+    logits: &Tensor,
+    stoch: &Tensor,
+    mix: f32,
+    seed: u64,
+    stream: u64,
+) -> Result<(Tensor, Tensor)> {
+    let (rows, k) = rows_k("maskgit_merge", pred, mix)?;
+    let s = pred.shape();
+    if s.len() != 3 || logits.shape() != s || stoch.shape() != s || mask.shape() != &s[..2] {
+        return Err(Error::Shape(format!(
+            "maskgit_merge: pred {s:?}, logits {:?} and stoch {:?} must be equal (N, L, K), \
+             mask {:?} (N, L)",
+            logits.shape(),
+            stoch.shape(),
+            mask.shape()
+        )));
+    }
+    let gpu = pred.gpu();
+    if gpu.wants_grad(&[mask, pred, logits, stoch]) {
+        return Err(Error::Invalid(
+            "maskgit_merge has no gradient: call it off the tape (imagination, acting)".into(),
+        ));
+    }
+    let merged = gpu.empty("maskgit logits", s, false)?;
+    let sampled = gpu.empty("maskgit stoch", s, false)?;
+    let key = rng::stream_key(seed, stream);
+    let p = params(
+        rows,
+        k,
+        pred,
+        mask.off(),
+        logits.off(),
+        sampled.off(),
+        key,
+        mix,
+    )
+    .u(stoch.off())
+    .u(merged.off());
+    gpu.dispatch(
+        "categorical",
+        "maskgit_merge",
+        &[],
+        &[
+            pred.buf(),
+            mask.buf(),
+            logits.buf(),
+            sampled.buf(),
+            stoch.buf(),
+            merged.buf(),
+        ],
+        &p,
+        groups_1d(rows),
+    )?;
+    Ok((merged, sampled))
+}
+
 /// One-hot of the first argmax per row; gradient straight through to the logits
 /// (`onehot + l − sg(l)`; the forward value is the exact one-hot).
 pub fn categorical_mode(logits: &Tensor) -> Result<Tensor> {

@@ -543,13 +543,11 @@ pub(crate) fn conv2d_variant(
         ))
     })?;
     if spec.k == 1 && spec.stride == 1 && spec.pad == [0; 4] {
-        // 1×1: a matmul over pixels (the selected matmul variant), differentiable as such.
+        // 1×1: a Linear layer over pixels (the selected matmul variant, the bias in its
+        // store where the variant can: the same values as a product and an add, one
+        // dispatch fewer), differentiable as such.
         let flat = x.reshape(&[s.b * s.h * s.w, s.cin])?;
-        let y = flat.matmul(&w.reshape(&[s.cin, s.cout])?)?;
-        let y = match bias {
-            Some(b) => y.add(b)?,
-            None => y,
-        };
+        let y = super::linear(&flat, &w.reshape(&[s.cin, s.cout])?, bias)?;
         return y.reshape(&[s.b, s.h, s.w, s.cout]);
     }
     let gpu = x.gpu().clone();

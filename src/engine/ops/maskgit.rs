@@ -143,6 +143,37 @@ pub fn maskgit_confidence(
     Ok(conf)
 }
 
+/// A decoding pass's input tokens (N, L): `mask_token` where `mask` (N, L) is 1, elsewhere the
+/// class sampled in `stoch` (N, L, K) (its first maximum, as `argmax`); no gradient. One
+/// dispatch where an argmax and a `where_select` were two, with the same values.
+pub fn maskgit_tokens(mask: &Tensor, stoch: &Tensor, mask_token: usize) -> Result<Tensor> {
+    let s = stoch.shape();
+    if s.len() != 3 || s[2] == 0 || mask.shape() != &s[..2] {
+        return Err(Error::Shape(format!(
+            "maskgit_tokens: stoch {s:?} must be (N, L, K) with K ≥ 1, mask {:?} (N, L)",
+            mask.shape()
+        )));
+    }
+    let gpu = stoch.gpu();
+    let (n, l, k) = (s[0], s[1], s[2]);
+    let tokens = gpu.empty("maskgit tokens", &[n, l], false)?;
+    let p = Params::new()
+        .u(n * l)
+        .u(k)
+        .u(mask.off())
+        .u(stoch.off())
+        .f(mask_token as f32);
+    gpu.dispatch(
+        "maskgit",
+        "maskgit_tokens",
+        &[],
+        &[mask.buf(), stoch.buf(), tokens.buf()],
+        &p,
+        groups_1d(n * l),
+    )?;
+    Ok(tokens)
+}
+
 /// The per-sample token counts of the training mask: r = `rng::uniform(key(seed, stream), i)`,
 /// n = max(1, ⌊cos(π/2·r)·L⌋), computed on the host so every adapter gets the same n.
 pub fn maskgit_train_counts(samples: usize, tokens: usize, seed: u64, stream: u64) -> Vec<f32> {

@@ -23,7 +23,7 @@ mod softmax;
 mod symlog_twohot;
 
 pub use categorical::{
-    categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample,
+    categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample, maskgit_merge,
 };
 pub use categorical_kl::{KlGrad, categorical_kl, kl_loss};
 pub use conv2d::{ConvSpec, DEFAULT_CHUNK_FLOATS, conv_transpose2d, conv2d, set_conv_chunk_floats};
@@ -36,8 +36,8 @@ pub use index::{argmax, embedding, embedding_sum, one_hot};
 pub use kv_cache::kv_cache_append;
 pub use layer_norm::{add_layer_norm, layer_norm, layer_norm_silu};
 pub use maskgit::{
-    Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_train_counts,
-    maskgit_train_mask,
+    Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_tokens,
+    maskgit_train_counts, maskgit_train_mask,
 };
 pub use matmul::{linear, linear_relu, linear_stack, matmul, shape_class as matmul_shape_class};
 pub use random::{dropout, gumbel, uniform};
