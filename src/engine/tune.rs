@@ -384,22 +384,7 @@ impl Gpu {
         let secs = t0.elapsed().as_secs_f64();
         let mut picked = Vec::new();
         for class in f.classes {
-            // The variant with the least total time over the class's shapes.
-            let mut best: Option<(&'static str, f64)> = None;
-            let shaped = |v: &str| !cpu || variants::candidates(family, class, true).contains(&v);
-            for v in runnable.iter().filter(|v| shaped(v)) {
-                let total: f64 = timings
-                    .iter()
-                    .filter(|t| t.class == *class && t.variant == *v)
-                    .map(|t| t.seconds)
-                    .sum();
-                if total > 0.0 && best.is_none_or(|(_, b)| total < b) {
-                    best = Some((v, total));
-                }
-            }
-            let v = best
-                .map(|(v, _)| v)
-                .unwrap_or_else(|| variants::rule(family, class, cpu, |v| runnable.contains(&v)));
+            let v = pick_variant(family, class, cpu, &runnable, &timings);
             picked.push(Choice {
                 family,
                 class,
@@ -460,8 +445,53 @@ impl Gpu {
     }
 }
 
-/// Least wall time of `run` (which waits for the device) over a few repetitions within
-/// about a quarter of a second, after one untimed run (pipeline compilation, buffers).
+/// The tuned variant of (family, class): the one with the least total time over the class's
+/// shapes among those timed (on a CPU adapter, the rule's candidates), except that on a CPU
+/// adapter the rule's own variant stays unless another is faster than `RULE_MARGIN` of its
+/// time: the rule was chosen by whole updates (BENCHMARKS.md) and a product timed alone
+/// misses what a variant does around it (its extra dispatches, the caches it leaves), so it
+/// must not flip on the noise of one machine-minute (±40 % between runs here, issue 43).
+fn pick_variant(
+    family: &'static str,
+    class: &'static str,
+    cpu: bool,
+    runnable: &[&'static str],
+    timings: &[Timing],
+) -> &'static str {
+    let total_of = |v: &str| -> f64 {
+        timings
+            .iter()
+            .filter(|t| t.family == family && t.class == class && t.variant == v)
+            .map(|t| t.seconds)
+            .sum()
+    };
+    let shaped = |v: &str| !cpu || variants::candidates(family, class, true).contains(&v);
+    let mut best: Option<(&'static str, f64)> = None;
+    for &v in runnable.iter().filter(|v| shaped(v)) {
+        let total = total_of(v);
+        if total > 0.0 && best.is_none_or(|(_, b)| total < b) {
+            best = Some((v, total));
+        }
+    }
+    let rule = variants::rule(family, class, cpu, |v| runnable.contains(&v));
+    let rule_total = total_of(rule);
+    match best {
+        Some((v, t)) if !cpu || rule_total <= 0.0 || t < RULE_MARGIN * rule_total => v,
+        _ => rule,
+    }
+}
+
+/// On a CPU adapter, how much faster than the rule's variant (its total time over the class's
+/// shapes) a tuned one must be to replace it.
+const RULE_MARGIN: f64 = 0.85;
+
+/// Runs of `run` recorded back to back per timed submission: in an update a product is one
+/// of many dispatches in one pass, never submitted and waited alone, and on lavapipe the wait
+/// (0.1-0.2 ms) is larger than a small product (issue 43).
+const RUNS_PER_WAIT: usize = 4;
+
+/// Least wall time of one `run` over a few timed submissions of `RUNS_PER_WAIT` runs each,
+/// within about a quarter of a second, after one untimed run (pipeline compilation, buffers).
 fn time_it(gpu: &Gpu, mut run: impl FnMut() -> Result<()>) -> Result<f64> {
     run()?;
     gpu.finish()?;
@@ -469,9 +499,11 @@ fn time_it(gpu: &Gpu, mut run: impl FnMut() -> Result<()>) -> Result<f64> {
     let start = Instant::now();
     for _ in 0..5 {
         let t0 = Instant::now();
-        run()?;
+        for _ in 0..RUNS_PER_WAIT {
+            run()?;
+        }
         gpu.finish()?;
-        best = best.min(t0.elapsed().as_secs_f64());
+        best = best.min(t0.elapsed().as_secs_f64() / RUNS_PER_WAIT as f64);
         if start.elapsed().as_secs_f64() > 0.25 {
             break;
         }
@@ -699,6 +731,37 @@ fn tune_mha(gpu: &Gpu, runnable: &[&'static str]) -> Result<Vec<Timing>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cpu_adapter_keeps_the_rule_unless_another_variant_is_clearly_faster() {
+        let t = |variant: &str, seconds: f64| Timing {
+            family: "matmul".into(),
+            class: "big".into(),
+            variant: variant.into(),
+            shape: "s".into(),
+            seconds,
+        };
+        let runnable = ["packed", "shuffle", "fast", "general"];
+        // The rule's is `packed`; shuffle 10 % faster: noise, the rule stays.
+        let close = [t("packed", 1.0), t("shuffle", 0.9), t("fast", 2.0)];
+        assert_eq!(
+            pick_variant("matmul", "big", true, &runnable, &close),
+            "packed"
+        );
+        // 20 % faster: shuffle.
+        let clear = [t("packed", 1.0), t("shuffle", 0.8), t("fast", 2.0)];
+        assert_eq!(
+            pick_variant("matmul", "big", true, &runnable, &clear),
+            "shuffle"
+        );
+        // A GPU takes the fastest as timed.
+        let gpu = ["general", "tiled_vec4"];
+        let times = [t("general", 1.0), t("tiled_vec4", 0.95)];
+        assert_eq!(
+            pick_variant("matmul", "big", false, &gpu, &times),
+            "tiled_vec4"
+        );
+    }
 
     #[test]
     fn the_cache_key_changes_with_the_driver_version() {
