@@ -294,6 +294,99 @@ fn accumulate_parts_adds_each_gradient_into_its_range() {
     assert!(ops::accumulate_parts(&[(&acc, &y)]).is_err());
 }
 
+/// `write_slices`: several in-place slice writes, up to three a dispatch, against a plain
+/// loop (the destination with the slice overwritten): 1, 3 and 5 writes (across a
+/// dispatch's three), along the first, middle and last axis, one large, and a source that
+/// lies in a destination's buffer. Exact copies: tolerance 0.
+#[test]
+fn write_slices_match_cpu_in_one_dispatch_per_three() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(55);
+    // (dst shape, axis, start, len along the axis) per write.
+    type Write = (Vec<usize>, usize, usize, usize);
+    let cases: Vec<Vec<Write>> = vec![
+        vec![(vec![3, 17], 1, 16, 1)],
+        vec![
+            (vec![4, 9, 8], 1, 3, 1),
+            (vec![4, 9, 8], 1, 3, 1),
+            (vec![4, 9], 1, 3, 1),
+        ],
+        vec![
+            (vec![5], 0, 1, 3),
+            (vec![2, 3, 257], 2, 100, 157),
+            (vec![17, 3], 0, 0, 17),
+            (vec![1, 4, 5], 2, 4, 1),
+            (vec![64, 17, 512], 1, 16, 1),
+        ],
+    ];
+    for writes in &cases {
+        let mut dsts = Vec::new();
+        let mut wants = Vec::new();
+        let mut srcs = Vec::new();
+        for (shape, axis, start, len) in writes {
+            let (d, dc) = pair(&g, &mut r, shape, -1.0, 1.0);
+            let mut ss = shape.clone();
+            ss[*axis] = *len;
+            let (src, sc) = pair(&g, &mut r, &ss, -1.0, 1.0);
+            // The plain loop: every element of the source to its place in the destination.
+            let mut want = dc.clone();
+            let dst_strides: Vec<usize> = (0..shape.len())
+                .map(|d| shape[d + 1..].iter().product())
+                .collect();
+            for i in 0..sc.data.len() {
+                let mut rem = i;
+                let mut off = 0;
+                for d in (0..ss.len()).rev() {
+                    let idx = rem % ss[d];
+                    rem /= ss[d];
+                    off += (idx + if d == *axis { *start } else { 0 }) * dst_strides[d];
+                }
+                want.data[off] = sc.data[i];
+            }
+            dsts.push(d);
+            wants.push(want);
+            srcs.push(src);
+        }
+        let list: Vec<_> = writes
+            .iter()
+            .enumerate()
+            .map(|(i, (_, axis, start, _))| (&dsts[i], *axis, *start, &srcs[i]))
+            .collect();
+        let d0 = g.exec_stats().dispatches;
+        ops::write_slices(&list).expect("write_slices");
+        let what = format!("{} writes", writes.len());
+        assert_eq!(
+            (g.exec_stats().dispatches - d0) as usize,
+            writes.len().div_ceil(ops::WRITE_PARTS),
+            "{what}: dispatches"
+        );
+        for (i, (d, want)) in dsts.iter().zip(&wants).enumerate() {
+            assert_close(
+                &format!("{what}: destination {i}"),
+                &read(d),
+                want,
+                0.0,
+                0.0,
+            );
+        }
+    }
+    // A source in a destination's buffer (x written over itself, through a view of the same
+    // buffer, beside a write of x into z) is copied first, not bound read-only and
+    // read-write in one dispatch (wgpu would refuse it at the next sync).
+    let (x, xc) = pair(&g, &mut r, &[3, 4], -1.0, 1.0);
+    let same = x.reshape(&[3, 4]).expect("view of x's buffer");
+    let (z, zc) = pair(&g, &mut r, &[6, 4], -1.0, 1.0);
+    ops::write_slices(&[(&z, 0, 3, &same), (&x, 0, 0, &same)]).expect("write");
+    let mut want_z = zc.clone();
+    want_z.data[12..].copy_from_slice(&xc.data);
+    assert_close("z rows 3.. = x", &read(&z), &want_z, 0.0, 0.0);
+    assert_close("x unchanged", &read(&x), &xc, 0.0, 0.0);
+    let y = g.zeros(&[2, 4]).expect("y");
+    // Shapes that do not fit are refused by name.
+    let bad = ops::write_slices(&[(&y, 0, 1, &x)]).expect_err("too long");
+    assert!(bad.to_string().contains("does not fit"), "{bad}");
+}
+
 #[test]
 fn reshape_is_a_view_with_gradient_and_checks_sizes() {
     let Some(g) = gpu() else { return };

@@ -1,7 +1,8 @@
 // Up to 6 tensors in one dispatch: their concatenation along one axis (`concat_forward`),
 // its backward, the split of the joined gradient (`concat_backward`), and their sum into
 // ranges of one buffer (`accumulate_parts`: parameters' gradients into their group's flat
-// gradient buffer).
+// gradient buffer); and up to 3 slices written into 3 tensors (`write_parts`: an imagined
+// step's keys, values and flag into the ring cache).
 //
 // Why: through the strided copy or `accumulate` each part is a dispatch of its own, and on
 // lavapipe a dependent dispatch costs 25-45 µs before it does any work; the agent update
@@ -30,8 +31,11 @@ struct Concat {
     start: array<vec4<u32>, 2>,
     w: array<vec4<u32>, 2>,
     off: array<vec4<u32>, 2>,
-    // accumulate_parts: where each part is added in the destination buffer (elements).
+    // accumulate_parts: where each part is added in the destination buffer (elements);
+    // write_parts: where each part's first row goes in its destination.
     dst: array<vec4<u32>, 2>,
+    // write_parts: each destination's row stride (elements).
+    dst_row: array<vec4<u32>, 2>,
 }
 
 const MAX_PARTS: u32 = 6u;
@@ -136,5 +140,33 @@ fn concat_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_w
         case 3u: { d3[i] = v; }
         case 4u: { d4[i] = v; }
         default: { d5[i] = v; }
+    }
+}
+
+@group(0) @binding(0) var<uniform> pw: Concat;
+@group(0) @binding(1) var<storage, read> w0: array<f32>;
+@group(0) @binding(2) var<storage, read> w1: array<f32>;
+@group(0) @binding(3) var<storage, read> w2: array<f32>;
+@group(0) @binding(4) var<storage, read_write> t0: array<f32>;
+@group(0) @binding(5) var<storage, read_write> t1: array<f32>;
+@group(0) @binding(6) var<storage, read_write> t2: array<f32>;
+
+// Part i, rows of w_i contiguous elements from off_i, overwrites the rows of destination i
+// from dst_i, dst_row_i apart: element j of the part (row j / w_i, column j mod w_i). The
+// parts one after another in the index space (start_i = Σ_{k<i} outer_k·w_k).
+@compute @workgroup_size(256)
+fn write_parts(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let e = lin(gid, nwg);
+    if (e >= pw.n) { return; }
+    let part = part_of(e, pw.start, pw.parts);
+    let j = e - at(pw.start, part);
+    let w = at(pw.w, part);
+    let row = j / w;
+    let d = at(pw.dst, part) + row * at(pw.dst_row, part) + (j - row * w);
+    let i = at(pw.off, part) + j;
+    switch part {
+        case 0u: { t0[d] = w0[i]; }
+        case 1u: { t1[d] = w1[i]; }
+        default: { t2[d] = w2[i]; }
     }
 }

@@ -224,7 +224,8 @@ fn elementwise(g: &Gpu, acc: &mut Acc) -> Result<()> {
 }
 
 /// Permute, slice and concat (1, 3, 7 and 13 parts: across the six a concat dispatch takes,
-/// one large), forward and backward: exact copies, tolerance 0.
+/// one large), forward and backward, and four slices written in place (across the three a
+/// dispatch takes): exact copies, tolerance 0.
 fn shape(g: &Gpu, acc: &mut Acc) -> Result<()> {
     let mut r = Seeded::new(12);
     for (s, perm) in [(vec![3, 17], vec![1, 0]), (vec![2, 3, 257], vec![2, 0, 1])] {
@@ -298,6 +299,33 @@ fn shape(g: &Gpu, acc: &mut Acc) -> Result<()> {
             acc.check(&format!("d {what}, from {start}"), &grad(t)?, &dw, 0.0, 0.0);
             start += c.shape[axis];
         }
+    }
+    // Slices written in place, three a dispatch (the ring cache's step): each destination
+    // against its CPU concat of the rows before, the slice and the rows after.
+    let mut dsts = Vec::new();
+    let mut wants = Vec::new();
+    let mut srcs = Vec::new();
+    for (rows, len, cols, at) in [(4, 9, 8, 3), (2, 17, 1, 16), (3, 5, 257, 0), (1, 3, 2, 1)] {
+        let (d, dc) = r.pair(g, &[rows, len, cols], -1.0, 1.0, false)?;
+        let (s, sc) = r.pair(g, &[rows, 1, cols], -1.0, 1.0, false)?;
+        let before = cpu::slice(&dc, 1, 0, at);
+        let after = cpu::slice(&dc, 1, at + 1, len - at - 1);
+        wants.push(cpu::concat(&[&before, &sc, &after], 1));
+        dsts.push(d);
+        srcs.push(s);
+    }
+    let writes: Vec<_> = (0..dsts.len())
+        .map(|i| (&dsts[i], 1, [3, 16, 0, 1][i], &srcs[i]))
+        .collect();
+    ops::write_slices(&writes)?;
+    for (i, (d, want)) in dsts.iter().zip(&wants).enumerate() {
+        acc.check(
+            &format!("write_slices, destination {i}"),
+            &read(d)?,
+            want,
+            0.0,
+            0.0,
+        );
     }
     Ok(())
 }

@@ -30,6 +30,9 @@ pub struct MaskGit {
     classes: usize,
     proj: usize,
     width: usize,
+    /// The first pass's all-masked tokens by sample count: a constant, filled once instead
+    /// of at every imagined step (a fill dispatch each).
+    all_masked: std::cell::RefCell<std::collections::HashMap<usize, Tensor>>,
 }
 
 impl MaskGit {
@@ -111,6 +114,7 @@ impl MaskGit {
             classes: cfg.classes,
             proj: cfg.proj_channels,
             width: wm,
+            all_masked: Default::default(),
         })
     }
 
@@ -231,7 +235,11 @@ impl MaskGit {
                 None => self.predict(p, tokens, c, off),
             }
         };
-        let all_masked = gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?;
+        let all_masked = match self.all_masked.borrow().get(&n) {
+            Some(t) => t.clone(),
+            None => gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?,
+        };
+        self.all_masked.borrow_mut().insert(n, all_masked.clone());
         let mut logits = predict(&all_masked)?.reshape(&[n, l, k])?;
         let mut stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
         let mut prev_mask: Option<Tensor> = None;

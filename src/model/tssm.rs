@@ -243,7 +243,6 @@ impl TemporalTransformer {
             )));
         }
         let free = (ring.start + self.context) % s;
-        ops::write_slice(&ring.flags, 1, free, flags)?;
         if ring.pos.is_empty() {
             let table = self.table(x.gpu(), s)?;
             ring.pos = x.gpu().no_grad(|| {
@@ -254,11 +253,25 @@ impl TemporalTransformer {
             })?;
         }
         let mut x = x.clone();
-        for ((blk, kv), pos) in self.blocks.iter().zip(&ring.blocks).zip(&ring.pos) {
+        for (i, ((blk, kv), pos)) in self
+            .blocks
+            .iter()
+            .zip(&ring.blocks)
+            .zip(&ring.pos)
+            .enumerate()
+        {
             let (q, own) = blk.qkv(p, &x)?;
-            ops::write_slice(&kv.k, 1, free, &own.k)?;
-            ops::write_slice(&kv.v, 1, free, &own.v)?;
+            // The step's keys and values over the free row, and (before the first block
+            // attends) its flag: one dispatch.
+            let mut writes = vec![(&kv.k, 1, free, &own.k), (&kv.v, 1, free, &own.v)];
+            if i == 0 {
+                writes.push((&ring.flags, 1, free, flags));
+            }
+            ops::write_slices(&writes)?;
             x = blk.forward_ring(p, &x, &q, kv, pos, &ring.flags, shifted, ring.start)?;
+        }
+        if self.blocks.is_empty() {
+            ops::write_slice(&ring.flags, 1, free, flags)?;
         }
         ring.start = (ring.start + 1) % s;
         Ok(x)

@@ -47,8 +47,8 @@ pub use rel_pos_attention::{
 };
 pub use returns::{RETURN_NORM_MAX, ReturnConfig, lambda_returns, return_norm};
 pub use shape::{
-    CONCAT_PARTS, accumulate_parts, as_strided, broadcast_to, concat, permute, reshape, slice,
-    split, write_slice,
+    CONCAT_PARTS, WRITE_PARTS, accumulate_parts, as_strided, broadcast_to, concat, permute,
+    reshape, slice, split, write_slice, write_slices,
 };
 pub use softmax::{log_softmax, softmax};
 pub use symlog_twohot::{TWOHOT_BINS, symlog_twohot_loss};

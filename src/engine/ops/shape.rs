@@ -425,26 +425,7 @@ pub fn accumulate_parts(pairs: &[(&Tensor, &Tensor)]) -> Result<()> {
 /// src's size on that axis; every other axis equal); no gradient. Imagination writes each
 /// step's keys into its ring cache this way.
 pub fn write_slice(dst: &Tensor, axis: usize, start: usize, src: &Tensor) -> Result<()> {
-    check_axis("write_slice", dst, axis)?;
-    super::same_gpu("write_slice", dst, src)?;
-    let ok = src.rank() == dst.rank()
-        && (0..dst.rank()).all(|d| d == axis || src.shape()[d] == dst.shape()[d])
-        && start + src.shape()[axis] <= dst.shape()[axis];
-    if !ok {
-        return Err(Error::Shape(format!(
-            "write_slice: `{}` {:?} does not fit `{}` {:?} at {start} along axis {axis}",
-            src.name(),
-            src.shape(),
-            dst.name(),
-            dst.shape()
-        )));
-    }
-    if dst.requires_grad() {
-        return Err(Error::Invalid(format!(
-            "write_slice: `{}` is on the tape; an in-place write would break its gradient",
-            dst.name()
-        )));
-    }
+    check_write("write_slice", dst, axis, start, src)?;
     let ds = strides(dst.shape());
     strided(
         src,
@@ -457,6 +438,107 @@ pub fn write_slice(dst: &Tensor, axis: usize, start: usize, src: &Tensor) -> Res
         1.0,
         false,
     )
+}
+
+fn check_write(op: &str, dst: &Tensor, axis: usize, start: usize, src: &Tensor) -> Result<()> {
+    check_axis(op, dst, axis)?;
+    super::same_gpu(op, dst, src)?;
+    let ok = src.rank() == dst.rank()
+        && (0..dst.rank()).all(|d| d == axis || src.shape()[d] == dst.shape()[d])
+        && start + src.shape()[axis] <= dst.shape()[axis];
+    if !ok {
+        return Err(Error::Shape(format!(
+            "{op}: `{}` {:?} does not fit `{}` {:?} at {start} along axis {axis}",
+            src.name(),
+            src.shape(),
+            dst.name(),
+            dst.shape()
+        )));
+    }
+    if dst.requires_grad() {
+        return Err(Error::Invalid(format!(
+            "{op}: `{}` is on the tape; an in-place write would break its gradient",
+            dst.name()
+        )));
+    }
+    Ok(())
+}
+
+/// The most slices one `write_slices` dispatch writes.
+pub const WRITE_PARTS: usize = 3;
+
+/// Several `write_slice`s, `(dst, axis, start, src)` each, up to `WRITE_PARTS` a dispatch
+/// (`write_parts` in shaders/concat.wgsl): an imagined step's keys, values and flag go into
+/// the ring cache in one dispatch instead of three. The destinations must not overlap one
+/// another; the same values as each `write_slice`.
+pub fn write_slices(writes: &[(&Tensor, usize, usize, &Tensor)]) -> Result<()> {
+    for &(dst, axis, start, src) in writes {
+        check_write("write_slices", dst, axis, start, src)?;
+    }
+    for group in writes.chunks(WRITE_PARTS) {
+        // A source in a destination's buffer would be bound read-only and read-write.
+        let copies: Vec<Option<Tensor>> = group
+            .iter()
+            .map(|&(_, _, _, src)| {
+                if group.iter().any(|&(d, _, _, _)| d.same_buffer(src)) {
+                    super::copy(src).map(Some)
+                } else {
+                    Ok(None)
+                }
+            })
+            .collect::<Result<_>>()?;
+        let (mut start, mut w, mut offs, mut dst, mut dst_row) =
+            (vec![], vec![], vec![], vec![], vec![]);
+        let mut srcs: Vec<&Tensor> = Vec::new();
+        let mut dsts: Vec<&Tensor> = Vec::new();
+        let mut n = 0;
+        for (&(d, axis, at, src), copy) in group.iter().zip(&copies) {
+            let src = copy.as_ref().unwrap_or(src);
+            if src.numel() == 0 {
+                continue;
+            }
+            // Rows: every dimension before the axis; a row: the axis and those after it.
+            let inner: usize = d.shape()[axis + 1..].iter().product();
+            start.push(n);
+            w.push(src.shape()[axis] * inner);
+            offs.push(src.off());
+            dst.push(d.off() + at * inner);
+            dst_row.push(d.shape()[axis] * inner);
+            n += src.numel();
+            srcs.push(src);
+            dsts.push(d);
+        }
+        if n == 0 {
+            continue;
+        }
+        let mut bufs: Vec<&GpuBuffer> = srcs.iter().map(|t| t.buf()).collect();
+        bufs.resize(WRITE_PARTS, srcs[0].buf());
+        let mut outs: Vec<&GpuBuffer> = dsts.iter().map(|t| t.buf()).collect();
+        outs.resize(WRITE_PARTS, dsts[0].buf());
+        bufs.extend(outs);
+        let p = Params::new()
+            .u(n)
+            .u(n)
+            .u(n)
+            .u(0)
+            .u(srcs.len())
+            .u(0)
+            .u(0)
+            .arr(&start, 0)
+            .arr(&w, 1)
+            .arr(&offs, 0)
+            .arr(&dst, 0)
+            .arr(&dst_row, 0);
+        dsts[0].gpu().dispatch(
+            "concat",
+            "write_parts",
+            &[],
+            &bufs,
+            &p,
+            crate::engine::gpu::groups_1d(n),
+        )?;
+    }
+    Ok(())
 }
 
 /// `scale · x` broadcast to `shape` (x's dimensions are 1 or equal); no gradient recorded.
