@@ -69,6 +69,18 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 @group(0) @binding(6) var<storage, read> s5: array<f32>;
 @group(0) @binding(7) var<storage, read_write> joined: array<f32>;
 
+// Element i of part `part`'s buffer (bindings cannot be indexed).
+fn part_value(part: u32, i: u32) -> f32 {
+    switch part {
+        case 0u: { return s0[i]; }
+        case 1u: { return s1[i]; }
+        case 2u: { return s2[i]; }
+        case 3u: { return s3[i]; }
+        case 4u: { return s4[i]; }
+        default: { return s5[i]; }
+    }
+}
+
 @compute @workgroup_size(256)
 fn concat_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     // Past the end: element n − 1 again (the same value), as strided_copy.
@@ -77,16 +89,7 @@ fn concat_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     let c = e - row * p.gw;
     let part = part_of(c, p.start, p.parts);
     let i = at(p.off, part) + row * at(p.w, part) + (c - at(p.start, part));
-    var v: f32;
-    switch part {
-        case 0u: { v = s0[i]; }
-        case 1u: { v = s1[i]; }
-        case 2u: { v = s2[i]; }
-        case 3u: { v = s3[i]; }
-        case 4u: { v = s4[i]; }
-        default: { v = s5[i]; }
-    }
-    joined[p.off_joined + row * p.width + p.col0 + c] = v;
+    joined[p.off_joined + row * p.width + p.col0 + c] = part_value(part, i);
 }
 
 // dst[dst_i + j] += part_i[off_i + j] for j < w_i, the parts one after another in the index
@@ -99,18 +102,8 @@ fn accumulate_parts(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     if (e >= p.n) { return; }
     let part = part_of(e, p.start, p.parts);
     let j = e - at(p.start, part);
-    let i = at(p.off, part) + j;
-    var v: f32;
-    switch part {
-        case 0u: { v = s0[i]; }
-        case 1u: { v = s1[i]; }
-        case 2u: { v = s2[i]; }
-        case 3u: { v = s3[i]; }
-        case 4u: { v = s4[i]; }
-        default: { v = s5[i]; }
-    }
     let d = at(p.dst, part) + j;
-    joined[d] = joined[d] + v;
+    joined[d] = joined[d] + part_value(part, at(p.off, part) + j);
 }
 
 @group(0) @binding(0) var<uniform> pb: Concat;

@@ -399,18 +399,7 @@ pub fn accumulate_parts(pairs: &[(&Tensor, &Tensor)]) -> Result<()> {
     let mut bufs: Vec<&GpuBuffer> = pairs.iter().map(|(_, g)| g.buf()).collect();
     bufs.resize(CONCAT_PARTS, pairs[0].1.buf());
     bufs.push(acc0.buf());
-    let p = Params::new()
-        .u(n)
-        .u(n)
-        .u(n)
-        .u(0)
-        .u(pairs.len())
-        .u(0)
-        .u(0)
-        .arr(&start, 0)
-        .arr(&w, 0)
-        .arr(&offs, 0)
-        .arr(&dst, 0);
+    let p = flat_parts_params(n, &start, &w, &offs, &dst);
     acc0.gpu().dispatch(
         "concat",
         "accumulate_parts",
@@ -462,6 +451,30 @@ fn check_write(op: &str, dst: &Tensor, axis: usize, start: usize, src: &Tensor) 
         )));
     }
     Ok(())
+}
+
+/// The parameters of a dispatch over parts laid one after another in its index space (`n`
+/// elements in all; `accumulate_parts`, `write_parts`): part i from `start[i]`, `w[i]` wide,
+/// read at `offs[i]`, written at `dst[i]` (shaders/concat.wgsl's `Concat`).
+fn flat_parts_params(
+    n: usize,
+    start: &[usize],
+    w: &[usize],
+    offs: &[usize],
+    dst: &[usize],
+) -> Params {
+    Params::new()
+        .u(n)
+        .u(n)
+        .u(n)
+        .u(0)
+        .u(start.len())
+        .u(0)
+        .u(0)
+        .arr(start, 0)
+        .arr(w, 1)
+        .arr(offs, 0)
+        .arr(dst, 0)
 }
 
 /// The most slices one `write_slices` dispatch writes.
@@ -516,19 +529,7 @@ pub fn write_slices(writes: &[(&Tensor, usize, usize, &Tensor)]) -> Result<()> {
         let mut outs: Vec<&GpuBuffer> = dsts.iter().map(|t| t.buf()).collect();
         outs.resize(WRITE_PARTS, dsts[0].buf());
         bufs.extend(outs);
-        let p = Params::new()
-            .u(n)
-            .u(n)
-            .u(n)
-            .u(0)
-            .u(srcs.len())
-            .u(0)
-            .u(0)
-            .arr(&start, 0)
-            .arr(&w, 1)
-            .arr(&offs, 0)
-            .arr(&dst, 0)
-            .arr(&dst_row, 0);
+        let p = flat_parts_params(n, &start, &w, &offs, &dst).arr(&dst_row, 0);
         dsts[0].gpu().dispatch(
             "concat",
             "write_parts",
