@@ -69,6 +69,13 @@ fn sample_index(base: u32, r: u32) -> u32 {
     return idx;
 }
 
+// Row `o` (its first element) of `out`: the one-hot of class idx.
+fn store_one_hot(o: u32, idx: u32) {
+    for (var k = 0u; k < p.k; k = k + 1u) {
+        out[p.off_out + o + k] = select(0.0, 1.0, k == idx);
+    }
+}
+
 @compute @workgroup_size(256)
 fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     _ = a[0];
@@ -76,10 +83,7 @@ fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
     _ = l[0];
     let r = lin(gid, nwg);
     if (r >= p.rows) { return; }
-    let idx = sample_index(p.off_l + r * p.k, r);
-    for (var k = 0u; k < p.k; k = k + 1u) {
-        out[p.off_out + r * p.k + k] = select(0.0, 1.0, k == idx);
-    }
+    store_one_hot(r * p.k, sample_index(p.off_l + r * p.k, r));
 }
 
 @group(0) @binding(5) var<storage, read> prev_stoch: array<f32>;
@@ -92,9 +96,8 @@ fn maskgit_merge(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     let o = r * p.k;
     if (a[p.off_a + r] != 0.0) {
         let base = p.off_l + o;
-        let idx = sample_index(base, r);
+        store_one_hot(o, sample_index(base, r));
         for (var k = 0u; k < p.k; k = k + 1u) {
-            out[p.off_out + o + k] = select(0.0, 1.0, k == idx);
             merged[p.off_merged + o + k] = l[base + k];
         }
     } else {

@@ -235,11 +235,15 @@ impl MaskGit {
                 None => self.predict(p, tokens, c, off),
             }
         };
-        let all_masked = match self.all_masked.borrow().get(&n) {
-            Some(t) => t.clone(),
-            None => gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?,
+        let cached = self.all_masked.borrow().get(&n).cloned();
+        let all_masked = match cached {
+            Some(t) => t,
+            None => {
+                let t = gpu.full(&[n, self.grid2, self.groups], self.mask_token() as f32)?;
+                self.all_masked.borrow_mut().insert(n, t.clone());
+                t
+            }
         };
-        self.all_masked.borrow_mut().insert(n, all_masked.clone());
         let mut logits = predict(&all_masked)?.reshape(&[n, l, k])?;
         let mut stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
         let mut prev_mask: Option<Tensor> = None;
