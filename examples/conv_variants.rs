@@ -1,8 +1,9 @@
 //! The `conv` variants side by side on the paper model's convolutions: forward alone, and
 //! forward + backward (input and weight gradients), best of 3 after one untimed run.
 //!
-//! `cargo run --release --example conv_variants [FRAMES]` (default 64 frames). A diagnostic,
-//! not a test: the figures are this machine's (BENCHMARKS.md, issue 25).
+//! `cargo run --release --example conv_variants [FRAMES] [learn]` (default 64 frames; `learn`:
+//! the `learn` preset's narrow layers instead). A diagnostic, not a test: the figures are this
+//! machine's (BENCHMARKS.md, issues 25 and 43).
 
 use emerald_wgpu::Gpu;
 use emerald_wgpu::engine::ops::{self, ConvSpec};
@@ -27,10 +28,11 @@ fn main() -> emerald_wgpu::Result<()> {
         .nth(1)
         .map(|a| a.parse().unwrap_or(64))
         .unwrap_or(64);
+    let learn = std::env::args().nth(2).as_deref() == Some("learn");
     let g = Gpu::from_arg(None)?;
     // (side, Cin, Cout, K, stride, transposed): the encoder's stage and residual convolutions
     // and its head, then the decoder's transposed convolutions (spec emerald.md §3.1).
-    let cases = [
+    let paper = [
         (64, 3, 32, 4, 2, false),
         (32, 32, 32, 3, 1, false),
         (32, 32, 64, 4, 2, false),
@@ -45,8 +47,20 @@ fn main() -> emerald_wgpu::Result<()> {
         (16, 64, 32, 4, 2, true),
         (32, 32, 3, 4, 2, true),
     ];
+    // The `learn` preset's: stages 8, 8, 16, 16, no residual blocks.
+    let narrow = [
+        (64, 3, 8, 4, 2, false),
+        (32, 8, 8, 4, 2, false),
+        (16, 8, 16, 4, 2, false),
+        (8, 16, 16, 4, 2, false),
+        (4, 16, 16, 4, 2, true),
+        (8, 16, 8, 4, 2, true),
+        (16, 8, 8, 4, 2, true),
+        (32, 8, 3, 4, 2, true),
+    ];
+    let cases: &[_] = if learn { &narrow } else { &paper };
     println!("{} frames on {}", frames, g.adapter_info().name);
-    for (side, cin, cout, k, s, transposed) in cases {
+    for &(side, cin, cout, k, s, transposed) in cases {
         let x = ops::uniform(&g, &[frames, side, side, cin], 1, 1)?.into_leaf();
         let w = ops::uniform(&g, &[k, k, cin, cout], 1, 2)?.into_leaf();
         let conv = || {

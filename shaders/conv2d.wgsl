@@ -37,7 +37,12 @@ struct P {
     pad_w: u32,
     off_src: u32,
     off_out: u32,
+    off_bias: u32,
 }
+
+// col2im adds bias[c] (a transposed convolution's, binding 3) in its store: one pass over
+// the image fewer than an add after it.
+override BIAS: bool = false;
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return gid.x + gid.y * nwg.x * 256u;
@@ -46,6 +51,7 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 @group(0) @binding(0) var<uniform> p: P;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<storage, read> bias: array<f32>;
 
 // One invocation per patch-matrix element: out (b·HS·WS, K, K, C).
 @compute @workgroup_size(256)
@@ -97,5 +103,6 @@ fn col2im(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
             acc = acc + src[p.off_src + ((q * K + kh) * K + kw) * C + c];
         }
     }
+    if (BIAS) { acc = acc + bias[p.off_bias + c]; }
     out[p.off_out + t] = acc;
 }

@@ -731,6 +731,25 @@ pub fn symlog_twohot_backward(logits: &CpuTensor, target: &CpuTensor, g: &CpuTen
     d
 }
 
+/// scale · Σ (a − b)² over every element (the reconstruction loss).
+pub fn squared_error(a: &CpuTensor, b: &CpuTensor, scale: f64) -> f64 {
+    let mut sum = 0.0;
+    for i in 0..a.data.len() {
+        let d = a.data[i] - b.data[i];
+        sum += d * d;
+    }
+    scale * sum
+}
+
+/// d squared_error / d a for upstream gradient g: 2·scale·g·(a − b) (d/db is its negative).
+pub fn squared_error_backward(a: &CpuTensor, b: &CpuTensor, scale: f64, g: f64) -> CpuTensor {
+    let mut d = a.clone();
+    for i in 0..a.data.len() {
+        d.data[i] = 2.0 * scale * g * (a.data[i] - b.data[i]);
+    }
+    d
+}
+
 /// Unimixed probabilities of one row: (1 − mix)·softmax + mix/K.
 fn unimix_row(l: &[f64], mix: f64) -> Vec<f64> {
     let m = l.iter().cloned().fold(f64::NEG_INFINITY, f64::max);

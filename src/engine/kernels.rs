@@ -53,6 +53,10 @@ pub const SHADERS: &[(&str, &str)] = &[
         include_str!("../../shaders/symlog_twohot.wgsl"),
     ),
     ("returns", include_str!("../../shaders/returns.wgsl")),
+    (
+        "squared_error",
+        include_str!("../../shaders/squared_error.wgsl"),
+    ),
 ];
 
 /// Snippets shared by several kernels, pulled in by a `//! include NAME` line (WGSL has no

@@ -75,6 +75,7 @@ const FAMILIES: &[(&str, Option<&str>, Check)] = &[
     ("mha", Some("mha"), mha),
     ("categorical_kl", None, categorical_kl),
     ("symlog_twohot", None, symlog_twohot),
+    ("squared_error", None, squared_error),
     ("maskgit", Some("maskgit"), maskgit),
     ("embedding", None, embedding),
     ("random", None, random),
@@ -710,6 +711,30 @@ fn symlog_twohot(g: &Gpu, acc: &mut Acc) -> Result<()> {
             3e-5,
             1e-5,
         );
+    }
+    Ok(())
+}
+
+/// The reconstruction loss, scale · Σ (a − b)², and both gradients over 1, 257 and
+/// 3·64·64 + 5 values (past one 256-value chunk, not a multiple of it).
+fn squared_error(g: &Gpu, acc: &mut Acc) -> Result<()> {
+    let mut r = Seeded::new(43);
+    for n in [1, 257, 3 * 64 * 64 + 5] {
+        let (a, ac) = r.pair(g, &[n], -0.5, 0.5, true)?;
+        let (b, bc) = r.pair(g, &[n], -0.5, 0.5, true)?;
+        let scale = 0.125;
+        let want = CpuTensor::new(&[1], vec![cpu::squared_error(&ac, &bc, scale)]);
+        let w = r.cpu(&[1], -1.0, 1.0);
+        backprop(g, &w, || ops::squared_error(&a, &b, scale as f32))?;
+        let y = g.no_grad(|| ops::squared_error(&a, &b, scale as f32))?;
+        // The kernel test's tolerances: f32 sums of 256 squares, then of the partials.
+        let what = format!("squared_error {n}");
+        acc.check(&what, &read(&y)?, &want, 1e-7, 1e-4);
+        let da = cpu::squared_error_backward(&ac, &bc, scale, w.data[0]);
+        acc.check(&format!("da {what}"), &grad(&a)?, &da, 1e-7, 1e-6);
+        let mut db = da;
+        db.data.iter_mut().for_each(|v| *v = -*v);
+        acc.check(&format!("db {what}"), &grad(&b)?, &db, 1e-7, 1e-6);
     }
     Ok(())
 }

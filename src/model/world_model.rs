@@ -329,7 +329,7 @@ impl WorldModel {
         let h = h.reshape(&[n, cfg.width])?;
         // Heads.
         let rec = self.decoder.forward(p, &z, &h)?;
-        let l_rec = ops::sum_all(&rec.sub(&obs)?.square()?)?.mul_scalar(1.0 / n as f32)?;
+        let l_rec = ops::squared_error(&rec, &obs, 1.0 / n as f32)?;
         // The previous step as the transformer took it in (z_{t−1} and a_{t−1}, reset at
         // is_first), for a reward head that reads it.
         let prev_z = prev.reshape(&[n, g2, cfg.groups, cfg.classes])?;

@@ -145,7 +145,8 @@ impl Geom {
         ];
         std::array::from_fn(|i| (names[i], v[i] as f64))
     }
-    fn params(&self, frames: usize, src: &Tensor, out: &Tensor) -> Params {
+    /// im2col's and col2im's uniform block; `off_bias` is col2im's bias (0 without one).
+    fn params(&self, frames: usize, src: &Tensor, out: &Tensor, off_bias: usize) -> Params {
         Params::new()
             .u(frames)
             .u(self.h_b)
@@ -159,6 +160,7 @@ impl Geom {
             .u(self.pad_w)
             .u(src.off())
             .u(out.off())
+            .u(off_bias)
     }
 }
 
@@ -172,22 +174,30 @@ fn im2col(big: &Tensor, g: &Geom) -> Result<Tensor> {
         "im2col",
         &g.consts(),
         &[big.buf(), col.buf()],
-        &g.params(frames, big, &col),
+        &g.params(frames, big, &col, 0),
         groups_1d(col.numel()),
     )?;
     Ok(col)
 }
 
-/// patches (F·h_s·w_s, K·K·C) → big (F, h_b, w_b, C), overlapping patches summed.
-fn col2im(col: &Tensor, frames: usize, g: &Geom) -> Result<Tensor> {
+/// patches (F·h_s·w_s, K·K·C) → big (F, h_b, w_b, C), overlapping patches summed, `bias`
+/// (C) added in the store.
+fn col2im(col: &Tensor, frames: usize, g: &Geom, bias: Option<&Tensor>) -> Result<Tensor> {
     let gpu = col.gpu();
     let big = gpu.empty("col2im", &[frames, g.h_b, g.w_b, g.c], false)?;
+    let mut consts = g.consts().to_vec();
+    if bias.is_some() {
+        // Only a biased pipeline names BIAS, so the unbiased keep their catalogue entries.
+        consts.push(("BIAS", 1.0));
+    }
+    // Without a bias the patches are bound in its place (the kernel does not read them).
+    let bufs = [col.buf(), big.buf(), bias.unwrap_or(col).buf()];
     gpu.dispatch(
         "conv2d",
         "col2im",
-        &g.consts(),
-        &[col.buf(), big.buf()],
-        &g.params(frames, col, &big),
+        &consts,
+        &bufs,
+        &g.params(frames, col, &big, bias.map_or(0, Tensor::off)),
         groups_1d(big.numel()),
     )?;
     Ok(big)
@@ -624,7 +634,7 @@ pub(crate) fn conv2d_variant(
                 let gc = super::slice(g, 0, f0, fb)?.reshape(&[fb * ho * wo, s.cout])?;
                 if needs[0] && dx_flipped.is_none() {
                     let dcol = super::matmul(&gc, &w2, false, true)?;
-                    dx_parts.push(col2im(&dcol, fb, &geom)?);
+                    dx_parts.push(col2im(&dcol, fb, &geom, None)?);
                 }
                 if needs[1] && dw_implicit.is_none() {
                     let col = im2col(&super::slice(&xd, 0, f0, fb)?, &geom)?;
@@ -761,13 +771,11 @@ pub(crate) fn conv_transpose2d_variant(
         let mut parts = Vec::with_capacity(chunks.len());
         for &(f0, fb) in &chunks {
             let xc = super::slice(&x.detach(), 0, f0, fb)?.reshape(&[fb * s.h * s.w, s.cin])?;
-            parts.push(col2im(&xc.matmul(&wt)?, fb, &geom)?); // (fb, Ho, Wo, Cout)
+            // (fb, Ho, Wo, Cout), the bias added in col2im's store.
+            let bias = bias.map(Tensor::detach);
+            parts.push(col2im(&xc.matmul(&wt)?, fb, &geom, bias.as_ref())?);
         }
-        let y = join(parts)?;
-        match bias {
-            Some(b) => y.add(&b.detach()),
-            None => Ok(y),
-        }
+        join(parts)
     })?;
     let Some(y) = taped(x, w, bias, &y, "conv_transpose2d") else {
         return Ok(y);

@@ -20,6 +20,7 @@ pub(crate) mod rel_pos_attention;
 mod returns;
 mod shape;
 mod softmax;
+mod squared_error;
 mod symlog_twohot;
 
 pub use categorical::{
@@ -51,6 +52,7 @@ pub use shape::{
     reshape, slice, split, write_slice, write_slices,
 };
 pub use softmax::{log_softmax, softmax};
+pub use squared_error::squared_error;
 pub use symlog_twohot::{TWOHOT_BINS, symlog_twohot_loss};
 
 use super::gpu::Gpu;
