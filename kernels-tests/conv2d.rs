@@ -1,5 +1,7 @@
 //! conv2d (symmetric and "same" padding, strides, 1×1) and conv_transpose2d: GPU vs CPU
-//! forward, input/weight/bias gradients vs CPU and finite differences, over awkward shapes.
+//! forward, input/weight/bias gradients vs CPU and finite differences, over awkward shapes,
+//! under each `conv` variant (so both the matmul + col2im path and, for `implicit` and
+//! `packed` at ≤ 16 channels, the gather form `conv_transpose_gather`).
 //!
 //! Tolerance: each output is a K·K·Cin-term f32 dot product of values in [−1, 1]:
 //! 1e-5·(1 + terms/64) absolute + 1e-5 relative; weight gradients sum over all positions
@@ -42,6 +44,14 @@ fn cases() -> Vec<(usize, usize, usize, usize, usize, ConvSpec)> {
         // 99 output rows and 40 columns: partial row groups and two column groups.
         (1, 9, 11, 6, 40, ConvSpec::new(3, 1, 1)),
         (2, 6, 6, 17, 33, ConvSpec::new(4, 2, 1)),
+        // Strided with at most 16 channels each way: the input gradient in the gather form
+        // (`conv_transpose_gather`), 16 × 16 its widest, 9 → 13 a partial channel group and
+        // a partial vec4 of sums, then the `learn` encoder's first and second layers.
+        (2, 33, 20, 16, 16, ConvSpec::new(4, 2, 1)),
+        (1, 9, 7, 13, 9, ConvSpec::new(4, 2, 1)),
+        (1, 10, 11, 4, 5, ConvSpec::new(3, 3, 1)),
+        (1, 64, 64, 3, 8, ConvSpec::new(4, 2, 1)),
+        (4, 32, 32, 8, 8, ConvSpec::new(4, 2, 1)),
         // Stride 1: the input gradient is a convolution with the flipped kernel, here over
         // 36 output columns (packed's own path) ...
         (2, 5, 6, 36, 8, ConvSpec::new(3, 1, 1)),
@@ -151,6 +161,15 @@ fn conv_transpose2d_matches_cpu_forward_and_backward() {
         (1, 2, 3, 5, 4, 3, 1, 1),
         (3, 5, 5, 3, 3, 3, 2, 0),
         (2, 5, 6, 40, 17, 4, 2, 1),
+        // At most 16 channels each way: the forward pass in the gather form, over a row
+        // of 514 pixels (257 per phase, several workgroups), 17 rows, 16 × 16 channels at
+        // stride 3, 9 → 13 (partial groups), and the `learn` decoder's last two layers.
+        (1, 2, 257, 1, 1, 4, 2, 1),
+        (2, 17, 3, 8, 3, 4, 2, 1),
+        (3, 5, 5, 16, 16, 3, 3, 1),
+        (1, 6, 7, 9, 13, 4, 2, 1),
+        (8, 16, 16, 8, 8, 4, 2, 1),
+        (16, 32, 32, 8, 3, 4, 2, 1),
     ];
     for (v, (b, h, w, cin, cout, k, s, p)) in variants(&g)
         .into_iter()

@@ -41,6 +41,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ),
     ("conv2d", include_str!("../../shaders/conv2d.wgsl")),
     (
+        "conv_transpose",
+        include_str!("../../shaders/conv_transpose.wgsl"),
+    ),
+    (
         "categorical",
         include_str!("../../shaders/categorical.wgsl"),
     ),

@@ -543,8 +543,23 @@ fn conv2d(g: &Gpu, acc: &mut Acc) -> Result<()> {
             1e-5,
         );
     }
-    // 36 input channels: the input gradient's product has 36 columns (`packed`'s own path).
-    let (b, h, cin, cout, k, s, p) = (2, 5, 36, 3, 4, 2, 1);
+    // 36 input channels: the input gradient's product has 36 columns (`packed`'s own path);
+    // 8 → 3, the `learn` decoder's last layer: the forward pass in the gather form
+    // (`implicit`, `packed`).
+    for (b, h, cin, cout, k, s, p) in [(2, 5, 36, 3, 4, 2, 1), (2, 7, 8, 3, 4, 2, 1)] {
+        conv_transpose2d(g, acc, &mut r, [b, h, cin, cout, k, s, p])?;
+    }
+    Ok(())
+}
+
+/// One `conv_transpose2d` case of the `conv2d` family: (B, H, Cin, Cout, K, stride, pad).
+fn conv_transpose2d(
+    g: &Gpu,
+    acc: &mut Acc,
+    r: &mut Seeded,
+    [b, h, cin, cout, k, s, p]: [usize; 7],
+) -> Result<()> {
+    let tol = |k: usize| 1e-5 * (1.0 + k as f64 / 64.0);
     let (x, xc) = r.pair(g, &[b, h, h, cin], -1.0, 1.0, true)?;
     let (wt, wc) = r.pair(g, &[k, k, cin, cout], -1.0, 1.0, true)?;
     let want = cpu::conv_transpose2d(&xc, &wc, None, k, s, p);

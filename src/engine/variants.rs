@@ -322,10 +322,13 @@ pub const FAMILIES: &[Family] = &[
                     k("matmul_shuffle", "conv_implicit"),
                     k("matmul_shuffle", "conv_implicit_b4"),
                     k("matmul_shuffle", "conv_implicit_n1"),
+                    k("conv_transpose", "conv_transpose_gather"),
                 ],
                 about: "llvmpipe-shaped: shuffle's GEMM with A's loads addressed into the image \
                         (forward, weight gradients, the transposed convolution's input gradient): \
-                        no patch matrix, bias in the store",
+                        no patch matrix, bias in the store; at ≤ 16 channels the transposed \
+                        convolution's forward pass and a strided one's input gradient in the \
+                        gather form (conv_transpose_gather), no patch matrix either",
             },
             Variant {
                 name: "packed",
@@ -334,6 +337,7 @@ pub const FAMILIES: &[Family] = &[
                     k("matmul_pack", "conv_pack"),
                     k("matmul_pack", "matmul_pack"),
                     k("matmul_shuffle", "matmul_packed"),
+                    k("conv_transpose", "conv_transpose_gather"),
                 ],
                 about: "llvmpipe-shaped: implicit's products on packed's core: each chunk's patches \
                         packed straight from the image into 64 KiB uniform tiles (no patch matrix \

@@ -9,9 +9,11 @@
 //! `packed`: the same products on `matmul_packed`'s core, each chunk's patches packed
 //! straight from the image into its uniform tiles (`matmul_pack.wgsl`'s `conv_pack`).
 //! `im2col`: im2col + the matmul (the variant its shape class selects), over chunks of
-//! frames whose patch matrix fits [`DEFAULT_CHUNK_FLOATS`]. In both, a convolution's input
-//! gradient and a transposed convolution's forward pass are the matmul then col2im (its
-//! gather form would multiply by zero in 3 of 4 taps at stride 2). One tape node per call:
+//! frames whose patch matrix fits [`DEFAULT_CHUNK_FLOATS`]. A strided convolution's input
+//! gradient and a transposed convolution's forward pass are the matmul then col2im, except
+//! under `implicit` and `packed` at ≤ 16 channels each way, where `conv_transpose_gather`
+//! computes them in the gather form (each output pixel reads only the taps that cover it:
+//! no patch matrix, no multiplication by the zeros of a stride). One tape node per call:
 //! the backward rebuilds what it needs instead of keeping patches, so a 1024-frame batch
 //! holds at most one chunk of patches at a time, not K²/s² copies of every activation.
 
@@ -201,6 +203,73 @@ fn col2im(col: &Tensor, frames: usize, g: &Geom, bias: Option<&Tensor>) -> Resul
         groups_1d(big.numel()),
     )?;
     Ok(big)
+}
+
+/// Widest big-grid channels (CB, four vec4s of sums a lane) and small-grid channels (CS)
+/// `conv_transpose_gather` takes; wider layers keep the matmul and col2im, which run well
+/// where a patch matrix row is long.
+const GATHER_MAX_CB: usize = 16;
+const GATHER_MAX_CS: usize = 16;
+
+/// The gather form of col2im ∘ matmul (`shaders/conv_transpose.wgsl`, the `implicit` and
+/// `packed` variants): `small` (F, h_s, w_s, CS) and the weights `w` over the window
+/// (K·K·CB·CS floats, contiguous: (K, K, CS, CB) with `wt`, a transposed convolution's,
+/// else (K, K, CB, CS), a convolution's) → the big grid (F, h_b, w_b, CB = g.c), `bias` (CB)
+/// added. No patch matrix is written: at 8 and 3 channels the matmul's (F·h_s·w_s, K²·CB)
+/// product, store-bound at K = CS, and col2im's pass over it were most of the `learn`
+/// model's 64×64 and 32×32 layers. `None` where the channels are wider than it takes.
+fn conv_transpose_gather(
+    small: &Tensor,
+    g: &Geom,
+    w: &Tensor,
+    wt: bool,
+    bias: Option<&Tensor>,
+) -> Result<Option<Tensor>> {
+    let (frames, cs, cb) = (small.shape()[0], small.shape()[3], g.c);
+    if cs > GATHER_MAX_CS
+        || cb > GATHER_MAX_CB
+        || g.w_b < g.stride
+        || w.numel() != g.k * g.k * cs * cb
+    {
+        return Ok(None);
+    }
+    let gpu = small.gpu();
+    let big = gpu.empty("conv gather", &[frames, g.h_b, g.w_b, cb], false)?;
+    // Pixels of one row's phase, in workgroups of a multiple of 8 lanes.
+    let phase_px = g.w_b.div_ceil(g.stride);
+    let wgx = phase_px.next_multiple_of(8).min(64);
+    let mut consts = g
+        .consts_named([
+            "HB", "WB", "CB", "HS", "WS", "K", "STRIDE", "PAD_H", "PAD_W",
+        ])
+        .to_vec();
+    consts.extend([
+        ("CS", cs as f64),
+        ("WT", f64::from(u8::from(wt))),
+        ("BIAS", f64::from(u8::from(bias.is_some()))),
+        ("WGX", wgx as f64),
+    ]);
+    let (bias_buf, bias_off) = bias.map_or((w.buf(), 0), |t| (t.buf(), t.off()));
+    let rows = frames * g.h_b;
+    let gx = (g.stride * phase_px.div_ceil(wgx)) as u32;
+    for row0 in (0..rows).step_by(65535) {
+        let n = (rows - row0).min(65535);
+        let params = Params::new()
+            .u(row0)
+            .u(small.off())
+            .u(w.off())
+            .u(bias_off)
+            .u(big.off());
+        gpu.dispatch(
+            "conv_transpose",
+            "conv_transpose_gather",
+            &consts,
+            &[small.buf(), w.buf(), bias_buf, big.buf()],
+            &params,
+            [gx, n as u32, 1],
+        )?;
+    }
+    Ok(Some(big))
 }
 
 /// Longest K one workgroup of `conv_implicit` loops over: K / 8 iterations, well inside
@@ -624,11 +693,15 @@ pub(crate) fn conv2d_variant(
                 false => None,
             };
             // Stride 1: dx is the convolution of dy with the flipped kernel, no patches.
-            let dx_flipped = match needs[0] && spec.stride == 1 {
-                true => {
+            let dx_flipped = match (needs[0], spec.stride == 1) {
+                (true, true) => {
                     stride1_input_grad(path, g, &w2, &spec, s.cin, s.cout, (s.h, s.w), (ho, wo))?
                 }
-                false => None,
+                // Strided and narrow: the gather form of col2im ∘ matmul.
+                (true, false) if path != Path::Im2col => {
+                    conv_transpose_gather(g, &geom, &w2, false, None)?
+                }
+                _ => None,
             };
             for &(f0, fb) in &chunks {
                 let gc = super::slice(g, 0, f0, fb)?.reshape(&[fb * ho * wo, s.cout])?;
@@ -768,6 +841,17 @@ pub(crate) fn conv_transpose2d_variant(
             .reshape(&[s.cin, geom.patch()])
     })?;
     let y = gpu.no_grad(|| -> Result<Tensor> {
+        if path != Path::Im2col
+            && let Some(y) = conv_transpose_gather(
+                &x.detach(),
+                &geom,
+                &w.detach(),
+                true,
+                bias.map(Tensor::detach).as_ref(),
+            )?
+        {
+            return Ok(y);
+        }
         let mut parts = Vec::with_capacity(chunks.len());
         for &(f0, fb) in &chunks {
             let xc = super::slice(&x.detach(), 0, f0, fb)?.reshape(&[fb * s.h * s.w, s.cin])?;
