@@ -217,6 +217,26 @@ fn select_forward_and_backward_match_cpu() {
     }
 }
 
+/// `accumulate_into` (the tape's in-place gradient sum where a gradient lies in its
+/// accumulator's buffer): dst += src over awkward sizes, then x += x, one buffer bound once
+/// as the source (copied first) and once as the destination. Exact f32 additions.
+#[test]
+fn accumulate_into_adds_in_place_even_into_its_own_buffer() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(7);
+    for n in AWKWARD.into_iter().chain([LARGE]) {
+        let (dst, dc) = pair(&g, &mut r, &[n], -2.0, 2.0);
+        let (src, sc) = pair(&g, &mut r, &[n], -2.0, 2.0);
+        ops::accumulate_into(&dst, &src).expect("accumulate");
+        let want = cpu::binary(&dc, &sc, BinaryOp::Add);
+        assert_close(&format!("dst += src, n={n}"), &read(&dst), &want, 0.0, 1e-7);
+        let again = dst.reshape(&[n]).expect("view");
+        ops::accumulate_into(&dst, &again).expect("accumulate itself");
+        let twice = cpu::binary(&want, &want, BinaryOp::Add);
+        assert_close(&format!("x += x, n={n}"), &read(&dst), &twice, 0.0, 1e-7);
+    }
+}
+
 #[test]
 fn shape_errors_are_clear_not_panics() {
     let Some(g) = gpu() else { return };

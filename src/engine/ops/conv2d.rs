@@ -235,9 +235,10 @@ fn conv_transpose_gather(
     }
     let gpu = small.gpu();
     let big = gpu.empty("conv gather", &[frames, g.h_b, g.w_b, cb], false)?;
-    // Pixels of one row's phase, in workgroups of a multiple of 8 lanes.
+    // Pixels of one row's phase, in workgroups of a multiple of 8 lanes, at most 32 (the
+    // `implicit` variant's declared invocations; a 64-wide row's phase is 32).
     let phase_px = g.w_b.div_ceil(g.stride);
-    let wgx = phase_px.next_multiple_of(8).min(64);
+    let wgx = phase_px.next_multiple_of(8).min(32);
     let mut consts = g
         .consts_named([
             "HB", "WB", "CB", "HS", "WS", "K", "STRIDE", "PAD_H", "PAD_W",
