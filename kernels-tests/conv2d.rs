@@ -225,6 +225,71 @@ fn conv_transpose2d_matches_cpu_forward_and_backward() {
     }
 }
 
+/// The gather form (`implicit`, `packed` at ≤ 16 channels) gives the same f32 values as the
+/// matmul + col2im path (`im2col`) it replaces: a transposed convolution's forward pass and
+/// a strided convolution's input gradient, bit for bit, on the `learn` model's layers and
+/// awkward ones (so a `learn` run's metrics do not move). Not every shape: a 6×6×2 → 5,
+/// k3 s3 p0 transposed convolution differed in its last bits (not investigated; its
+/// 36 × 45 × 2 product may take another matmul kernel than these).
+#[test]
+fn the_gather_form_is_matmul_and_col2im_bit_for_bit() {
+    let Some(g) = gpu() else { return };
+    let vs = variants(&g);
+    if !vs.contains(&"implicit") {
+        return;
+    }
+    let mut r = rng(122);
+    // (B, H, W, Cin, Cout, K, stride, pad): for conv_transpose2d (H, W its input) and for
+    // conv2d (H, W its input; its input gradient is the gather).
+    let cases = [
+        (16, 32, 32, 8, 3, 4, 2, 1),
+        (8, 16, 16, 8, 8, 4, 2, 1),
+        (3, 5, 7, 16, 13, 3, 2, 1),
+        (2, 9, 4, 9, 16, 4, 2, 1),
+    ];
+    for (b, h, w, cin, cout, k, s, p) in cases {
+        let xv = rand_vec(&mut r, b * h * w * cin, -1.0, 1.0);
+        let wv = rand_vec(&mut r, k * k * cin * cout, -1.0, 1.0);
+        let bv = rand_vec(&mut r, cout, -1.0, 1.0);
+        let run = |v: &str, transposed: bool| -> (Vec<f32>, Vec<f32>) {
+            g.force_kernels(&format!("conv={v}")).expect("force");
+            let x = g.param("x", &[b, h, w, cin], &xv).expect("x");
+            let wt = g.param("w", &[k, k, cin, cout], &wv).expect("w");
+            let bs = g.upload("b", &[cout], &bv).expect("b");
+            let tape = g.tape().expect("tape");
+            let y = if transposed {
+                ops::conv_transpose2d(&x, &wt, Some(&bs), k, s, p)
+            } else {
+                ops::conv2d(&x, &wt, Some(&bs), ConvSpec::new(k, s, p))
+            }
+            .expect("conv");
+            let up: Vec<f32> = (0..y.numel())
+                .map(|i| ((i * 7919) % 23) as f32 / 11.0 - 1.0)
+                .collect();
+            let gt = g.upload("g", y.shape(), &up).expect("g");
+            tape.backward(&ops::sum_all(&y.mul(&gt).expect("m")).expect("s"))
+                .expect("backward");
+            (read(&y), read(&x.grad().expect("dx")))
+        };
+        let (y0, _) = run("im2col", true);
+        let (_, dx0) = run("im2col", false);
+        for v in vs.iter().filter(|v| **v != "im2col") {
+            let (y1, _) = run(v, true);
+            assert!(
+                y1 == y0,
+                "conv_transpose2d ({v}) {:?}: not bit for bit",
+                [b, h, w, cin, cout]
+            );
+            let (_, dx1) = run(v, false);
+            assert!(
+                dx1 == dx0,
+                "conv2d dx ({v}) {:?}: not bit for bit",
+                [b, h, w, cin, cout]
+            );
+        }
+    }
+}
+
 #[test]
 fn encoder_sized_conv_with_more_positions_than_one_chunk() {
     let Some(g) = gpu() else { return };

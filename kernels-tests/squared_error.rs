@@ -3,11 +3,11 @@
 //! the `learn` batch's 64 × 64 × 64 × 3 image values), the CPU gradient vs finite
 //! differences, shape errors.
 //!
-//! Tolerance: the loss sums chunks of 256 squares in f32, then the chunks' partials in f32:
-//! a relative error of at most (256 + n/256)·2⁻²⁴ for positive terms, 2e-4 at 786 432
-//! values; 1e-4 relative is used with the largest case far below its bound in practice
-//! (random rounding). The gradient is one f32 product of four factors per element: 1e-6
-//! relative, 1e-7 absolute.
+//! Tolerance: the loss sums chunks of 16 384 squares in f32, then the chunks' partials: a
+//! relative error of at most (16 384 + n/16 384)·2⁻²⁴ for positive terms, bounded far
+//! below by random rounding in practice (~√16 384·2⁻²⁴ ≈ 8e-6): 1e-4 relative. The gradient
+//! is one f32 product of three factors per element: 1e-6 relative, 1e-7 absolute. Against
+//! the chain it replaces (sub, square, sum, scale, and their backward) it is bit for bit.
 
 mod common;
 use common::*;
@@ -58,6 +58,46 @@ fn squared_error_matches_cpu_forward_and_backward() {
                 |x: &cpu::CpuTensor| f64::from(up) * cpu::squared_error(x, &bc, f64::from(scale));
             check_fd("squared_error", &ac, &da, f);
         }
+    }
+}
+
+/// The same f32 values as `sum_all(square(a − b))·scale` and that chain's gradients, bit
+/// for bit: a run's metrics do not move when the world model takes the fused op.
+#[test]
+fn squared_error_is_the_chain_it_replaces_bit_for_bit() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(45);
+    for n in [1usize, 257, 16384 + 3, 64 * 64 * 64 * 3] {
+        let (va, vb) = (
+            rand_vec(&mut r, n, -0.5, 0.5),
+            rand_vec(&mut r, n, -0.5, 0.5),
+        );
+        let scale = 1.0 / 64.0;
+        let run = |fused: bool| {
+            let a = g.param("a", &[n], &va).expect("a");
+            let b = g.param("b", &[n], &vb).expect("b");
+            let tape = g.tape().expect("tape");
+            let loss = if fused {
+                ops::squared_error(&a, &b, scale).expect("fused")
+            } else {
+                let d = a.sub(&b).expect("sub");
+                ops::sum_all(&d.square().expect("square"))
+                    .expect("sum")
+                    .mul_scalar(scale)
+                    .expect("scale")
+            };
+            tape.backward(&loss.mul_scalar(0.75).expect("m"))
+                .expect("b");
+            (
+                read(&loss),
+                read(&a.grad().expect("da")),
+                read(&b.grad().expect("db")),
+            )
+        };
+        let (fused, chain) = (run(true), run(false));
+        assert_eq!(fused.0, chain.0, "loss n={n}");
+        assert!(fused.1 == chain.1, "da n={n}: not bit for bit");
+        assert!(fused.2 == chain.2, "db n={n}: not bit for bit");
     }
 }
 

@@ -59,6 +59,13 @@ var<private> acc0: vec4<f32>;
 var<private> acc1: vec4<f32>;
 var<private> acc2: vec4<f32>;
 var<private> acc3: vec4<f32>;
+// One tap's sums, added to acc0..3 after the tap: the matmul + col2im path's order (each
+// tap's patch entry summed over the channels, then the taps in increasing kh, kw), so both
+// paths give the same f32 values.
+var<private> tap0: vec4<f32>;
+var<private> tap1: vec4<f32>;
+var<private> tap2: vec4<f32>;
+var<private> tap3: vec4<f32>;
 
 // W[tap, cb, cs] (0 past CB or CS; the address clamped).
 fn wv(tap: u32, cb: u32, cs: u32) -> f32 {
@@ -83,12 +90,12 @@ fn w_lane(tap: u32, cs: u32) {
     if (CB4 > 3u) { w3 = wq(tap, 12u, cs); }
 }
 
-// acc += v · (lane `lane`'s weights); `lane` a literal at every call site.
+// tap += v · (lane `lane`'s weights); `lane` a literal at every call site.
 fn mac(v: f32, lane: u32) {
-    acc0 = acc0 + v * subgroupShuffle(w0, lane);
-    if (CB4 > 1u) { acc1 = acc1 + v * subgroupShuffle(w1, lane); }
-    if (CB4 > 2u) { acc2 = acc2 + v * subgroupShuffle(w2, lane); }
-    if (CB4 > 3u) { acc3 = acc3 + v * subgroupShuffle(w3, lane); }
+    tap0 = tap0 + v * subgroupShuffle(w0, lane);
+    if (CB4 > 1u) { tap1 = tap1 + v * subgroupShuffle(w1, lane); }
+    if (CB4 > 2u) { tap2 = tap2 + v * subgroupShuffle(w2, lane); }
+    if (CB4 > 3u) { tap3 = tap3 + v * subgroupShuffle(w3, lane); }
 }
 
 // This lane's pixel value at channel cs (0 past CS or on an invalid tap).
@@ -137,6 +144,10 @@ fn conv_transpose_gather(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_in
             let qjc = u32(clamp(qj, 0, i32(WS) - 1));
             let sb = p.off_s + ((f * HS + qic) * WS + qjc) * CS;
             let tap = min(kh, K - 1u) * K + min(kw, K - 1u);
+            tap0 = vec4<f32>(0.0);
+            tap1 = vec4<f32>(0.0);
+            tap2 = vec4<f32>(0.0);
+            tap3 = vec4<f32>(0.0);
             for (var c0 = 0u; c0 < CS; c0 = c0 + 8u) {
                 w_lane(tap, c0 + l);
                 mac(sv(sb, c0, m), 0u);
@@ -148,6 +159,11 @@ fn conv_transpose_gather(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_in
                 mac(sv(sb, c0 + 6u, m), 6u);
                 mac(sv(sb, c0 + 7u, m), 7u);
             }
+            // A tap outside the small grid adds +0 (col2im skips it: the same sum).
+            acc0 = acc0 + tap0;
+            acc1 = acc1 + tap1;
+            acc2 = acc2 + tap2;
+            acc3 = acc3 + tap3;
         }
     }
     let ob = p.off_out + ((f * HB + y) * WB + x) * CB;

@@ -1,10 +1,11 @@
 // Scaled sum of squared errors, L = scale · Σᵢ (aᵢ − bᵢ)², and its gradient, one pass over
 // the two tensors each (engine/ops/squared_error.rs; the world model's reconstruction loss,
-// spec emerald.md §5). `squared_error_partial`: invocation o sums elements
-// [o·chunk, (o+1)·chunk) into partial o, and the host sums the partials (ops::reduce: one
-// more dispatch up to 16 384 of them); chunk ≤ 16 384 keeps the loop inside llvmpipe's
-// 65 535 iterations.
-// `squared_error_backward`: dL/da = 2·scale·g·(a − b), dL/db its negative (WHICH = 1).
+// spec emerald.md §5). `squared_error_partial`: invocation o sums the squares of elements
+// [o·chunk, (o+1)·chunk) into partial o; the host sums the partials and scales the sum
+// (ops::reduce, then an affine). With chunk = 16 384 (engine::ops::LOOP_CHUNK, inside
+// llvmpipe's 65 535 loop iterations) those are the f32 additions sub + square + sum made.
+// `squared_error_backward`: dL/da = (2·scale·g)·(a − b), dL/db its negative (WHICH = 1):
+// bit for bit the chain's 2(a − b)·(scale·g), as 2· is exact.
 // Before, the loss was four passes (sub, square, sum, and the sum's backward broadcast)
 // plus the square's backward: five full passes over a (B·T, 64, 64, 3) image batch.
 
@@ -41,7 +42,7 @@ fn squared_error_partial(@builtin(global_invocation_id) gid: vec3<u32>, @builtin
         let d = a[p.off_a + k] - b[p.off_b + k];
         acc = acc + d * d;
     }
-    out[p.off_out + o] = p.scale * acc;
+    out[p.off_out + o] = acc;
 }
 
 @compute @workgroup_size(256)

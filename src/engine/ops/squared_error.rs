@@ -1,6 +1,7 @@
 //! Scaled sum of squared errors (`shaders/squared_error.wgsl`): the world model's
 //! reconstruction loss (spec emerald.md §5) in one pass over the image batch and its
-//! gradient in another, instead of sub, square, sum and two backward passes.
+//! gradient in another, instead of sub, square, sum and two backward passes — with the
+//! same f32 values as that chain, forward and backward.
 
 use super::same_gpu;
 use crate::engine::gpu::groups_1d;
@@ -8,9 +9,10 @@ use crate::engine::params::Params;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 
-/// Elements one invocation of `squared_error_partial` sums: 786 432 image values (the
-/// `learn` batch) make 3 072 partials, 12 workgroups for lavapipe's threads.
-const CHUNK: usize = 256;
+/// Elements one invocation of `squared_error_partial` sums: the staged reduction's chunk,
+/// so the loss is the same f32 value as `sum_all(square(a − b))·scale` (its first stage's
+/// additions, then the partials' sum and the scale as that chain's last two dispatches).
+const CHUNK: usize = super::LOOP_CHUNK;
 
 /// scale · Σ (a − b)² over every element, shape `[1]`; a and b of one shape. Gradients to
 /// both (2·scale·g·(a − b) and its negative).
@@ -45,7 +47,7 @@ pub fn squared_error(a: &Tensor, b: &Tensor, scale: f32) -> Result<Tensor> {
         &params(&partial, 0),
         groups_1d(parts),
     )?;
-    let loss = gpu.no_grad(|| partial.sum(0, true))?;
+    let loss = gpu.no_grad(|| partial.sum(0, true)?.mul_scalar(scale))?;
     if !gpu.wants_grad(&[a, b]) {
         return Ok(loss);
     }
