@@ -731,10 +731,10 @@ fn symlog_twohot(g: &Gpu, acc: &mut Acc) -> Result<()> {
 }
 
 /// The reconstruction loss, scale · Σ (a − b)², and both gradients over 1, 257 and
-/// 3·64·64 + 5 values (past one 256-value chunk, not a multiple of it).
+/// 5·64·64 + 5 values (past one 16 384-value chunk, not a multiple of it).
 fn squared_error(g: &Gpu, acc: &mut Acc) -> Result<()> {
     let mut r = Seeded::new(43);
-    for n in [1, 257, 3 * 64 * 64 + 5] {
+    for n in [1, 257, 5 * 64 * 64 + 5] {
         let (a, ac) = r.pair(g, &[n], -0.5, 0.5, true)?;
         let (b, bc) = r.pair(g, &[n], -0.5, 0.5, true)?;
         let scale = 0.125;
@@ -742,7 +742,7 @@ fn squared_error(g: &Gpu, acc: &mut Acc) -> Result<()> {
         let w = r.cpu(&[1], -1.0, 1.0);
         backprop(g, &w, || ops::squared_error(&a, &b, scale as f32))?;
         let y = g.no_grad(|| ops::squared_error(&a, &b, scale as f32))?;
-        // The kernel test's tolerances: f32 sums of 256 squares, then of the partials.
+        // The kernel test's tolerances: f32 sums of 16 384 squares, then of the partials.
         let what = format!("squared_error {n}");
         acc.check(&what, &read(&y)?, &want, 1e-7, 1e-4);
         let da = cpu::squared_error_backward(&ac, &bc, scale, w.data[0]);

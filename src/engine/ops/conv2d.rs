@@ -842,14 +842,10 @@ pub(crate) fn conv_transpose2d_variant(
             .reshape(&[s.cin, geom.patch()])
     })?;
     let y = gpu.no_grad(|| -> Result<Tensor> {
+        let bias = bias.map(Tensor::detach);
         if path != Path::Im2col
-            && let Some(y) = conv_transpose_gather(
-                &x.detach(),
-                &geom,
-                &w.detach(),
-                true,
-                bias.map(Tensor::detach).as_ref(),
-            )?
+            && let Some(y) =
+                conv_transpose_gather(&x.detach(), &geom, &w.detach(), true, bias.as_ref())?
         {
             return Ok(y);
         }
@@ -857,7 +853,6 @@ pub(crate) fn conv_transpose2d_variant(
         for &(f0, fb) in &chunks {
             let xc = super::slice(&x.detach(), 0, f0, fb)?.reshape(&[fb * s.h * s.w, s.cin])?;
             // (fb, Ho, Wo, Cout), the bias added in col2im's store.
-            let bias = bias.map(Tensor::detach);
             parts.push(col2im(&xc.matmul(&wt)?, fb, &geom, bias.as_ref())?);
         }
         join(parts)

@@ -29,22 +29,12 @@ pub fn squared_error(a: &Tensor, b: &Tensor, scale: f32) -> Result<Tensor> {
     let n = a.numel();
     let parts = n.div_ceil(CHUNK);
     let partial = gpu.empty("squared_error partials", &[parts], false)?;
-    let params = |out: &Tensor, g_off: usize| {
-        Params::new()
-            .u(n)
-            .u(CHUNK)
-            .u(a.off())
-            .u(b.off())
-            .u(out.off())
-            .u(g_off)
-            .f(scale)
-    };
     gpu.dispatch(
         "squared_error",
         "squared_error_partial",
         &[],
         &[a.buf(), b.buf(), partial.buf()],
-        &params(&partial, 0),
+        &params(a, b, &partial, 0, scale),
         groups_1d(parts),
     )?;
     let loss = gpu.no_grad(|| partial.sum(0, true)?.mul_scalar(scale))?;
@@ -70,20 +60,12 @@ pub fn squared_error(a: &Tensor, b: &Tensor, scale: f32) -> Result<Tensor> {
                     continue;
                 }
                 let d = gpu.empty("squared_error grad", ad.shape(), false)?;
-                let p = Params::new()
-                    .u(n)
-                    .u(CHUNK)
-                    .u(ad.off())
-                    .u(bd.off())
-                    .u(d.off())
-                    .u(g.off())
-                    .f(scale);
                 gpu.dispatch(
                     "squared_error",
                     "squared_error_backward",
                     &[("WHICH", which as f64)],
                     &[ad.buf(), bd.buf(), d.buf(), g.buf()],
-                    &p,
+                    &params(&ad, &bd, &d, g.off(), scale),
                     groups_1d(n),
                 )?;
                 r[which] = Some(d);
@@ -92,4 +74,17 @@ pub fn squared_error(a: &Tensor, b: &Tensor, scale: f32) -> Result<Tensor> {
         }),
     );
     Ok(loss)
+}
+
+/// The kernels' uniform block (shaders/squared_error.wgsl's `P`): `out` is the partials or
+/// the gradient, `g_off` the upstream gradient's offset (the backward's).
+fn params(a: &Tensor, b: &Tensor, out: &Tensor, g_off: usize, scale: f32) -> Params {
+    Params::new()
+        .u(a.numel())
+        .u(CHUNK)
+        .u(a.off())
+        .u(b.off())
+        .u(out.off())
+        .u(g_off)
+        .f(scale)
 }
