@@ -32,6 +32,10 @@ pub const SHADERS: &[(&str, &str)] = &[
     ("adam", include_str!("../../shaders/adam.wgsl")),
     ("maskgit", include_str!("../../shaders/maskgit.wgsl")),
     (
+        "maskgit_predict",
+        include_str!("../../shaders/maskgit_predict.wgsl"),
+    ),
+    (
         "multi_head_attention",
         include_str!("../../shaders/multi_head_attention.wgsl"),
     ),

@@ -175,6 +175,31 @@ impl MaskGit {
         Ok((tables, base))
     }
 
+    /// The blocks' and the output layer's parameters for `ops::maskgit_predict`.
+    fn pass_weights<'a>(&self, p: &'a Params) -> Result<ops::PassWeights<'a>> {
+        let mut blocks = Vec::with_capacity(self.blocks.len());
+        let mut eps = 0.0;
+        for b in &self.blocks {
+            let (w, e) = b.pass_block(p)?;
+            blocks.push(w);
+            eps = e;
+        }
+        let out = match self.out.pair(p)? {
+            Some(o) => o,
+            None => {
+                return Err(crate::error::Error::Invalid(
+                    "maskgit output without a bias".into(),
+                ));
+            }
+        };
+        Ok(ops::PassWeights {
+            blocks,
+            out,
+            heads: self.blocks.first().map_or(1, |b| b.heads()),
+            eps,
+        })
+    }
+
     /// `predict` from the input layer's output x (N, grid², Wm): the blocks and the output
     /// layer.
     fn predict_from(&self, p: &Params, mut x: Tensor, drop: Dropout) -> Result<Tensor> {
@@ -229,10 +254,20 @@ impl MaskGit {
         } else {
             Some(self.input_tables(p, c)?)
         };
+        // Off the tape with narrow blocks, a whole pass after the tables is one dispatch.
+        let pass = match &tables {
+            Some(_) => Some(self.pass_weights(p)?),
+            None => None,
+        };
         let predict = |tokens: &Tensor| -> Result<Tensor> {
-            match &tables {
-                Some((t, base)) => self.predict_from(p, ops::embedding_sum(t, tokens, base)?, off),
-                None => self.predict(p, tokens, c, off),
+            match (&tables, &pass) {
+                (Some((t, base)), Some(w)) => {
+                    if let Some(l) = ops::maskgit_predict(t, tokens, base, w)? {
+                        return l.reshape(&[n, self.grid2, self.groups, self.classes]);
+                    }
+                    self.predict_from(p, ops::embedding_sum(t, tokens, base)?, off)
+                }
+                _ => self.predict(p, tokens, c, off),
             }
         };
         let cached = self.all_masked.borrow().get(&n).cloned();

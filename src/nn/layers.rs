@@ -56,6 +56,13 @@ impl Linear {
     pub fn bias<'a>(&self, p: &'a Params) -> Result<Option<&'a Tensor>> {
         self.b.as_ref().map(|b| p.get(b)).transpose()
     }
+    /// (weight, bias) of a layer with a bias; `None` without one.
+    pub fn pair<'a>(&self, p: &'a Params) -> Result<Option<(&'a Tensor, &'a Tensor)>> {
+        match self.bias(p)? {
+            Some(b) => Ok(Some((self.weight(p)?, b))),
+            None => Ok(None),
+        }
+    }
 }
 
 /// Affine layer norm over the last axis.
@@ -79,6 +86,13 @@ impl LayerNorm {
     /// `forward(x + r)` as one fused op (the same values): a post-norm residual.
     pub fn forward_add(&self, p: &Params, x: &Tensor, r: &Tensor) -> Result<Tensor> {
         ops::add_layer_norm(x, r, p.get(&self.gamma)?, p.get(&self.beta)?, self.eps)
+    }
+    /// (γ, β).
+    pub fn pair<'a>(&self, p: &'a Params) -> Result<(&'a Tensor, &'a Tensor)> {
+        Ok((p.get(&self.gamma)?, p.get(&self.beta)?))
+    }
+    pub fn eps(&self) -> f32 {
+        self.eps
     }
     /// `silu(forward(x))` as one fused op (the same values).
     pub fn forward_silu(&self, p: &Params, x: &Tensor) -> Result<Tensor> {
@@ -501,6 +515,32 @@ impl BiTransformerBlock {
         let f = self.ff2.forward(p, &self.ff1.forward_relu(p, &x)?)?;
         let f = drop.apply(&f, 2)?;
         self.n2.forward_add(p, &x, &f)
+    }
+
+    pub fn heads(&self) -> usize {
+        self.heads
+    }
+
+    /// The block's parameters for the fused MaskGIT pass (`ops::maskgit_predict`), and its
+    /// layer norms' epsilon (both norms', equal by construction).
+    pub fn pass_block<'a>(&self, p: &'a Params) -> Result<(ops::PassBlock<'a>, f32)> {
+        let lin = |l: &Linear| -> Result<(&'a Tensor, &'a Tensor)> {
+            l.pair(p)?
+                .ok_or_else(|| crate::error::Error::Invalid("a block layer without a bias".into()))
+        };
+        Ok((
+            ops::PassBlock {
+                q: lin(&self.q)?,
+                k: lin(&self.k)?,
+                v: lin(&self.v)?,
+                o: lin(&self.o)?,
+                norm1: self.n1.pair(p)?,
+                ffn1: lin(&self.ff1)?,
+                ffn2: lin(&self.ff2)?,
+                norm2: self.n2.pair(p)?,
+            },
+            self.n1.eps(),
+        ))
     }
 }
 

@@ -13,6 +13,7 @@ mod index;
 mod kv_cache;
 mod layer_norm;
 pub(crate) mod maskgit;
+mod maskgit_predict;
 pub(crate) mod matmul;
 mod random;
 mod reduce;
@@ -40,6 +41,7 @@ pub use maskgit::{
     Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_tokens,
     maskgit_train_counts, maskgit_train_mask,
 };
+pub use maskgit_predict::{PassBlock, PassWeights, maskgit_predict};
 pub use matmul::{linear, linear_relu, linear_stack, matmul, shape_class as matmul_shape_class};
 pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
