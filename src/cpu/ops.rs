@@ -1379,3 +1379,48 @@ pub fn return_norm(
     let p_hi = (1.0 - rate) * state[1] + rate * hi;
     [p_lo, p_hi, limit.max(p_hi - p_lo), lo, hi]
 }
+
+/// A linear layer's (weight (in, out), bias (out)), or a layer norm's (γ, β).
+pub type CpuPair = (CpuTensor, CpuTensor);
+
+/// One post-norm bidirectional block's parameters, in `ops::PassBlock`'s order.
+pub struct CpuPassBlock {
+    pub q: CpuPair,
+    pub k: CpuPair,
+    pub v: CpuPair,
+    pub o: CpuPair,
+    pub norm1: CpuPair,
+    pub ffn1: CpuPair,
+    pub ffn2: CpuPair,
+    pub norm2: CpuPair,
+}
+
+/// `ops::maskgit_predict`'s reference, from the references of its parts: x =
+/// embedding_sum(tables, tokens, base) (N, P, W); per block x ← LN(x + MHA(x)·Wo + bo),
+/// x ← LN(x + ReLU(x·W1 + b1)·W2 + b2); logits (N, P, O) = x·Wout + bout.
+pub fn maskgit_predict(
+    tables: &CpuTensor,
+    tokens: &CpuTensor,
+    base: &CpuTensor,
+    blocks: &[CpuPassBlock],
+    out: &CpuPair,
+    heads: usize,
+    eps: f64,
+) -> CpuTensor {
+    let (n, p) = (base.shape[0], base.shape[1]);
+    let linear = |x: &CpuTensor, (w, b): &CpuPair| {
+        let y = matmul(x, w, false, false);
+        binary(&y, b, BinaryOp::Add)
+    };
+    let mut x = embedding_sum(tables, tokens, base);
+    for b in blocks {
+        let (q, k, v) = (linear(&x, &b.q), linear(&x, &b.k), linear(&x, &b.v));
+        let a = linear(&multi_head_attention(&q, &k, &v, heads), &b.o);
+        x = layer_norm(&binary(&x, &a, BinaryOp::Add), &b.norm1.0, &b.norm1.1, eps);
+        let h = unary(&linear(&x, &b.ffn1), UnaryOp::Relu);
+        let f = linear(&h, &b.ffn2);
+        x = layer_norm(&binary(&x, &f, BinaryOp::Add), &b.norm2.0, &b.norm2.1, eps);
+    }
+    let y = linear(&x, out);
+    CpuTensor::new(&[n, p, out.0.shape[1]], y.data)
+}

@@ -394,18 +394,22 @@ pub const FAMILIES: &[Family] = &[
             Variant {
                 name: "fused",
                 needs: Needs {
-                    storage_buffers: 4,
+                    storage_buffers: 5,
                     uniform_buffers: 1,
-                    workgroup_bytes: 0,
-                    invocations: 8,
+                    workgroup_bytes: 4096,
+                    invocations: 32,
                     subgroups: true,
                     subgroup_lanes: 8,
                     shader_f16: false,
                 },
-                kernels: &[k("multi_head_attention", "mha_fused")],
+                kernels: &[
+                    k("multi_head_attention", "mha_fused"),
+                    k("maskgit_predict", "maskgit_predict"),
+                ],
                 about: "llvmpipe-shaped: one dispatch, 8 queries per SIMD group sharing each key and \
                         value row by shuffles, online softmax (heads up to 32 wide; matmul's \
-                        otherwise, and for dropout)",
+                        otherwise, and for dropout); and, for predictors up to 16 wide, a whole \
+                        MaskGIT pass after its input tables in one dispatch",
             },
         ],
     },
