@@ -15,7 +15,17 @@ use rand::Rng;
 use rand::rngs::StdRng;
 
 /// (N, positions, groups, classes, width, heads, FFN, outputs, blocks).
-type Case = (usize, usize, usize, usize, usize, usize, usize, usize, usize);
+type Case = (
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+    usize,
+);
 
 /// Every parameter of a case in one buffer (as a model's parameter group holds them),
 /// their CPU copies, and the shapes, in `PassBlock`'s order then the output layer.
@@ -134,7 +144,10 @@ fn inputs(g: &emerald_wgpu::Gpu, r: &mut StdRng, c: Case) -> [(Tensor, CpuTensor
         .map(|_| r.random_range(0..=k) as f32)
         .collect();
     let tc = CpuTensor::from_f32(&[n, p, groups], &toks);
-    let tokens = (g.upload("tokens", &[n, p, groups], &toks).expect("tokens"), tc);
+    let tokens = (
+        g.upload("tokens", &[n, p, groups], &toks).expect("tokens"),
+        tc,
+    );
     [
         pair(g, r, &[groups, k + 1, w], -1.0, 1.0),
         tokens,
@@ -183,7 +196,13 @@ fn the_fused_pass_matches_the_cpu_reference_on_awkward_shapes() {
         assert_eq!(got.shape(), [c.0, c.1, c.7]);
         let (blocks, out) = cpu_pass(&w);
         let want = cpu::maskgit_predict(&tc, &kc, &bc, &blocks, &out, c.5, 1e-6);
-        assert_close(&format!("maskgit_predict {c:?}"), &read(&got), &want, 1e-4, 1e-4);
+        assert_close(
+            &format!("maskgit_predict {c:?}"),
+            &read(&got),
+            &want,
+            1e-4,
+            1e-4,
+        );
     }
 }
 
@@ -224,7 +243,10 @@ fn the_fused_pass_is_the_op_chain_bit_for_bit() {
         }
         let chain = read(&ops::linear(&x, pw.out.0, Some(pw.out.1)).expect("out"));
         if cpu_adapter {
-            let first = fused.iter().zip(&chain).position(|(a, b)| a.to_bits() != b.to_bits());
+            let first = fused
+                .iter()
+                .zip(&chain)
+                .position(|(a, b)| a.to_bits() != b.to_bits());
             assert!(
                 first.is_none(),
                 "{c:?}: not bit for bit, first at {first:?}: {:?} against {:?}",
@@ -233,7 +255,13 @@ fn the_fused_pass_is_the_op_chain_bit_for_bit() {
             );
         } else {
             let want = CpuTensor::from_f32(&[chain.len()], &chain);
-            assert_close(&format!("{c:?} against the chain"), &fused, &want, 1e-4, 1e-4);
+            assert_close(
+                &format!("{c:?} against the chain"),
+                &fused,
+                &want,
+                1e-4,
+                1e-4,
+            );
         }
     }
 }
@@ -290,8 +318,6 @@ fn the_fused_pass_declines_what_it_cannot_hold_and_names_bad_shapes() {
     g.force_kernels("mha=fused").expect("force");
     // A base whose width is not the tables'.
     let (bad, _) = pair(&g, &mut r, &[2, 16, 4], -1.0, 1.0);
-    let e = ops::maskgit_predict(&tables, &tokens, &bad, &pass(&v, 2))
-        .err()
-        .expect("a shape error");
+    let e = ops::maskgit_predict(&tables, &tokens, &bad, &pass(&v, 2)).expect_err("a shape error");
     assert!(e.to_string().contains("(N, P, W)"), "{e}");
 }

@@ -853,6 +853,85 @@ fn mha(g: &Gpu, acc: &mut Acc) -> Result<()> {
             1e-4,
         );
     }
+    // Under `fused`, the whole MaskGIT pass of a narrow predictor too: the `learn` shape and
+    // an awkward one (17 positions, 3 heads, two blocks). 1e-4 + 1e-4 relative (the kernel
+    // tests': two layer norms a block over some 30 chained f32 ops).
+    for (n, pos, groups, k, w, heads, f, o, nb) in [
+        (64, 16, 4, 4, 8, 2, 16, 16, 1),
+        (3, 17, 3, 5, 12, 3, 7, 17, 2),
+    ] {
+        let mut shapes: Vec<Vec<usize>> = Vec::new();
+        for _ in 0..nb {
+            for l in [[w, w], [w, w], [w, w], [w, w]] {
+                shapes.extend([l.to_vec(), vec![w]]);
+            }
+            shapes.extend([vec![w], vec![w], vec![w, f], vec![f], vec![f, w], vec![w]]);
+            shapes.extend([vec![w], vec![w]]);
+        }
+        shapes.extend([vec![w, o], vec![o]]);
+        // One buffer, as a parameter group holds them; views of it.
+        let cw: Vec<CpuTensor> = shapes.iter().map(|sh| r.cpu(sh, -0.5, 0.5)).collect();
+        let flat: Vec<f32> = cw.iter().flat_map(|t| t.to_f32()).collect();
+        let all = g.upload("pass weights", &[flat.len()], &flat)?;
+        let mut views = Vec::with_capacity(shapes.len());
+        let mut off = 0;
+        for sh in &shapes {
+            let len: usize = sh.iter().product();
+            views.push(ops::slice(&all, 0, off, len)?.reshape(sh)?);
+            off += len;
+        }
+        // Reorder (q, k, v, o as listed, then the norms and FFN): `PassBlock`'s fields.
+        let gp = |b: usize, i: usize| (&views[16 * b + 2 * i], &views[16 * b + 2 * i + 1]);
+        let cp = |b: usize, i: usize| (cw[16 * b + 2 * i].clone(), cw[16 * b + 2 * i + 1].clone());
+        let weights = ops::PassWeights {
+            blocks: (0..nb)
+                .map(|b| ops::PassBlock {
+                    q: gp(b, 0),
+                    k: gp(b, 1),
+                    v: gp(b, 2),
+                    o: gp(b, 3),
+                    norm1: gp(b, 4),
+                    ffn1: gp(b, 5),
+                    ffn2: gp(b, 6),
+                    norm2: gp(b, 7),
+                })
+                .collect(),
+            out: (&views[16 * nb], &views[16 * nb + 1]),
+            heads,
+            eps: 1e-6,
+        };
+        let cblocks: Vec<cpu::CpuPassBlock> = (0..nb)
+            .map(|b| cpu::CpuPassBlock {
+                q: cp(b, 0),
+                k: cp(b, 1),
+                v: cp(b, 2),
+                o: cp(b, 3),
+                norm1: cp(b, 4),
+                ffn1: cp(b, 5),
+                ffn2: cp(b, 6),
+                norm2: cp(b, 7),
+            })
+            .collect();
+        let tv: Vec<f32> = (0..n * pos * groups)
+            .map(|_| (r.next_u64() % (k as u64 + 1)) as f32)
+            .collect();
+        let tokens = g.upload("tokens", &[n, pos, groups], &tv)?;
+        let tc = CpuTensor::from_f32(&[n, pos, groups], &tv);
+        let (tables, tabc) = r.pair(g, &[groups, k + 1, w], -1.0, 1.0, false)?;
+        let (base, bc) = r.pair(g, &[n, pos, w], -1.0, 1.0, false)?;
+        let Some(y) = g.no_grad(|| ops::maskgit_predict(&tables, &tokens, &base, &weights))? else {
+            // `matmul`: the pass runs as the op chain, checked op by op above and elsewhere.
+            continue;
+        };
+        let out = (cw[16 * nb].clone(), cw[16 * nb + 1].clone());
+        acc.check(
+            &format!("maskgit pass N{n} P{pos} W{w} H{heads} F{f} O{o} blocks {nb}"),
+            &read(&y)?,
+            &cpu::maskgit_predict(&tabc, &tc, &bc, &cblocks, &out, heads, 1e-6),
+            1e-4,
+            1e-4,
+        );
+    }
     Ok(())
 }
 
