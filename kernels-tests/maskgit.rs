@@ -5,6 +5,7 @@ mod common;
 use common::*;
 use emerald_wgpu::cpu::{self, CpuTensor};
 use emerald_wgpu::engine::ops::{self, Count};
+use rand::Rng;
 
 #[test]
 fn schedule_is_the_cosine_one() {
@@ -227,4 +228,106 @@ fn pass_merge_is_the_sample_and_two_wheres_it_replaces() {
     let x = g.zeros(&[2, 3, 4]).expect("x");
     let bad = g.zeros(&[3, 2]).expect("m");
     assert!(ops::maskgit_merge(&bad, &x, &x, &x, 0.0, 1, 2).is_err());
+}
+
+/// `maskgit_step` against the four ops it fuses on this device, bit for bit (the merge or
+/// the first pass's sample, the next confidences, the `count` selection, the tokens), and
+/// its mask and tokens against the CPU's selection of those confidences and its argmax;
+/// awkward token counts (1, 3, 17, 65, 128: the `short` class's longest), K = 1, 4, 17,
+/// counts 1 to L, first and later passes, and a large batch split over the grid's y.
+#[test]
+fn pass_step_is_the_merge_confidence_selection_and_tokens_it_replaces() {
+    let Some(g) = gpu() else { return };
+    g.force_kernels("maskgit=count").expect("force");
+    let mut r = rng(144);
+    for (n, l, k, count, first, mix) in [
+        (1, 1, 1, 1, true, 0.0),
+        (3, 3, 4, 2, false, 0.01),
+        (17, 17, 17, 5, true, 0.01),
+        (5, 65, 4, 33, false, 0.0),
+        (2, 128, 4, 128, false, 0.01),
+        (70_000, 3, 2, 1, false, 0.0),
+    ] {
+        let (pred, _) = pair(&g, &mut r, &[n, l, k], -3.0, 3.0);
+        let (logits, _) = pair(&g, &mut r, &[n, l, k], -3.0, 3.0);
+        // The kept samples one-hot, as a decoding's are.
+        let sv: Vec<f32> = (0..n * l)
+            .flat_map(|_| {
+                let c = (r.random_range(0.0..1.0f32) * k as f32) as usize % k;
+                (0..k).map(move |j| if j == c { 1.0 } else { 0.0 })
+            })
+            .collect();
+        let stoch = g.upload("stoch", &[n, l, k], &sv).expect("stoch");
+        let mv = random_mask(&mut r, n, l, 0.5);
+        let mask = g.upload("mask", &[n, l], &mv).expect("mask");
+        let (seed, streams, token) = (7, (20, 31), k);
+        let m = (!first).then_some(&mask);
+        let (pl, ps) = if first {
+            (&pred, &pred)
+        } else {
+            (&logits, &stoch)
+        };
+        let got = ops::maskgit_step(&pred, m, pl, ps, mix, seed, streams, count, token)
+            .expect("step")
+            .expect("applies under count");
+        let (wl, ws) = if first {
+            (
+                pred.clone(),
+                ops::categorical_sample(&pred, mix, seed, streams.0).expect("sample"),
+            )
+        } else {
+            ops::maskgit_merge(&mask, &pred, &logits, &stoch, mix, seed, streams.0).expect("merge")
+        };
+        let conf = ops::maskgit_confidence(&wl, &ws, m, seed, streams.1).expect("conf");
+        let wm = ops::maskgit_select(&conf, Count::Fixed(count)).expect("select");
+        let wt = ops::maskgit_tokens(&wm, &ws, token).expect("tokens");
+        let what = format!("step ({n}, {l}, {k}) count {count} first {first}");
+        assert_eq!(read(&got.logits), read(&wl), "{what}: logits");
+        assert_eq!(read(&got.stoch), read(&ws), "{what}: stoch");
+        assert_eq!(read(&got.mask), read(&wm), "{what}: mask");
+        assert_eq!(read(&got.tokens), read(&wt), "{what}: tokens");
+        if n * l <= 4096 {
+            let cc = CpuTensor::from_f32(&[n, l], &read(&conf));
+            let want_m = cpu::maskgit_select(&cc, &vec![count; n]);
+            assert_close(
+                &format!("{what}: mask vs cpu"),
+                &read(&got.mask),
+                &want_m,
+                0.0,
+                0.0,
+            );
+            let classes = cpu::argmax(&CpuTensor::from_f32(&[n, l, k], &read(&got.stoch)));
+            let kt = CpuTensor::from_f32(&[1, 1], &[token as f32]);
+            let want_t = cpu::where_select(&want_m, &kt, &classes);
+            assert_close(
+                &format!("{what}: tokens vs cpu"),
+                &read(&got.tokens),
+                &want_t,
+                0.0,
+                0.0,
+            );
+        }
+    }
+    // Declines under `bitonic` and on a tape; names a bad mask.
+    let (x, _) = pair(&g, &mut r, &[2, 8, 4], -1.0, 1.0);
+    g.force_kernels("maskgit=bitonic").expect("force");
+    assert!(
+        ops::maskgit_step(&x, None, &x, &x, 0.0, 1, (2, 3), 4, 4)
+            .expect("ok")
+            .is_none()
+    );
+    g.force_kernels("maskgit=count").expect("force");
+    let xp = g.param("x", &[2, 8, 4], &read(&x)).expect("param");
+    let tape = g.tape().expect("tape");
+    assert!(
+        ops::maskgit_step(&xp, None, &xp, &xp, 0.0, 1, (2, 3), 4, 4)
+            .expect("ok")
+            .is_none()
+    );
+    drop(tape);
+    let bad = g.zeros(&[2, 7]).expect("m");
+    let e = ops::maskgit_step(&x, Some(&bad), &x, &x, 0.0, 1, (2, 3), 4, 4)
+        .err()
+        .expect("a shape error");
+    assert!(e.to_string().contains("maskgit_step"), "{e}");
 }

@@ -10,6 +10,11 @@
 //     pass re-predicted (mask a = 1) take its logits l and their sample (the same draw as
 //     `categorical_sample` of l, row for row), the others keep the previous logits g and
 //     sample `prev_stoch`: a sample and two where_selects before.
+//   `maskgit_step`: between two decoding passes, one workgroup per sample: the merge (or,
+//     after the first pass, the sample of every token), the next pass's confidences
+//     (maskgit.wgsl's), its selection (`maskgit_select_count`'s rank, counted over the
+//     confidences in workgroup memory) and its input tokens (`maskgit_tokens`'): four
+//     dispatches in one, the same values.
 // Every entry point uses the same four bindings (phony reads keep the unused ones in the
 // automatic layout, which the host's binding order relies on).
 
@@ -28,6 +33,17 @@ struct P {
     // maskgit_merge: the previous sample's and the merged logits' offsets.
     off_prev: u32,
     off_merged: u32,
+    // maskgit_step: tokens per sample, the next pass's count, whether this pass had a mask
+    // (0: the first pass, every token sampled), the next confidences' key, the offsets of
+    // the next mask and tokens, the MASK token.
+    len: u32,
+    count: u32,
+    has_mask: u32,
+    ckey0: u32,
+    ckey1: u32,
+    off_mask: u32,
+    off_tok: u32,
+    mask_token: f32,
 }
 
 fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
@@ -35,6 +51,7 @@ fn lin(gid: vec3<u32>, nwg: vec3<u32>) -> u32 {
 }
 
 //! include threefry
+//! include maskgit_confidence
 
 @group(0) @binding(0) var<uniform> p: P;
 @group(0) @binding(1) var<storage, read> l: array<f32>;
@@ -181,5 +198,67 @@ fn categorical_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(
             d = g[p.off_g + r] * (a[p.off_a + r * p.k + k] / q - mean);
         }
         out[r * p.k + k] = (1.0 - p.mix) * s * d;
+    }
+}
+
+// The next pass's mask (binding 7 at `off_mask`) and tokens (at `off_tok`), one buffer.
+@group(0) @binding(7) var<storage, read_write> next: array<f32>;
+
+var<workgroup> step_conf: array<f32, 1024>;
+
+// The confidence reads the merged rows this invocation has just written.
+fn conf_logit(i: u32) -> f32 { return merged[i]; }
+fn conf_stoch(i: u32) -> f32 { return out[i]; }
+
+@compute @workgroup_size(64)
+fn maskgit_step(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    _ = a[0];
+    _ = g[0];
+    _ = prev_stoch[0];
+    let smp = wg.x + wg.y * 65535u;
+    let first = smp * p.len;
+    // Workgroups past the last sample (a grid split over y) write nothing, yet meet the barrier.
+    let live = first < p.rows;
+    for (var e = li.x; live && e < p.len; e = e + 64u) {
+        let r = first + e;
+        let o = r * p.k;
+        if (p.has_mask == 0u || a[p.off_a + r] != 0.0) {
+            let base = p.off_l + o;
+            store_one_hot(o, sample_index(base, r));
+            for (var k = 0u; k < p.k; k = k + 1u) {
+                merged[p.off_merged + o + k] = l[base + k];
+            }
+        } else {
+            for (var k = 0u; k < p.k; k = k + 1u) {
+                out[p.off_out + o + k] = prev_stoch[p.off_prev + o + k];
+                merged[p.off_merged + o + k] = g[p.off_g + o + k];
+            }
+        }
+        // A token this pass did not re-predict is fixed for good (+∞, never selected).
+        var c = 3.0e38;
+        if (p.has_mask == 0u || a[p.off_a + r] != 0.0) {
+            c = token_confidence(p.off_merged + o, p.off_out + o, p.k, r, p.ckey0, p.ckey1);
+        }
+        step_conf[e] = c;
+    }
+    workgroupBarrier();
+    for (var e = li.x; live && e < p.len; e = e + 64u) {
+        let c = step_conf[e];
+        var rank = 0u;
+        for (var j = 0u; j < p.len; j = j + 1u) {
+            let cj = step_conf[j];
+            rank = rank + select(0u, 1u, cj < c || (cj == c && j < e));
+        }
+        let r = first + e;
+        let sb = p.off_out + r * p.k;
+        var best = out[sb];
+        var arg = 0u;
+        for (var k = 1u; k < p.k; k = k + 1u) {
+            let v = out[sb + k];
+            if (v > best) { best = v; arg = k; }
+        }
+        let masked = rank < p.count;
+        next[p.off_mask + r] = select(0.0, 1.0, masked);
+        next[p.off_tok + r] = select(f32(arg), p.mask_token, masked);
     }
 }

@@ -31,6 +31,7 @@ struct C {
 }
 
 //! include threefry
+//! include maskgit_confidence
 
 @group(0) @binding(0) var<uniform> pc: C;
 @group(0) @binding(1) var<storage, read> logits: array<f32>;
@@ -47,20 +48,11 @@ fn maskgit_confidence(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
         conf[t] = 3.0e38;
         return;
     }
-    let lb = pc.off_l + t * pc.k;
-    let sb = pc.off_s + t * pc.k;
-    var m = logits[lb];
-    for (var k = 1u; k < pc.k; k = k + 1u) { m = max(m, logits[lb + k]); }
-    var z = 0.0;
-    var sel = 0.0;
-    for (var k = 0u; k < pc.k; k = k + 1u) {
-        let e = exp(logits[lb + k] - m);
-        z = z + e;
-        sel = sel + e * stoch[sb + k];
-    }
-    let u = (f32(threefry(pc.key0, pc.key1, t, 0u).x >> 8u) + 0.5) * (1.0 / 16777216.0);
-    conf[t] = log(sel / z) - log(-log(u));
+    conf[t] = token_confidence(pc.off_l + t * pc.k, pc.off_s + t * pc.k, pc.k, t, pc.key0, pc.key1);
 }
+
+fn conf_logit(i: u32) -> f32 { return logits[i]; }
+fn conf_stoch(i: u32) -> f32 { return stoch[i]; }
 
 struct S {
     samples: u32,

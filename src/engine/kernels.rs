@@ -86,6 +86,10 @@ pub const INCLUDES: &[(&str, &str)] = &[
         "conv_geometry",
         include_str!("../../shaders/include/conv_geometry.wgsl"),
     ),
+    (
+        "maskgit_confidence",
+        include_str!("../../shaders/include/maskgit_confidence.wgsl"),
+    ),
 ];
 
 /// Environment variable: a directory whose `NAME.wgsl` files replace the built-in kernel

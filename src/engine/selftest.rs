@@ -830,6 +830,38 @@ fn maskgit(g: &Gpu, acc: &mut Acc) -> Result<()> {
             0.0,
             0.0,
         );
+        // Under `count`, the step between two passes: its next mask is the CPU's selection of
+        // the merged rows' confidences, its tokens where(mask, K, argmax) (both exact).
+        let Some(step) = ops::maskgit_step(&pred, Some(&mask), &lg, &st, 0.01, 5, (6, 7), 1, k)?
+        else {
+            continue;
+        };
+        let conf = ops::maskgit_confidence(&step.logits, &step.stoch, Some(&mask), 5, 7)?;
+        let cc = CpuTensor::from_f32(&[n, l], &read(&conf)?);
+        let want_m = cpu::maskgit_select(&cc, &vec![1; n]);
+        let classes = cpu::argmax(&CpuTensor::from_f32(&[n, l, k], &read(&step.stoch)?));
+        let what = format!("step ({n}, {l}, {k})");
+        acc.check(
+            &format!("{what}: mask"),
+            &read(&step.mask)?,
+            &want_m,
+            0.0,
+            0.0,
+        );
+        acc.check(
+            &format!("{what}: tokens"),
+            &read(&step.tokens)?,
+            &cpu::where_select(&want_m, &kt, &classes),
+            0.0,
+            0.0,
+        );
+        acc.check(
+            &format!("{what}: kept logits"),
+            &pick(&read(&step.logits)?),
+            &pick_c(&lc),
+            0.0,
+            0.0,
+        );
     }
     Ok(())
 }

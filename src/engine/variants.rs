@@ -364,10 +364,19 @@ pub const FAMILIES: &[Family] = &[
             },
             Variant {
                 name: "count",
-                needs: Needs::basic(3, 64),
-                kernels: &[k("maskgit", "maskgit_select_count")],
+                needs: Needs {
+                    workgroup_bytes: 4096,
+                    ..Needs::basic(7, 64)
+                },
+                kernels: &[
+                    k("maskgit", "maskgit_select_count"),
+                    k("categorical", "maskgit_step"),
+                ],
                 about: "one invocation per token: its rank counted over the sample's L tokens, \
-                        no workgroup memory and no barrier (O(L) loads per token)",
+                        no workgroup memory and no barrier (O(L) loads per token); off the tape, \
+                        between two decoding passes, the merge, the next confidences, this \
+                        selection and the tokens in one workgroup per sample (the confidences \
+                        in workgroup memory, one barrier)",
             },
         ],
     },

@@ -279,40 +279,113 @@ impl MaskGit {
                 t
             }
         };
-        let mut logits = predict(&all_masked)?.reshape(&[n, l, k])?;
-        let mut stoch = ops::categorical_sample(&logits, mix, seed, stream(0, 0))?;
-        let mut prev_mask: Option<Tensor> = None;
-        // Off the tape each pass's small steps are fused: its tokens in one dispatch
-        // (argmax + where), its merge in another (sample + two wheres); the same values.
-        // On the tape (the weight is a parameter: recording) the ops, with their gradients.
+        // Off the tape a pass's small steps are fused: between two passes, the merge of the
+        // last prediction, the next confidences, selection and tokens are one dispatch
+        // (`maskgit_step`; else its tokens in one (argmax + where) and its merge in another
+        // (sample + two wheres)); the same values. On the tape (the weight is a parameter:
+        // recording) the ops, with their gradients.
         let mask_tok = if gpu.wants_grad(&[self.inp.weight(p)?]) {
             Some(gpu.full(&[1, 1], self.mask_token() as f32)?)
         } else {
             None
         };
+        // `pred`: the latest pass's logits (N, L, K); `mask`: that pass's mask (none for the
+        // first, which predicts every token); `done`: the (logits, stoch) merged so far.
+        let mut pred = predict(&all_masked)?.reshape(&[n, l, k])?;
+        let mut mask: Option<Tensor> = None;
+        let mut done: Option<(Tensor, Tensor)> = None;
         for (s, &count) in ops::maskgit_schedule(steps, l).iter().enumerate().skip(1) {
-            let conf =
-                ops::maskgit_confidence(&logits, &stoch, prev_mask.as_ref(), seed, stream(s, 1))?;
-            let mask = ops::maskgit_select(&conf, ops::Count::Fixed(count))?; // (N, L)
-            let tokens = match &mask_tok {
-                None => ops::maskgit_tokens(&mask, &stoch, self.mask_token())?,
-                Some(t) => ops::where_select(&mask, t, &ops::argmax(&stoch)?)?,
-            }
-            .reshape(&[n, self.grid2, self.groups])?;
-            let pred = predict(&tokens)?.reshape(&[n, l, k])?;
-            (logits, stoch) = if mask_tok.is_none() {
-                ops::maskgit_merge(&mask, &pred, &logits, &stoch, mix, seed, stream(s, 0))?
-            } else {
-                let fresh = ops::categorical_sample(&pred, mix, seed, stream(s, 0))?;
-                let m3 = mask.reshape(&[n, l, 1])?;
-                (
-                    ops::where_select(&m3, &pred, &logits)?,
-                    ops::where_select(&m3, &fresh, &stoch)?,
-                )
+            // After the first pass nothing is merged yet: `pred` stands in for the kept rows.
+            let step = match &mask_tok {
+                None => {
+                    let (lg, st) = done.as_ref().map_or((&pred, &pred), |(a, b)| (a, b));
+                    ops::maskgit_step(
+                        &pred,
+                        mask.as_ref(),
+                        lg,
+                        st,
+                        mix,
+                        seed,
+                        (stream(s - 1, 0), stream(s, 1)),
+                        count,
+                        self.mask_token(),
+                    )?
+                }
+                Some(_) => None,
             };
-            prev_mask = Some(mask);
+            let tokens = match step {
+                Some(st) => {
+                    done = Some((st.logits, st.stoch));
+                    mask = Some(st.mask);
+                    st.tokens
+                }
+                None => {
+                    let (lg, st) = self.merge(
+                        &pred,
+                        mask.as_ref(),
+                        done.take(),
+                        mix,
+                        seed,
+                        stream(s - 1, 0),
+                        &mask_tok,
+                    )?;
+                    let conf =
+                        ops::maskgit_confidence(&lg, &st, mask.as_ref(), seed, stream(s, 1))?;
+                    let m = ops::maskgit_select(&conf, ops::Count::Fixed(count))?; // (N, L)
+                    let tokens = match &mask_tok {
+                        None => ops::maskgit_tokens(&m, &st, self.mask_token())?,
+                        Some(t) => ops::where_select(&m, t, &ops::argmax(&st)?)?,
+                    };
+                    done = Some((lg, st));
+                    mask = Some(m);
+                    tokens
+                }
+            };
+            pred = predict(&tokens.reshape(&[n, self.grid2, self.groups])?)?.reshape(&[n, l, k])?;
         }
+        let (logits, stoch) = self.merge(
+            &pred,
+            mask.as_ref(),
+            done,
+            mix,
+            seed,
+            stream(steps - 1, 0),
+            &mask_tok,
+        )?;
         Ok((logits.reshape(&full)?, stoch.reshape(&full)?))
+    }
+
+    /// A pass's prediction `pred` (N, L, K) merged into the decoding so far: every token
+    /// sampled after the first pass (no `mask`, nothing `done`), else the masked tokens
+    /// re-sampled and the rest kept — fused off the tape (`mask_tok` none), the sample and
+    /// two wheres on it. → (logits, stoch).
+    #[allow(clippy::too_many_arguments)]
+    fn merge(
+        &self,
+        pred: &Tensor,
+        mask: Option<&Tensor>,
+        done: Option<(Tensor, Tensor)>,
+        mix: f32,
+        seed: u64,
+        stream: u64,
+        mask_tok: &Option<Tensor>,
+    ) -> Result<(Tensor, Tensor)> {
+        let (Some(m), Some((logits, stoch))) = (mask, done) else {
+            return Ok((
+                pred.clone(),
+                ops::categorical_sample(pred, mix, seed, stream)?,
+            ));
+        };
+        if mask_tok.is_none() {
+            return ops::maskgit_merge(m, pred, &logits, &stoch, mix, seed, stream);
+        }
+        let fresh = ops::categorical_sample(pred, mix, seed, stream)?;
+        let s = pred.shape();
+        let m3 = m.reshape(&[s[0], s[1], 1])?;
+        Ok((
+            ops::where_select(&m3, pred, &logits)?,
+            ops::where_select(&m3, &fresh, &stoch)?,
+        ))
     }
 
     pub fn width(&self) -> usize {

@@ -165,6 +165,121 @@ pub fn maskgit_merge(
     Ok((merged, sampled))
 }
 
+/// What `maskgit_step` returns: the merged logits and samples (N, L, K) of a pass, and the
+/// next pass's mask and input tokens (N, L).
+pub struct MaskgitStep {
+    pub logits: Tensor,
+    pub stoch: Tensor,
+    pub mask: Tensor,
+    pub tokens: Tensor,
+}
+
+/// Between two MaskGIT decoding passes, in one dispatch: the merge of the pass's `pred`
+/// (`maskgit_merge` where `mask` (N, L) is its mask; without one — after the first pass —
+/// every token sampled, as `categorical_sample`; stream `stream_sample`), the next pass's
+/// confidences (`maskgit_confidence` with that mask as `prev_mask`, stream `stream_conf`),
+/// the `count` lowest selected (`maskgit_select`) and its tokens (`maskgit_tokens`), with
+/// the same values as those ops. `None` where it does not apply — a tape that wants
+/// gradients, or the `maskgit` family's choice for L tokens not `count` — and the caller
+/// runs the ops.
+#[allow(clippy::too_many_arguments)]
+pub fn maskgit_step(
+    pred: &Tensor,
+    mask: Option<&Tensor>,
+    logits: &Tensor,
+    stoch: &Tensor,
+    mix: f32,
+    seed: u64,
+    (stream_sample, stream_conf): (u64, u64),
+    count: usize,
+    mask_token: usize,
+) -> Result<Option<MaskgitStep>> {
+    let (rows, k) = rows_k("maskgit_step", pred, mix)?;
+    let s = pred.shape();
+    if s.len() != 3
+        || logits.shape() != s
+        || stoch.shape() != s
+        || mask.is_some_and(|m| m.shape() != &s[..2])
+        || s[1] > super::maskgit::MAX_TOKENS
+    {
+        return Err(Error::Shape(format!(
+            "maskgit_step: pred {s:?}, logits {:?} and stoch {:?} must be equal (N, L, K) with \
+             L ≤ {}, the mask (N, L)",
+            logits.shape(),
+            stoch.shape(),
+            super::maskgit::MAX_TOKENS
+        )));
+    }
+    let (n, len) = (s[0], s[1]);
+    let gpu = pred.gpu();
+    let inputs = [pred, logits, stoch];
+    if gpu.wants_grad(&inputs)
+        || mask.is_some_and(|m| gpu.wants_grad(&[m]))
+        || gpu.variant("maskgit", super::maskgit::select_class(len))? != "count"
+    {
+        return Ok(None);
+    }
+    let merged = gpu.empty("maskgit logits", s, false)?;
+    let sampled = gpu.empty("maskgit stoch", s, false)?;
+    // The next mask and tokens share one buffer (one binding).
+    let next = gpu.empty("maskgit next pass", &[2, n, len], false)?;
+    let part = |i: usize, name: &str| {
+        gpu.wrap(
+            name,
+            next.0.buf.clone(),
+            next.off() + i * n * len,
+            vec![n, len],
+            false,
+        )
+    };
+    let (next_mask, next_tokens) = (part(0, "maskgit mask"), part(1, "maskgit tokens"));
+    let key = rng::stream_key(seed, stream_sample);
+    let ckey = rng::stream_key(seed, stream_conf);
+    let m = mask.unwrap_or(pred);
+    let p = params(
+        rows,
+        k,
+        pred,
+        m.off(),
+        logits.off(),
+        sampled.off(),
+        key,
+        mix,
+    )
+    .u(stoch.off())
+    .u(merged.off())
+    .u(len)
+    .u(count)
+    .u(mask.is_some() as usize)
+    .u(ckey[0] as usize)
+    .u(ckey[1] as usize)
+    .u(next_mask.off())
+    .u(next_tokens.off())
+    .f(mask_token as f32);
+    gpu.dispatch(
+        "categorical",
+        "maskgit_step",
+        &[],
+        &[
+            pred.buf(),
+            m.buf(),
+            logits.buf(),
+            sampled.buf(),
+            stoch.buf(),
+            merged.buf(),
+            next.buf(),
+        ],
+        &p,
+        crate::engine::gpu::groups_split(n),
+    )?;
+    Ok(Some(MaskgitStep {
+        logits: merged,
+        stoch: sampled,
+        mask: next_mask,
+        tokens: next_tokens,
+    }))
+}
+
 /// One-hot of the first argmax per row; gradient straight through to the logits
 /// (`onehot + l − sg(l)`; the forward value is the exact one-hot).
 pub fn categorical_mode(logits: &Tensor) -> Result<Tensor> {

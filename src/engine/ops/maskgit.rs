@@ -8,7 +8,7 @@ use crate::engine::rng;
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 
-const MAX_TOKENS: usize = 1024;
+pub(crate) const MAX_TOKENS: usize = 1024;
 
 /// n_s = max(1, ⌊cos(π/2 · s/S) · N⌋) for s = 0..S (S = 3, N = 512: 512, 443, 256).
 pub fn maskgit_schedule(steps: usize, tokens: usize) -> Vec<usize> {

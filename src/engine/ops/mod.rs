@@ -25,7 +25,8 @@ mod squared_error;
 mod symlog_twohot;
 
 pub use categorical::{
-    categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample, maskgit_merge,
+    MaskgitStep, categorical_entropy, categorical_log_prob, categorical_mode, categorical_sample,
+    maskgit_merge, maskgit_step,
 };
 pub use categorical_kl::{KlGrad, categorical_kl, kl_loss};
 pub use conv2d::{ConvSpec, DEFAULT_CHUNK_FLOATS, conv_transpose2d, conv2d, set_conv_chunk_floats};
