@@ -110,8 +110,14 @@ fn categorical_sample(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
 fn maskgit_merge(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let r = lin(gid, nwg);
     if (r >= p.rows) { return; }
+    merge_row(r, a[p.off_a + r] != 0.0);
+}
+
+// Row r of the merge: re-predicted (`fresh`) rows take the pass's logits and their sample,
+// the others keep the previous logits and sample.
+fn merge_row(r: u32, fresh: bool) {
     let o = r * p.k;
-    if (a[p.off_a + r] != 0.0) {
+    if (fresh) {
         let base = p.off_l + o;
         store_one_hot(o, sample_index(base, r));
         for (var k = 0u; k < p.k; k = k + 1u) {
@@ -222,21 +228,11 @@ fn maskgit_step(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_
     for (var e = li.x; live && e < p.len; e = e + 64u) {
         let r = first + e;
         let o = r * p.k;
-        if (p.has_mask == 0u || a[p.off_a + r] != 0.0) {
-            let base = p.off_l + o;
-            store_one_hot(o, sample_index(base, r));
-            for (var k = 0u; k < p.k; k = k + 1u) {
-                merged[p.off_merged + o + k] = l[base + k];
-            }
-        } else {
-            for (var k = 0u; k < p.k; k = k + 1u) {
-                out[p.off_out + o + k] = prev_stoch[p.off_prev + o + k];
-                merged[p.off_merged + o + k] = g[p.off_g + o + k];
-            }
-        }
+        let fresh = p.has_mask == 0u || a[p.off_a + r] != 0.0;
+        merge_row(r, fresh);
         // A token this pass did not re-predict is fixed for good (+∞, never selected).
         var c = 3.0e38;
-        if (p.has_mask == 0u || a[p.off_a + r] != 0.0) {
+        if (fresh) {
             c = token_confidence(p.off_merged + o, p.off_out + o, p.k, r, p.ckey0, p.ckey1);
         }
         step_conf[e] = c;

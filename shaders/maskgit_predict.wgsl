@@ -139,31 +139,11 @@ fn add_norm(r: ptr<private, array<f32, MX>>, go: u32, bo: u32, lane: u32) {
     }
 }
 
-// ---- attention: multi_head_attention.wgsl's `mha_fused` step for step.
-const MAXD: u32 = 16u;
-var<private> qr: array<f32, MAXD>;
-var<private> kr: array<f32, MAXD>;
-var<private> vr: array<f32, MAXD>;
-var<private> acc: array<f32, MAXD>;
-var<private> run_max: f32;
-var<private> run_sum: f32;
+// ---- attention: multi_head_attention.wgsl's `mha_fused` step for step (the same include).
+//! include online_attention
 
-fn attend(c: u32, live: bool) {
-    let d_ = W / H;
-    var sc = 0.0;
-    for (var d = 0u; d < d_; d = d + 1u) {
-        sc = sc + qr[d] * subgroupShuffle(kr[d], c);
-    }
-    sc = sc * p.scale;
-    let mx = select(run_max, max(run_max, sc), live);
-    let corr = exp(run_max - mx);
-    let e = select(0.0, exp(sc - mx), live);
-    run_sum = run_sum * corr + e;
-    for (var d = 0u; d < d_; d = d + 1u) {
-        acc[d] = acc[d] * corr + e * subgroupShuffle(vr[d], c);
-    }
-    run_max = mx;
-}
+fn att_head_dim() -> u32 { return W / H; }
+fn att_scale() -> f32 { return p.scale; }
 
 // ta = the heads' outputs of this lane's query qa over every position's keys and values.
 fn attention(lane: u32) {
@@ -181,14 +161,7 @@ fn attention(lane: u32) {
                 kr[d] = kv[kb + d];
                 vr[d] = kv[kb + MAXW + d];
             }
-            attend(0u, true);
-            attend(1u, s0 + 1u < P);
-            attend(2u, s0 + 2u < P);
-            attend(3u, s0 + 3u < P);
-            attend(4u, s0 + 4u < P);
-            attend(5u, s0 + 5u < P);
-            attend(6u, s0 + 6u < P);
-            attend(7u, s0 + 7u < P);
+            attend8(s0, P);
         }
         for (var d = 0u; d < d_; d = d + 1u) { ta[h * d_ + d] = acc[d] / run_sum; }
     }

@@ -9,9 +9,8 @@
 // (llvmpipe's); variants.rs never selects it elsewhere. Queries past T are clamped: those
 // lanes redo query T − 1 and store its values again.
 
-// Head width D ≤ MAXD (the host checks; one pipeline per head width).
+// Head width D ≤ MAXD (online_attention's 32; the host checks; one pipeline per head width).
 override D: u32 = 4u;
-const MAXD: u32 = 32u;
 
 struct Mha {
     t: u32,
@@ -30,30 +29,10 @@ struct Mha {
 @group(0) @binding(3) var<storage, read> v: array<f32>;
 @group(0) @binding(4) var<storage, read_write> o: array<f32>;
 
-var<private> qr: array<f32, MAXD>;
-var<private> kr: array<f32, MAXD>;
-var<private> vr: array<f32, MAXD>;
-var<private> acc: array<f32, MAXD>;
-// The running max of the scores and the sum of exp(score − max).
-var<private> run_max: f32;
-var<private> run_sum: f32;
+//! include online_attention
 
-// Key s0 + c (held by lane c; `live`: below S). c is a literal at every call site.
-fn attend(c: u32, live: bool) {
-    var sc = 0.0;
-    for (var d = 0u; d < D; d = d + 1u) {
-        sc = sc + qr[d] * subgroupShuffle(kr[d], c);
-    }
-    sc = sc * p.scale;
-    let mx = select(run_max, max(run_max, sc), live);
-    let corr = exp(run_max - mx);
-    let e = select(0.0, exp(sc - mx), live);
-    run_sum = run_sum * corr + e;
-    for (var d = 0u; d < D; d = d + 1u) {
-        acc[d] = acc[d] * corr + e * subgroupShuffle(vr[d], c);
-    }
-    run_max = mx;
-}
+fn att_head_dim() -> u32 { return D; }
+fn att_scale() -> f32 { return p.scale; }
 
 @compute @workgroup_size(8)
 fn mha_fused(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
@@ -79,14 +58,7 @@ fn mha_fused(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
             kr[d] = k[kb + d];
             vr[d] = v[vb + d];
         }
-        attend(0u, true);
-        attend(1u, s0 + 1u < p.s);
-        attend(2u, s0 + 2u < p.s);
-        attend(3u, s0 + 3u < p.s);
-        attend(4u, s0 + 4u < p.s);
-        attend(5u, s0 + 5u < p.s);
-        attend(6u, s0 + 6u < p.s);
-        attend(7u, s0 + 7u < p.s);
+        attend8(s0, p.s);
     }
     let ob = p.off_o + (bi * p.t + t) * hd + h * D;
     for (var d = 0u; d < D; d = d + 1u) {

@@ -90,6 +90,10 @@ pub const INCLUDES: &[(&str, &str)] = &[
         "maskgit_confidence",
         include_str!("../../shaders/include/maskgit_confidence.wgsl"),
     ),
+    (
+        "online_attention",
+        include_str!("../../shaders/include/online_attention.wgsl"),
+    ),
 ];
 
 /// Environment variable: a directory whose `NAME.wgsl` files replace the built-in kernel
