@@ -1424,3 +1424,99 @@ pub fn maskgit_predict(
     let y = linear(&x, out);
     CpuTensor::new(&[n, p, out.0.shape[1]], y.data)
 }
+
+/// One input part of `ops::fused_mlp`, for its reference.
+pub enum CpuMlpPart {
+    /// z (N, …) of P·C values a row, and its projection: the 1×1 convolution (weight
+    /// (C, Q) or (1, 1, C, Q), bias), the norm (γ, β, eps; SiLU after) and the linear
+    /// layer (P·Q, E) with its bias.
+    Latent {
+        z: CpuTensor,
+        conv: CpuPair,
+        norm: CpuPair,
+        eps: f64,
+        linear: CpuPair,
+    },
+    /// A row (N, E) as it is.
+    Row(CpuTensor),
+}
+
+/// One layer of `ops::fused_mlp`: x·W (+ b), then LN (γ, β, eps) and SiLU where given.
+pub struct CpuMlpLayer {
+    pub weight: CpuTensor,
+    pub bias: Option<CpuTensor>,
+    pub norm: Option<(CpuPair, f64)>,
+    pub silu: bool,
+}
+
+/// `ops::fused_mlp`'s reference, in plain loops over f64: per row, each part (a latent part
+/// projected position by position, SiLU(LN(z_p·Wc + bc)), flattened and taken through its
+/// linear layer), concatenated, then the layers in order → (N, O).
+pub fn fused_mlp(parts: &[CpuMlpPart], layers: &[CpuMlpLayer]) -> CpuTensor {
+    // y = x·W + b over one row: W (K, N) row-major.
+    fn dense(x: &[f64], w: &CpuTensor, b: Option<&CpuTensor>) -> Vec<f64> {
+        let n = w.shape[w.shape.len() - 1];
+        (0..n)
+            .map(|j| {
+                let s: f64 = x
+                    .iter()
+                    .enumerate()
+                    .map(|(k, v)| v * w.data[k * n + j])
+                    .sum();
+                s + b.map_or(0.0, |b| b.data[j])
+            })
+            .collect()
+    }
+    fn norm(x: &mut [f64], (g, b): &CpuPair, eps: f64, silu: bool) {
+        let c = x.len() as f64;
+        let mean = x.iter().sum::<f64>() / c;
+        let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / c;
+        for (j, v) in x.iter_mut().enumerate() {
+            let y = (*v - mean) / (var + eps).sqrt() * g.data[j] + b.data[j];
+            *v = if silu { y * sigmoid(y) } else { y };
+        }
+    }
+    let n = match &parts[0] {
+        CpuMlpPart::Latent { z, .. } | CpuMlpPart::Row(z) => z.shape[0],
+    };
+    let mut out = Vec::new();
+    let mut width = 0;
+    for r in 0..n {
+        let mut x: Vec<f64> = Vec::new();
+        for part in parts {
+            match part {
+                CpuMlpPart::Row(t) => {
+                    let e = t.data.len() / n;
+                    x.extend_from_slice(&t.data[r * e..(r + 1) * e]);
+                }
+                CpuMlpPart::Latent {
+                    z,
+                    conv,
+                    norm: nm,
+                    eps,
+                    linear,
+                } => {
+                    let c = conv.0.shape[conv.0.shape.len() - 2];
+                    let per_row = z.data.len() / n;
+                    let mut flat = Vec::new();
+                    for pos in 0..per_row / c {
+                        let zp = &z.data[r * per_row + pos * c..r * per_row + (pos + 1) * c];
+                        let mut u = dense(zp, &conv.0, Some(&conv.1));
+                        norm(&mut u, nm, *eps, true);
+                        flat.extend(u);
+                    }
+                    x.extend(dense(&flat, &linear.0, Some(&linear.1)));
+                }
+            }
+        }
+        for l in layers {
+            x = dense(&x, &l.weight, l.bias.as_ref());
+            if let Some((gb, eps)) = &l.norm {
+                norm(&mut x, gb, *eps, l.silu);
+            }
+        }
+        width = x.len();
+        out.extend(x);
+    }
+    CpuTensor::new(&[n, width], out)
+}

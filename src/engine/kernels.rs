@@ -35,6 +35,7 @@ pub const SHADERS: &[(&str, &str)] = &[
         "maskgit_predict",
         include_str!("../../shaders/maskgit_predict.wgsl"),
     ),
+    ("fused_mlp", include_str!("../../shaders/fused_mlp.wgsl")),
     (
         "multi_head_attention",
         include_str!("../../shaders/multi_head_attention.wgsl"),

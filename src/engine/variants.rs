@@ -261,16 +261,23 @@ pub const FAMILIES: &[Family] = &[
             },
             Variant {
                 name: "shuffle",
-                needs: SHUFFLE,
+                // fused_mlp binds the parameters, four inputs and its output.
+                needs: Needs {
+                    storage_buffers: 6,
+                    ..SHUFFLE
+                },
                 kernels: &[
                     k("matmul_shuffle", "matmul_shuffle"),
                     k("matmul_shuffle", "matmul_shuffle_b4"),
                     k("matmul_shuffle", "matmul_shuffle_bt4"),
                     k("matmul_shuffle", "matmul_shuffle_n1"),
+                    k("fused_mlp", "fused_mlp"),
                 ],
                 about: "llvmpipe-shaped: A loaded once per 8 k by 8 lanes and shared by constant-index \
                         subgroupShuffle, 32 rows × 4 columns per lane (1 for products ≤ 8 wide), \
-                        any strides, one dispatch",
+                        any strides, one dispatch; and, off the tape, a narrow MLP (latent \
+                        projections, concat, Linear → LN → SiLU layers up to 256 wide) in one \
+                        dispatch, a row per lane",
             },
             Variant {
                 name: "packed",

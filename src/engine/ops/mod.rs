@@ -8,6 +8,7 @@ mod categorical;
 mod categorical_kl;
 pub(crate) mod conv2d;
 pub(crate) mod elementwise;
+mod fused_mlp;
 pub(crate) mod heads;
 mod index;
 mod kv_cache;
@@ -34,6 +35,7 @@ pub use elementwise::{
     BinaryOp, UnaryOp, accumulate_into, add, binary, copy, div, fill_into, mul, sub, sum_to, unary,
     where_select,
 };
+pub use fused_mlp::{MlpLayer, MlpPart, Projection, fused_mlp};
 pub use heads::{bernoulli_nll, multi_head_attention, twohot_mean};
 pub use index::{argmax, embedding, embedding_sum, one_hot};
 pub use kv_cache::kv_cache_append;
@@ -42,7 +44,7 @@ pub use maskgit::{
     Count, maskgit_confidence, maskgit_schedule, maskgit_select, maskgit_tokens,
     maskgit_train_counts, maskgit_train_mask,
 };
-pub use maskgit_predict::{PassBlock, PassWeights, maskgit_predict};
+pub use maskgit_predict::{Pair, PassBlock, PassWeights, maskgit_predict};
 pub use matmul::{linear, linear_relu, linear_stack, matmul, shape_class as matmul_shape_class};
 pub use random::{dropout, gumbel, uniform};
 pub use reduce::{ReduceOp, mean_all, reduce, sum_all};
