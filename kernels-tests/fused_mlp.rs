@@ -9,7 +9,7 @@
 mod common;
 use common::*;
 use emerald_wgpu::Tensor;
-use emerald_wgpu::cpu::{self, CpuMlpLayer, CpuMlpPart, CpuTensor};
+use emerald_wgpu::cpu::{self, CpuLatent, CpuMlpLayer, CpuMlpPart, CpuTensor};
 use emerald_wgpu::engine::ops::{self, MlpLayer, MlpPart, Projection};
 use rand::rngs::StdRng;
 
@@ -164,13 +164,13 @@ fn reference(c: &Case, b: &Built) -> CpuTensor {
     for (p, (_, d)) in c.parts.iter().zip(&b.data) {
         match p {
             PartSpec::Latent(..) => {
-                parts.push(CpuMlpPart::Latent {
+                parts.push(CpuMlpPart::Latent(Box::new(CpuLatent {
                     z: d.clone(),
                     conv: (w[i].clone(), w[i + 1].clone()),
                     norm: (w[i + 2].clone(), w[i + 3].clone()),
                     eps: EPS as f64,
                     linear: (w[i + 4].clone(), w[i + 5].clone()),
-                });
+                })));
                 i += 6;
             }
             PartSpec::Row(_) => parts.push(CpuMlpPart::Row(d.clone())),

@@ -77,33 +77,35 @@ fn sig(v: f32) -> f32 {
     return select(e / (1.0 + e), 1.0 / (1.0 + e), v >= 0.0);
 }
 
-// (*dst)[j + c] += xk · (lane c's v), c = 0..7, every shuffle index a literal: the shuffle
-// matmul's `acc + a·b`.
-fn mac8(dst: ptr<private, array<f32, MX>>, j: u32, xk: f32, v: f32) {
-    (*dst)[j] = (*dst)[j] + xk * subgroupShuffle(v, 0u);
-    (*dst)[j + 1u] = (*dst)[j + 1u] + xk * subgroupShuffle(v, 1u);
-    (*dst)[j + 2u] = (*dst)[j + 2u] + xk * subgroupShuffle(v, 2u);
-    (*dst)[j + 3u] = (*dst)[j + 3u] + xk * subgroupShuffle(v, 3u);
-    (*dst)[j + 4u] = (*dst)[j + 4u] + xk * subgroupShuffle(v, 4u);
-    (*dst)[j + 5u] = (*dst)[j + 5u] + xk * subgroupShuffle(v, 5u);
-    (*dst)[j + 6u] = (*dst)[j + 6u] + xk * subgroupShuffle(v, 6u);
-    (*dst)[j + 7u] = (*dst)[j + 7u] + xk * subgroupShuffle(v, 7u);
+// acc[c] += xk · (lane c's v), c = 0..7, every index a literal (registers, and a vector
+// permute per shuffle): the shuffle matmul's `acc + a·b`.
+fn mac8(acc: ptr<function, array<f32, 8>>, xk: f32, v: f32) {
+    (*acc)[0] = (*acc)[0] + xk * subgroupShuffle(v, 0u);
+    (*acc)[1] = (*acc)[1] + xk * subgroupShuffle(v, 1u);
+    (*acc)[2] = (*acc)[2] + xk * subgroupShuffle(v, 2u);
+    (*acc)[3] = (*acc)[3] + xk * subgroupShuffle(v, 3u);
+    (*acc)[4] = (*acc)[4] + xk * subgroupShuffle(v, 4u);
+    (*acc)[5] = (*acc)[5] + xk * subgroupShuffle(v, 5u);
+    (*acc)[6] = (*acc)[6] + xk * subgroupShuffle(v, 6u);
+    (*acc)[7] = (*acc)[7] + xk * subgroupShuffle(v, 7u);
 }
 
-// (*dst)[j + c] += lane c's v (the store's bias add).
-fn add8(dst: ptr<private, array<f32, MX>>, j: u32, v: f32) {
-    (*dst)[j] = (*dst)[j] + subgroupShuffle(v, 0u);
-    (*dst)[j + 1u] = (*dst)[j + 1u] + subgroupShuffle(v, 1u);
-    (*dst)[j + 2u] = (*dst)[j + 2u] + subgroupShuffle(v, 2u);
-    (*dst)[j + 3u] = (*dst)[j + 3u] + subgroupShuffle(v, 3u);
-    (*dst)[j + 4u] = (*dst)[j + 4u] + subgroupShuffle(v, 4u);
-    (*dst)[j + 5u] = (*dst)[j + 5u] + subgroupShuffle(v, 5u);
-    (*dst)[j + 6u] = (*dst)[j + 6u] + subgroupShuffle(v, 6u);
-    (*dst)[j + 7u] = (*dst)[j + 7u] + subgroupShuffle(v, 7u);
-}
-
-fn zero8(dst: ptr<private, array<f32, MX>>, j: u32) {
-    for (var c = 0u; c < 8u; c = c + 1u) { (*dst)[j + c] = 0.0; }
+// (*dst)[j + c] = acc[c] (+ lane c's v: the store's bias add).
+fn store8(dst: ptr<private, array<f32, MX>>, j: u32, acc: ptr<function, array<f32, 8>>, v: f32, bias: bool) {
+    var b = array<f32, 8>();
+    if (bias) {
+        b[0] = subgroupShuffle(v, 0u);
+        b[1] = subgroupShuffle(v, 1u);
+        b[2] = subgroupShuffle(v, 2u);
+        b[3] = subgroupShuffle(v, 3u);
+        b[4] = subgroupShuffle(v, 4u);
+        b[5] = subgroupShuffle(v, 5u);
+        b[6] = subgroupShuffle(v, 6u);
+        b[7] = subgroupShuffle(v, 7u);
+    }
+    for (var c = 0u; c < 8u; c = c + 1u) {
+        (*dst)[j + c] = select((*acc)[c], (*acc)[c] + b[c], bias);
+    }
 }
 
 // Weight element j0 + lane of a row of `nn` at `off` (clamped: a lane past the row loads
@@ -113,15 +115,28 @@ fn wrow(off: u32, j0: u32, nn: u32, lane: u32) -> f32 {
 }
 
 // (*dst)[o + j] = Σ_{k<kk} (*src)[s + k]·w[wo + k·nn + j] (+ w[bo + j]), j < nn: summed from
-// 0 in k order, the bias after.
+// 0 in k order, the bias after. Columns in steps of 8 outside, k inside, so the 8 sums stay
+// in registers. (Steps of 16, reading the row once per two steps, measured no faster: the
+// weight loads, one per-lane loop per 8 weights, are the cost.)
 fn linear(src: ptr<private, array<f32, MX>>, s: u32, kk: u32, dst: ptr<private, array<f32, MX>>, o: u32, nn: u32, wo: u32, bo: u32, bias: bool, lane: u32) {
-    for (var j0 = 0u; j0 < nn; j0 = j0 + 8u) { zero8(dst, o + j0); }
-    for (var k = 0u; k < kk; k = k + 1u) {
-        let xk = (*src)[s + k];
-        for (var j0 = 0u; j0 < nn; j0 = j0 + 8u) { mac8(dst, o + j0, xk, wrow(wo + k * nn, j0, nn, lane)); }
+    for (var j0 = 0u; j0 < nn; j0 = j0 + 8u) {
+        var acc = array<f32, 8>();
+        for (var k = 0u; k < kk; k = k + 1u) {
+            mac8(&acc, (*src)[s + k], wrow(wo + k * nn, j0, nn, lane));
+        }
+        store8(dst, o + j0, &acc, wrow(bo, j0, nn, lane), bias);
     }
-    if (bias) {
-        for (var j0 = 0u; j0 < nn; j0 = j0 + 8u) { add8(dst, o + j0, wrow(bo, j0, nn, lane)); }
+}
+
+// The 1×1 convolution of one position: (*dst)[o + j] = Σ_{k<nc} data(part, zb + k)·w[wo +
+// k·nn + j] + w[bo + j], as `linear` with its row read from the part's buffer.
+fn conv(part: u32, zb: u32, nc: u32, dst: ptr<private, array<f32, MX>>, o: u32, nn: u32, wo: u32, bo: u32, lane: u32) {
+    for (var j0 = 0u; j0 < nn; j0 = j0 + 8u) {
+        var acc = array<f32, 8>();
+        for (var k = 0u; k < nc; k = k + 1u) {
+            mac8(&acc, data(part, zb + k), wrow(wo + k * nn, j0, nn, lane));
+        }
+        store8(dst, o + j0, &acc, wrow(bo, j0, nn, lane), true);
     }
 }
 
@@ -175,12 +190,7 @@ fn fused_mlp(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id)
             for (var q = 0u; q < np; q = q + 1u) {
                 let zb = h0.y + (r * np + q) * nc;
                 let o = q * nq;
-                for (var j0 = 0u; j0 < nq; j0 = j0 + 8u) { zero8(&fa, o + j0); }
-                for (var k = 0u; k < nc; k = k + 1u) {
-                    let xk = data(i, zb + k);
-                    for (var j0 = 0u; j0 < nq; j0 = j0 + 8u) { mac8(&fa, o + j0, xk, wrow(h1.z + k * nq, j0, nq, lane)); }
-                }
-                for (var j0 = 0u; j0 < nq; j0 = j0 + 8u) { add8(&fa, o + j0, wrow(h1.w, j0, nq, lane)); }
+                conv(i, zb, nc, &fa, o, nq, h1.z, h1.w, lane);
                 norm(&fa, o, nq, h2.x, h2.y, p.eps, true, lane);
             }
             linear(&fa, 0u, np * nq, &xa, at, h1.y, h2.z, h2.w, true, lane);

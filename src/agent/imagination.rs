@@ -357,8 +357,10 @@ fn rollout(
                     Actions::Greedy(_) => ops::categorical_mode(&logits)?,
                     Actions::Given(g) => g[k].clone(),
                 };
-                let e = wm.proj.forward(p, &z)?.reshape(&[n, 1, w])?;
-                let x = wm.mixer.forward(p, &e, &action.reshape(&[n, 1, a_n])?)?;
+                let x = wm
+                    .mixer
+                    .forward_latent(p, &wm.proj, &z, &action)?
+                    .reshape(&[n, 1, w])?;
                 let hn = wm
                     .transformer
                     .step_ring(p, &x, &no_flags, &mut ring, true)?;

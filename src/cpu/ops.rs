@@ -1430,15 +1430,18 @@ pub enum CpuMlpPart {
     /// z (N, …) of P·C values a row, and its projection: the 1×1 convolution (weight
     /// (C, Q) or (1, 1, C, Q), bias), the norm (γ, β, eps; SiLU after) and the linear
     /// layer (P·Q, E) with its bias.
-    Latent {
-        z: CpuTensor,
-        conv: CpuPair,
-        norm: CpuPair,
-        eps: f64,
-        linear: CpuPair,
-    },
+    Latent(Box<CpuLatent>),
     /// A row (N, E) as it is.
     Row(CpuTensor),
+}
+
+/// A latent part of `CpuMlpPart`.
+pub struct CpuLatent {
+    pub z: CpuTensor,
+    pub conv: CpuPair,
+    pub norm: CpuPair,
+    pub eps: f64,
+    pub linear: CpuPair,
 }
 
 /// One layer of `ops::fused_mlp`: x·W (+ b), then LN (γ, β, eps) and SiLU where given.
@@ -1477,7 +1480,8 @@ pub fn fused_mlp(parts: &[CpuMlpPart], layers: &[CpuMlpLayer]) -> CpuTensor {
         }
     }
     let n = match &parts[0] {
-        CpuMlpPart::Latent { z, .. } | CpuMlpPart::Row(z) => z.shape[0],
+        CpuMlpPart::Latent(l) => l.z.shape[0],
+        CpuMlpPart::Row(z) => z.shape[0],
     };
     let mut out = Vec::new();
     let mut width = 0;
@@ -1489,13 +1493,14 @@ pub fn fused_mlp(parts: &[CpuMlpPart], layers: &[CpuMlpLayer]) -> CpuTensor {
                     let e = t.data.len() / n;
                     x.extend_from_slice(&t.data[r * e..(r + 1) * e]);
                 }
-                CpuMlpPart::Latent {
-                    z,
-                    conv,
-                    norm: nm,
-                    eps,
-                    linear,
-                } => {
+                CpuMlpPart::Latent(l) => {
+                    let CpuLatent {
+                        z,
+                        conv,
+                        norm: nm,
+                        eps,
+                        linear,
+                    } = &**l;
                     let c = conv.0.shape[conv.0.shape.len() - 2];
                     let per_row = z.data.len() / n;
                     let mut flat = Vec::new();

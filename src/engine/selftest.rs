@@ -504,6 +504,107 @@ fn matmul(g: &Gpu, acc: &mut Acc) -> Result<()> {
             );
         }
     }
+    fused_mlp(g, acc, &mut r)
+}
+
+/// Under `shuffle`, the fused narrow MLP (`ops::fused_mlp`) too: the `learn` actor head
+/// (a latent projection and h, a hidden layer of 128, 3 outputs) and an awkward one (17
+/// rows, widths that are not multiples of 8). 1e-4 + 1e-4 relative (the kernel tests':
+/// layer norms renormalising f32 sums of up to ~260 terms).
+fn fused_mlp(g: &Gpu, acc: &mut Acc, r: &mut Seeded) -> Result<()> {
+    // (rows, (P, C, Q, E) of the projection, the row's width, hidden, outputs)
+    for (n, (pos, c, q, e), row, hid, outs) in [
+        (64, (16, 16, 4, 32), 32, 128, 3),
+        (17, (3, 5, 3, 17), 9, 17, 5),
+    ] {
+        let shapes = [
+            vec![1, 1, c, q],
+            vec![q],
+            vec![q],
+            vec![q],
+            vec![pos * q, e],
+            vec![e],
+            vec![e + row, hid],
+            vec![hid],
+            vec![hid],
+            vec![hid, outs],
+            vec![outs],
+        ];
+        // One buffer, as a parameter group holds them; views of it.
+        let cw: Vec<CpuTensor> = shapes.iter().map(|sh| r.cpu(sh, -0.5, 0.5)).collect();
+        let flat: Vec<f32> = cw.iter().flat_map(|t| t.to_f32()).collect();
+        let all = g.upload("mlp weights", &[flat.len()], &flat)?;
+        let mut v = Vec::with_capacity(shapes.len());
+        let mut off = 0;
+        for sh in &shapes {
+            let len: usize = sh.iter().product();
+            v.push(ops::slice(&all, 0, off, len)?.reshape(sh)?);
+            off += len;
+        }
+        let (z, zc) = r.pair(g, &[n, pos, c], 0.0, 1.0, false)?;
+        let (h, hc) = r.pair(g, &[n, row], -1.0, 1.0, false)?;
+        let parts = [
+            ops::MlpPart::Latent(
+                &z,
+                ops::Projection {
+                    conv: (&v[0], &v[1]),
+                    norm: (&v[2], &v[3]),
+                    eps: 1e-3,
+                    linear: (&v[4], &v[5]),
+                },
+            ),
+            ops::MlpPart::Row(&h),
+        ];
+        let layers = [
+            ops::MlpLayer {
+                weight: &v[6],
+                bias: None,
+                norm: Some(((&v[7], &v[8]), 1e-3)),
+                silu: true,
+            },
+            ops::MlpLayer {
+                weight: &v[9],
+                bias: Some(&v[10]),
+                norm: None,
+                silu: false,
+            },
+        ];
+        let Some(y) = g.no_grad(|| ops::fused_mlp(&parts, &layers))? else {
+            // Not `shuffle`: the chain runs, checked op by op.
+            continue;
+        };
+        let cparts = [
+            cpu::CpuMlpPart::Latent(Box::new(cpu::CpuLatent {
+                z: zc,
+                conv: (cw[0].clone(), cw[1].clone()),
+                norm: (cw[2].clone(), cw[3].clone()),
+                eps: 1e-3,
+                linear: (cw[4].clone(), cw[5].clone()),
+            })),
+            cpu::CpuMlpPart::Row(hc),
+        ];
+        let clayers = [
+            cpu::CpuMlpLayer {
+                weight: cw[6].clone(),
+                bias: None,
+                norm: Some(((cw[7].clone(), cw[8].clone()), 1e-3)),
+                silu: true,
+            },
+            cpu::CpuMlpLayer {
+                weight: cw[9].clone(),
+                bias: Some(cw[10].clone()),
+                norm: None,
+                silu: false,
+            },
+        ];
+        acc.check(
+            &format!("fused mlp N{n} P{pos} C{c} Q{q} E{e} + {row} → {hid} → {outs}"),
+            &read(&y)?,
+            &cpu::fused_mlp(&cparts, &clayers),
+            1e-4,
+            1e-4,
+        );
+    }
     Ok(())
 }
 

@@ -4,7 +4,7 @@
 
 use super::config::WmConfig;
 use super::tssm::LatentProjection;
-use crate::engine::ops;
+use crate::engine::ops::{self, MlpPart};
 use crate::engine::tensor::Tensor;
 use crate::error::{Error, Result};
 use crate::nn::{Init, Linear, Mlp, ParamBuilder, Params};
@@ -91,6 +91,9 @@ impl Head {
         h: &Tensor,
         prev: Option<Previous<'_>>,
     ) -> Result<Tensor> {
+        if let Some(y) = self.forward_fused(p, z, h, prev)? {
+            return Ok(y);
+        }
         let e = self.proj.forward(p, z)?;
         let x = match (&self.prev, prev) {
             (None, _) => ops::concat(&[&e, h], 1)?,
@@ -105,5 +108,34 @@ impl Head {
             }
         };
         self.out.forward(p, &self.mlp.forward(p, &x)?)
+    }
+
+    /// `forward` in one dispatch where `ops::fused_mlp` applies (off the tape, narrow heads
+    /// on the CPU adapters' kernels: the same values); `None` otherwise.
+    fn forward_fused(
+        &self,
+        p: &Params,
+        z: &Tensor,
+        h: &Tensor,
+        prev: Option<Previous<'_>>,
+    ) -> Result<Option<Tensor>> {
+        let Some(proj) = self.proj.fused(p)? else {
+            return Ok(None);
+        };
+        let mut parts = vec![MlpPart::Latent(z, proj), MlpPart::Row(h)];
+        match (&self.prev, prev) {
+            (None, _) => {}
+            (Some(pp), Some(pr)) => {
+                let Some(prev_proj) = pp.fused(p)? else {
+                    return Ok(None);
+                };
+                parts.extend([MlpPart::Latent(pr.z, prev_proj), MlpPart::Row(pr.action)]);
+            }
+            // The chain names the missing input.
+            (Some(_), None) => return Ok(None),
+        }
+        let mut layers = self.mlp.fused(p)?;
+        layers.push(self.out.fused(p, None, false)?);
+        ops::fused_mlp(&parts, &layers)
     }
 }

@@ -59,6 +59,19 @@ impl LatentProjection {
         self.lin
             .forward(p, &h.reshape(&[n, self.grid * self.grid * self.proj])?)
     }
+
+    /// Its parameters as `ops::fused_mlp` takes them (`None` without its biases).
+    pub fn fused<'a>(&self, p: &'a Params) -> Result<Option<ops::Projection<'a>>> {
+        let (Some(conv), Some(linear)) = (self.conv.pair(p)?, self.lin.pair(p)?) else {
+            return Ok(None);
+        };
+        Ok(Some(ops::Projection {
+            conv,
+            norm: self.norm.pair(p)?,
+            eps: self.norm.eps(),
+            linear,
+        }))
+    }
 }
 
 /// concat(e (N, width), a (N, actions)) → Linear(no bias) → LN → SiLU → Linear(no bias) → LN
@@ -107,6 +120,31 @@ impl ActionMixer {
         let x = ops::concat(&[e, a], e.rank() - 1)?;
         let h = self.n1.forward_silu(p, &self.l1.forward(p, &x)?)?;
         self.n2.forward(p, &self.l2.forward(p, &h)?)
+    }
+
+    /// `forward(proj(z), a)` for one step: z (N, grid², G, K), a (N, actions) → (N, width),
+    /// in one dispatch where `ops::fused_mlp` applies (off the tape, narrow models on the
+    /// CPU adapters' kernels: the same values), else as the ops.
+    pub fn forward_latent(
+        &self,
+        p: &Params,
+        proj: &LatentProjection,
+        z: &Tensor,
+        a: &Tensor,
+    ) -> Result<Tensor> {
+        if let Some(pr) = proj.fused(p)? {
+            let layers = [
+                self.l1.fused(p, Some(&self.n1), true)?,
+                self.l2.fused(p, Some(&self.n2), false)?,
+            ];
+            if let Some(x) = ops::fused_mlp(
+                &[ops::MlpPart::Latent(z, pr), ops::MlpPart::Row(a)],
+                &layers,
+            )? {
+                return Ok(x);
+            }
+        }
+        self.forward(p, &proj.forward(p, z)?, a)
     }
 }
 

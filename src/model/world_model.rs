@@ -445,9 +445,11 @@ impl WorldModel {
                 None => ops::broadcast_to(&init, &[n, g2, cfg.groups, cfg.classes])?,
             };
             let keep = first.affine(-1.0, 1.0)?.reshape(&[n, 1])?;
-            let a = action.mul(&keep)?.reshape(&[n, 1, cfg.actions])?;
-            let e = self.proj.forward(p, &prev_z)?.reshape(&[n, 1, cfg.width])?;
-            let x = self.mixer.forward(p, &e, &a)?;
+            let a = action.mul(&keep)?;
+            let x = self
+                .mixer
+                .forward_latent(p, &self.proj, &prev_z, &a)?
+                .reshape(&[n, 1, cfg.width])?;
             let (h, memory) = self.transformer.forward(
                 p,
                 &x,

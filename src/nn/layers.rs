@@ -4,7 +4,7 @@
 
 use super::init::Init;
 use super::params::{ParamBuilder, Params};
-use crate::engine::ops::{self, ConvSpec, RelAttention};
+use crate::engine::ops::{self, ConvSpec, MlpLayer, RelAttention};
 use crate::engine::tensor::Tensor;
 use crate::error::Result;
 
@@ -62,6 +62,23 @@ impl Linear {
             Some(b) => Ok(Some((self.weight(p)?, b))),
             None => Ok(None),
         }
+    }
+    /// This layer, then `norm` (and SiLU after it), as a layer of `ops::fused_mlp`.
+    pub fn fused<'a>(
+        &self,
+        p: &'a Params,
+        norm: Option<&LayerNorm>,
+        silu: bool,
+    ) -> Result<MlpLayer<'a>> {
+        Ok(MlpLayer {
+            weight: self.weight(p)?,
+            bias: self.bias(p)?,
+            norm: match norm {
+                Some(n) => Some((n.pair(p)?, n.eps())),
+                None => None,
+            },
+            silu,
+        })
     }
 }
 
@@ -129,6 +146,13 @@ impl Conv2d {
             None => None,
         };
         ops::conv2d(x, p.get(&self.w)?, b, self.spec)
+    }
+    /// (weight, bias) of a convolution with a bias; `None` without one.
+    pub fn pair<'a>(&self, p: &'a Params) -> Result<Option<(&'a Tensor, &'a Tensor)>> {
+        match &self.b {
+            Some(b) => Ok(Some((p.get(&self.w)?, p.get(b)?))),
+            None => Ok(None),
+        }
     }
 }
 
@@ -213,6 +237,13 @@ impl Mlp {
             h = ln.forward_silu(p, &lin.forward(p, &h)?)?;
         }
         Ok(h)
+    }
+    /// The layers as `ops::fused_mlp` takes them.
+    pub fn fused<'a>(&self, p: &'a Params) -> Result<Vec<MlpLayer<'a>>> {
+        self.layers
+            .iter()
+            .map(|(lin, ln)| lin.fused(p, Some(ln), true))
+            .collect()
     }
 }
 

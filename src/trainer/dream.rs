@@ -50,9 +50,10 @@ pub(crate) fn open_loop_step(
     let wm = &agent.wm;
     let (p, c) = (&wm.params, &wm.cfg);
     let g = z.gpu();
-    let a = action.reshape(&[1, 1, c.actions])?;
-    let e = wm.proj.forward(p, z)?.reshape(&[1, 1, c.width])?;
-    let x = wm.mixer.forward(p, &e, &a)?;
+    let x = wm
+        .mixer
+        .forward_latent(p, &wm.proj, z, &action.reshape(&[1, c.actions])?)?
+        .reshape(&[1, 1, c.width])?;
     let off = Dropout {
         p: 0.0,
         seed,

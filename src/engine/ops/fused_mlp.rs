@@ -73,7 +73,7 @@ pub fn fused_mlp(parts: &[MlpPart<'_>], layers: &[MlpLayer<'_>]) -> Result<Optio
     for part in parts {
         match part {
             MlpPart::Row(x) => {
-                let e = if n == 0 { 0 } else { x.numel() / n };
+                let e = x.numel().checked_div(n).unwrap_or(0);
                 if x.shape().first() != Some(&n) || e * n != x.numel() {
                     return bad(format!("a row part {:?} must be ({n}, E)", x.shape()));
                 }
@@ -101,7 +101,7 @@ pub fn fused_mlp(parts: &[MlpPart<'_>], layers: &[MlpLayer<'_>]) -> Result<Optio
                         ));
                     }
                 };
-                let pos = if n * c == 0 { 0 } else { z.numel() / (n * c) };
+                let pos = z.numel().checked_div(n * c).unwrap_or(0);
                 if z.shape().first() != Some(&n)
                     || pos * n * c != z.numel()
                     || pos * q != flat
