@@ -121,7 +121,12 @@ impl MaskGit {
     /// h (N, W) → c (N, grid², Wm).
     pub fn latent(&self, p: &Params, h: &Tensor) -> Result<Tensor> {
         let n = h.shape()[0];
-        let x = self.dec_norm.forward_silu(p, &self.dec_in.forward(p, h)?)?;
+        // SiLU(LN(h·W + b)) in one dispatch where `ops::fused_mlp` applies (the same values).
+        let layer = [self.dec_in.fused(p, Some(&self.dec_norm), true)?];
+        let x = match ops::fused_mlp(&[ops::MlpPart::Row(h)], &layer)? {
+            Some(x) => x,
+            None => self.dec_norm.forward_silu(p, &self.dec_in.forward(p, h)?)?,
+        };
         self.dec_pos
             .forward(p, &x.reshape(&[n, self.grid2, self.proj])?)
     }
