@@ -45,9 +45,11 @@ fn cases() -> Vec<(usize, usize, usize, usize, usize, ConvSpec)> {
         (1, 9, 11, 6, 40, ConvSpec::new(3, 1, 1)),
         (2, 6, 6, 17, 33, ConvSpec::new(4, 2, 1)),
         // Strided with at most 16 channels each way: the input gradient in the gather form
-        // (`conv_transpose_gather`), 16 × 16 its widest, 9 → 13 a partial channel group and
-        // a partial vec4 of sums, then the `learn` encoder's first and second layers.
+        // (`conv_transpose_gather` over an odd 33 rows, `conv_transpose_block` two blocks a
+        // lane over 32), 16 × 16 its widest, 9 → 13 a partial channel group and a partial
+        // vec4 of sums, then the `learn` encoder's first and second layers (four blocks).
         (2, 33, 20, 16, 16, ConvSpec::new(4, 2, 1)),
+        (2, 32, 20, 16, 16, ConvSpec::new(4, 2, 1)),
         (1, 9, 7, 13, 9, ConvSpec::new(4, 2, 1)),
         (1, 10, 11, 4, 5, ConvSpec::new(3, 3, 1)),
         (1, 64, 64, 3, 8, ConvSpec::new(4, 2, 1)),
@@ -170,6 +172,8 @@ fn conv_transpose2d_matches_cpu_forward_and_backward() {
         (1, 6, 7, 9, 13, 4, 2, 1),
         (8, 16, 16, 8, 8, 4, 2, 1),
         (16, 32, 32, 8, 3, 4, 2, 1),
+        // The block form at two blocks a lane (16 channels: four do not fit its registers).
+        (2, 4, 8, 16, 16, 4, 2, 1),
     ];
     for (v, (b, h, w, cin, cout, k, s, p)) in variants(&g)
         .into_iter()
@@ -246,6 +250,7 @@ fn the_gather_form_is_matmul_and_col2im_bit_for_bit() {
         (8, 16, 16, 8, 8, 4, 2, 1),
         (3, 5, 7, 16, 13, 3, 2, 1),
         (2, 9, 4, 9, 16, 4, 2, 1),
+        (2, 4, 8, 16, 16, 4, 2, 1),
     ];
     for (b, h, w, cin, cout, k, s, p) in cases {
         let xv = rand_vec(&mut r, b * h * w * cin, -1.0, 1.0);

@@ -175,3 +175,123 @@ fn conv_transpose_gather(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_in
         out[ob + cb] = v;
     }
 }
+
+// ---- The block form (`conv_transpose_block`): a lane is BJ neighbouring STRIDE × STRIDE
+// blocks of the big grid (rows STRIDE·I + py, columns STRIDE·J + px, J = BJ·j .. BJ·j + BJ − 1),
+// whose pixels all read one neighbourhood of NR × (NC + BJ − 1) small-grid pixels: loaded
+// once into registers (9 loads a pixel instead of 32 for the `learn` decoder's last layer:
+// k 4, stride 2, 8 → 3 channels, BJ 4), then each phase (py, px) in turn sums its taps
+// exactly as `conv_transpose_gather` does (each tap over the channels, the taps in
+// increasing kh, kw, the bias after), so both give the same f32 values; a tap's weights are
+// loaded once for the BJ blocks. A workgroup is one block row of one frame, its lanes along
+// J; every lane meets the same taps in the same order, so the weights are shared by shuffles
+// as above. Needs HB and WB multiples of STRIDE and NJ of BJ (the host checks; else the row
+// form runs).
+
+// The neighbourhood's row offsets from I: (py + PAD_H)/STRIDE − a over py < STRIDE, a < TAPS.
+override DMIN_H: i32 = i32(PAD_H / STRIDE) - i32(TAPS) + 1;
+override NR: u32 = (STRIDE - 1u + PAD_H) / STRIDE - PAD_H / STRIDE + TAPS;
+override DMIN_W: i32 = i32(PAD_W / STRIDE) - i32(TAPS) + 1;
+override NC: u32 = (STRIDE - 1u + PAD_W) / STRIDE - PAD_W / STRIDE + TAPS;
+// Blocks a lane (1, 2 or 4; BJ · CB4 ≤ 16), blocks along x (WB / STRIDE) and their rows (HB / STRIDE).
+override BJ: u32 = 1u;
+override NJ: u32 = 1u;
+override NI: u32 = 1u;
+override NCB: u32 = NC + BJ - 1u;
+
+// The neighbourhood (NR, NCB, CS), each value already multiplied by its validity (0 or 1).
+const MAXNB: u32 = 256u;
+var<private> nb: array<f32, MAXNB>;
+// Per block t: its pixel's sums and one tap's, CB4 vec4s each (index CB4·t + q).
+var<private> bacc: array<vec4<f32>, 16>;
+var<private> btap: array<vec4<f32>, 16>;
+
+fn nbv(i: u32, m: f32) -> f32 {
+    return nb[min(i, MAXNB - 1u)] * m;
+}
+
+// Block t's tap += v · (lane `lane`'s weights); `lane` a literal at every call site.
+fn bmac(t: u32, v: f32, lane: u32) {
+    let i = CB4 * t;
+    btap[i] = btap[i] + v * subgroupShuffle(w0, lane);
+    if (CB4 > 1u) { btap[i + 1u] = btap[i + 1u] + v * subgroupShuffle(w1, lane); }
+    if (CB4 > 2u) { btap[i + 2u] = btap[i + 2u] + v * subgroupShuffle(w2, lane); }
+    if (CB4 > 3u) { btap[i + 3u] = btap[i + 3u] + v * subgroupShuffle(w3, lane); }
+}
+
+// Channel c0 + i of the neighbourhood pixel at `base` (0 past CS), times the tap's mask.
+fn nbc(base: u32, c0: u32, i: u32, mk: f32) -> f32 {
+    return select(0.0, nbv(base + c0 + i, mk), c0 + i < CS);
+}
+
+@compute @workgroup_size(WGX)
+fn conv_transpose_block(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
+    let l = li.x % 8u;
+    // Past the row: the last BJ blocks (their sums stored again).
+    let bj0 = min(wg.x * WGX + li.x, NJ / BJ - 1u) * BJ;
+    let brow = p.row0 + wg.y;
+    let f = brow / NI;
+    let bi = brow % NI;
+    for (var dy = 0u; dy < NR; dy = dy + 1u) {
+        let qi = i32(bi) + DMIN_H + i32(dy);
+        let qic = u32(clamp(qi, 0, i32(HS) - 1));
+        for (var dx = 0u; dx < NCB; dx = dx + 1u) {
+            let qj = i32(bj0) + DMIN_W + i32(dx);
+            let qjc = u32(clamp(qj, 0, i32(WS) - 1));
+            let m = select(0.0, 1.0, qi >= 0 && qi < i32(HS) && qj >= 0 && qj < i32(WS));
+            let sb = p.off_s + ((f * HS + qic) * WS + qjc) * CS;
+            for (var c = 0u; c < CS; c = c + 1u) {
+                nb[(dy * NCB + dx) * CS + c] = s[sb + c] * m;
+            }
+        }
+    }
+    for (var py = 0u; py < STRIDE; py = py + 1u) {
+        let kh0 = (py + PAD_H) % STRIDE;
+        // Row offset in the neighbourhood of tap a: (py + PAD_H)/STRIDE − a − DMIN_H.
+        let r0 = i32((py + PAD_H) / STRIDE) - DMIN_H;
+        for (var px = 0u; px < STRIDE; px = px + 1u) {
+            let kw0 = (px + PAD_W) % STRIDE;
+            let c0x = i32((px + PAD_W) / STRIDE) - DMIN_W;
+            for (var i = 0u; i < BJ * CB4; i = i + 1u) { bacc[i] = vec4<f32>(0.0); }
+            for (var a = 0u; a < TAPS; a = a + 1u) {
+                let kh = kh0 + a * STRIDE;
+                let ry = u32(r0 - i32(a));
+                for (var b = 0u; b < TAPS; b = b + 1u) {
+                    let kw = kw0 + b * STRIDE;
+                    let rx = u32(c0x - i32(b));
+                    let mk = select(0.0, 1.0, kh < K && kw < K);
+                    let tap = min(kh, K - 1u) * K + min(kw, K - 1u);
+                    for (var i = 0u; i < BJ * CB4; i = i + 1u) { btap[i] = vec4<f32>(0.0); }
+                    for (var c0 = 0u; c0 < CS; c0 = c0 + 8u) {
+                        w_lane(tap, c0 + l);
+                        for (var t = 0u; t < BJ; t = t + 1u) {
+                            // Block t's pixel of this phase: neighbourhood column rx + t.
+                            let nbase = (ry * NCB + rx + t) * CS;
+                            bmac(t, nbc(nbase, c0, 0u, mk), 0u);
+                            bmac(t, nbc(nbase, c0, 1u, mk), 1u);
+                            bmac(t, nbc(nbase, c0, 2u, mk), 2u);
+                            bmac(t, nbc(nbase, c0, 3u, mk), 3u);
+                            bmac(t, nbc(nbase, c0, 4u, mk), 4u);
+                            bmac(t, nbc(nbase, c0, 5u, mk), 5u);
+                            bmac(t, nbc(nbase, c0, 6u, mk), 6u);
+                            bmac(t, nbc(nbase, c0, 7u, mk), 7u);
+                        }
+                    }
+                    for (var i = 0u; i < BJ * CB4; i = i + 1u) { bacc[i] = bacc[i] + btap[i]; }
+                }
+            }
+            let y = bi * STRIDE + py;
+            for (var t = 0u; t < BJ; t = t + 1u) {
+                let x = (bj0 + t) * STRIDE + px;
+                let ob = p.off_out + ((f * HB + y) * WB + x) * CB;
+                for (var cb = 0u; cb < CB; cb = cb + 1u) {
+                    var v = bacc[CB4 * t + cb / 4u][cb % 4u];
+                    if (BIAS) {
+                        v = v + bias[p.off_bias + cb];
+                    }
+                    out[ob + cb] = v;
+                }
+            }
+        }
+    }
+}

@@ -370,7 +370,8 @@ fn build(
         "dispatch" => vec![bench::dispatch_chain(gpu, if q { 100 } else { 1000 })?],
         "conv" => {
             // (frames, H, Cin, Cout, k, transposed): the encoder's first and last layers, a
-            // residual 3×3, and the decoder's first and last (spec §3).
+            // residual 3×3, and the decoder's first and last (spec §3); then the `learn`
+            // decoder's last (8 → 3 channels: the transposed convolution's gather form).
             let frames = if q { 2 } else { 64 };
             let cases: &[(usize, usize, usize, usize, bool)] = if q {
                 &[(16, 3, 8, 4, false), (8, 8, 3, 4, true)]
@@ -381,6 +382,7 @@ fn build(
                     (16, 64, 64, 3, false),
                     (4, 256, 128, 4, true),
                     (32, 32, 3, 4, true),
+                    (32, 8, 3, 4, true),
                 ]
             };
             cases

@@ -330,6 +330,7 @@ pub const FAMILIES: &[Family] = &[
                     k("matmul_shuffle", "conv_implicit_b4"),
                     k("matmul_shuffle", "conv_implicit_n1"),
                     k("conv_transpose", "conv_transpose_gather"),
+                    k("conv_transpose", "conv_transpose_block"),
                 ],
                 about: "llvmpipe-shaped: shuffle's GEMM with A's loads addressed into the image \
                         (forward, weight gradients, the transposed convolution's input gradient): \
@@ -345,6 +346,7 @@ pub const FAMILIES: &[Family] = &[
                     k("matmul_pack", "matmul_pack"),
                     k("matmul_shuffle", "matmul_packed"),
                     k("conv_transpose", "conv_transpose_gather"),
+                    k("conv_transpose", "conv_transpose_block"),
                 ],
                 about: "llvmpipe-shaped: implicit's products on packed's core: each chunk's patches \
                         packed straight from the image into 64 KiB uniform tiles (no patch matrix \

@@ -210,6 +210,10 @@ fn col2im(col: &Tensor, frames: usize, g: &Geom, bias: Option<&Tensor>) -> Resul
 /// where a patch matrix row is long.
 const GATHER_MAX_CB: usize = 16;
 const GATHER_MAX_CS: usize = 16;
+/// The block form's neighbourhood registers (`conv_transpose_block`'s MAXNB) and its vec4s of
+/// sums (BJ · CB4, its `bacc`).
+const GATHER_BLOCK_VALUES: usize = 256;
+const GATHER_BLOCK_SUMS: usize = 16;
 
 /// The gather form of col2im ∘ matmul (`shaders/conv_transpose.wgsl`, the `implicit` and
 /// `packed` variants): `small` (F, h_s, w_s, CS) and the weights `w` over the window
@@ -251,6 +255,55 @@ fn conv_transpose_gather(
         ("WGX", wgx as f64),
     ]);
     let (bias_buf, bias_off) = bias.map_or((w.buf(), 0), |t| (t.buf(), t.off()));
+    // The block form where its neighbourhood fits: a lane per STRIDE × STRIDE block.
+    let taps = g.k.div_ceil(g.stride);
+    let span = |pad: usize| pad.div_ceil(g.stride) - pad / g.stride + taps;
+    let (nj, ni) = (g.w_b / g.stride, g.h_b / g.stride);
+    // Blocks a lane: the most of 4, 2, 1 that divides the row's and fits the registers
+    // (neighbouring blocks' neighbourhoods overlap, so each more block costs a column).
+    let nb_values = |bj: usize| span(g.pad_h) * (span(g.pad_w) + bj - 1) * cs;
+    let bj = [4, 2, 1]
+        .into_iter()
+        .find(|&bj| {
+            nj.is_multiple_of(bj)
+                && nb_values(bj) <= GATHER_BLOCK_VALUES
+                && bj * cb.div_ceil(4) <= GATHER_BLOCK_SUMS
+        })
+        .unwrap_or(1);
+    let block = g.stride == 2
+        && g.h_b.is_multiple_of(g.stride)
+        && g.w_b.is_multiple_of(g.stride)
+        && nb_values(bj) <= GATHER_BLOCK_VALUES;
+    if block {
+        let lanes = nj / bj;
+        let wgx = lanes.next_multiple_of(8).min(32);
+        consts.retain(|(name, _)| *name != "WGX");
+        consts.extend([
+            ("WGX", wgx as f64),
+            ("BJ", bj as f64),
+            ("NJ", nj as f64),
+            ("NI", ni as f64),
+        ]);
+        let rows = frames * ni;
+        for row0 in (0..rows).step_by(65535) {
+            let n = (rows - row0).min(65535);
+            let params = Params::new()
+                .u(row0)
+                .u(small.off())
+                .u(w.off())
+                .u(bias_off)
+                .u(big.off());
+            gpu.dispatch(
+                "conv_transpose",
+                "conv_transpose_block",
+                &consts,
+                &[small.buf(), w.buf(), bias_buf, big.buf()],
+                &params,
+                [lanes.div_ceil(wgx) as u32, n as u32, 1],
+            )?;
+        }
+        return Ok(Some(big));
+    }
     let rows = frames * g.h_b;
     let gx = (g.stride * phase_px.div_ceil(wgx)) as u32;
     for row0 in (0..rows).step_by(65535) {
