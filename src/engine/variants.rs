@@ -336,7 +336,8 @@ pub const FAMILIES: &[Family] = &[
                         (forward, weight gradients, the transposed convolution's input gradient): \
                         no patch matrix, bias in the store; at ≤ 16 channels the transposed \
                         convolution's forward pass and a strided one's input gradient in the \
-                        gather form (conv_transpose_gather), no patch matrix either",
+                        gather form (conv_transpose_gather; by 2×2 blocks at stride 2, \
+                        conv_transpose_block), no patch matrix either",
             },
             Variant {
                 name: "packed",
