@@ -13,16 +13,14 @@
 // (llvmpipe under the CPU rule: every product of the chain on `shuffle`) the output is the
 // chain's bit for bit (kernels-tests/fused_mlp.rs checks it).
 //
-// Layout: an invocation is one row (sample): lane x of SIMD group y of workgroup w is row
-// 8·(w·WG + y) + x, rows past N clamped to N − 1 (they redo and store the last row's values
+// Layout: an invocation is one row (sample), a workgroup one SIMD group: lane x of
+// workgroup w is row 8w + x, rows past N clamped to N − 1 (they redo and store the last row's values
 // again: no branch around a store). Every lane needs the same weights: lane l loads element
 // j0 + l of a weight row and the group shares it by literal-index `subgroupShuffle` (a vector
 // permute on llvmpipe), one storage load per 8 weights. Every loop's trip count is uniform,
 // the inner ones run in unrolled steps of 8, so an invocation's loops stay far under
 // llvmpipe's 65535-iteration limit (the host checks its estimate). Needs subgroups of
 // exactly 8 lanes (llvmpipe's); the host runs it only where the `shuffle` matmul runs.
-
-override WG: u32 = 1u;
 
 // Row capacity per lane: widths ≤ 256, plus a step of 8 past the end for the unrolled
 // stores of a width that is not a multiple of 8.
@@ -170,10 +168,10 @@ fn norm(dst: ptr<private, array<f32, MX>>, o: u32, nn: u32, go: u32, bo: u32, ep
     }
 }
 
-@compute @workgroup_size(8, WG)
+@compute @workgroup_size(8)
 fn fused_mlp(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li: vec3<u32>) {
     let lane = li.x;
-    let r = min(((wg.x + wg.y * 65535u) * WG + li.y) * 8u + lane, p.n - 1u);
+    let r = min((wg.x + wg.y * 65535u) * 8u + lane, p.n - 1u);
     // The concatenated input, part by part, into xa.
     var at = 0u;
     var pc = 0u;

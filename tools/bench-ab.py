@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Same-run A/B of `emerald-wgpu bench` between binaries: each round runs every binary once,
 in turn, with the same bench arguments (`--json`), and the figures' medians over the rounds
-are printed side by side with their ratio to the first binary. Alternating rounds puts the
-machine's drift (±40 % within a session on lavapipe VMs) into every binary's spread alike.
+are printed side by side with their ratio to the first binary, and the median (and range) of
+the per-round ratios to it ("paired"). Alternating rounds puts the machine's drift (±40 %
+within a session on lavapipe VMs) into every binary's spread alike; the paired ratio also
+survives a machine that switches speed between rounds.
 
 usage: tools/bench-ab.py ROUNDS BIN_A BIN_B [BIN ...] -- BENCH ARGS...
 e.g.   tools/bench-ab.py 5 /tmp/old target/release/emerald-wgpu -- agent-step --preset learn
@@ -64,9 +66,17 @@ def main() -> int:
                 print(f"  {b[-60:]:<60} (no figure)")
                 continue
             med = statistics.median(vals)
+            # Paired: each round's figure over the first binary's in the same round, so a
+            # machine that changes speed between rounds moves both sides of each ratio.
+            ratios = [v / f for v, f in zip(vals, per[bins[0]]) if f]
+            paired = (
+                f", paired {statistics.median(ratios):.2f}x ({min(ratios):.2f}-{max(ratios):.2f})"
+                if b != bins[0] and ratios
+                else ""
+            )
             print(
                 f"  {b[-60:]:<60} median {med:10.4f}  min {min(vals):10.4f}  max {max(vals):10.4f}"
-                f"  ({med / base:.2f}x of the first)"
+                f"  ({med / base:.2f}x of the first{paired})"
             )
     return 0
 

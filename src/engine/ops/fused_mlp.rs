@@ -211,7 +211,7 @@ pub fn fused_mlp(parts: &[MlpPart<'_>], layers: &[MlpLayer<'_>]) -> Result<Optio
     gpu.dispatch(
         "fused_mlp",
         "fused_mlp",
-        &[("WG", 1.0)],
+        &[],
         &bufs,
         &p,
         [groups.min(65535) as u32, groups.div_ceil(65535) as u32, 1],
