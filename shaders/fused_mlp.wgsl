@@ -69,11 +69,7 @@ fn data(part: u32, i: u32) -> f32 {
     }
 }
 
-// layer_norm.wgsl's σ, split by sign so exp never overflows.
-fn sig(v: f32) -> f32 {
-    let e = exp(-abs(v));
-    return select(e / (1.0 + e), 1.0 / (1.0 + e), v >= 0.0);
-}
+//! include layer_norm_silu
 
 // acc[c] += xk · (lane c's v), c = 0..7, every index a literal (registers, and a vector
 // permute per shuffle): the shuffle matmul's `acc + a·b`.

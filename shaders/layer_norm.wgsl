@@ -11,11 +11,7 @@ override ACT: u32 = 0u;
 // inputs' gradient is that of the sum.
 override RES: bool = false;
 
-// σ(v), split by sign so exp never overflows (as elementwise.wgsl's), without a branch.
-fn sig(v: f32) -> f32 {
-    let e = exp(-abs(v));
-    return select(e / (1.0 + e), 1.0 / (1.0 + e), v >= 0.0);
-}
+//! include layer_norm_silu
 
 // The activation of the normalised value y.
 fn act(y: f32) -> f32 {

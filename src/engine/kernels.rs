@@ -92,6 +92,10 @@ pub const INCLUDES: &[(&str, &str)] = &[
         include_str!("../../shaders/include/maskgit_confidence.wgsl"),
     ),
     (
+        "layer_norm_silu",
+        include_str!("../../shaders/include/layer_norm_silu.wgsl"),
+    ),
+    (
         "online_attention",
         include_str!("../../shaders/include/online_attention.wgsl"),
     ),

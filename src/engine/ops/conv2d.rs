@@ -239,10 +239,6 @@ fn conv_transpose_gather(
     }
     let gpu = small.gpu();
     let big = gpu.empty("conv gather", &[frames, g.h_b, g.w_b, cb], false)?;
-    // Pixels of one row's phase, in workgroups of a multiple of 8 lanes, at most 32 (the
-    // `implicit` variant's declared invocations; a 64-wide row's phase is 32).
-    let phase_px = g.w_b.div_ceil(g.stride);
-    let wgx = phase_px.next_multiple_of(8).min(32);
     let mut consts = g
         .consts_named([
             "HB", "WB", "CB", "HS", "WS", "K", "STRIDE", "PAD_H", "PAD_W",
@@ -252,9 +248,7 @@ fn conv_transpose_gather(
         ("CS", cs as f64),
         ("WT", f64::from(u8::from(wt))),
         ("BIAS", f64::from(u8::from(bias.is_some()))),
-        ("WGX", wgx as f64),
     ]);
-    let (bias_buf, bias_off) = bias.map_or((w.buf(), 0), |t| (t.buf(), t.off()));
     // The block form where its neighbourhood fits: a lane per STRIDE × STRIDE block.
     let taps = g.k.div_ceil(g.stride);
     let span = |pad: usize| pad.div_ceil(g.stride) - pad / g.stride + taps;
@@ -274,38 +268,30 @@ fn conv_transpose_gather(
         && g.h_b.is_multiple_of(g.stride)
         && g.w_b.is_multiple_of(g.stride)
         && nb_values(bj) <= GATHER_BLOCK_VALUES;
-    if block {
+    // (entry point, workgroup rows, workgroups along x): lanes in workgroups of a multiple
+    // of 8, at most 32 (the `implicit` variant's declared invocations).
+    let (entry, rows, gx) = if block {
         let lanes = nj / bj;
         let wgx = lanes.next_multiple_of(8).min(32);
-        consts.retain(|(name, _)| *name != "WGX");
         consts.extend([
             ("WGX", wgx as f64),
             ("BJ", bj as f64),
             ("NJ", nj as f64),
             ("NI", ni as f64),
         ]);
-        let rows = frames * ni;
-        for row0 in (0..rows).step_by(65535) {
-            let n = (rows - row0).min(65535);
-            let params = Params::new()
-                .u(row0)
-                .u(small.off())
-                .u(w.off())
-                .u(bias_off)
-                .u(big.off());
-            gpu.dispatch(
-                "conv_transpose",
-                "conv_transpose_block",
-                &consts,
-                &[small.buf(), w.buf(), bias_buf, big.buf()],
-                &params,
-                [lanes.div_ceil(wgx) as u32, n as u32, 1],
-            )?;
-        }
-        return Ok(Some(big));
-    }
-    let rows = frames * g.h_b;
-    let gx = (g.stride * phase_px.div_ceil(wgx)) as u32;
+        ("conv_transpose_block", frames * ni, lanes.div_ceil(wgx))
+    } else {
+        // A lane per pixel of one row's phase (a 64-wide row's phase is 32).
+        let phase_px = g.w_b.div_ceil(g.stride);
+        let wgx = phase_px.next_multiple_of(8).min(32);
+        consts.push(("WGX", wgx as f64));
+        (
+            "conv_transpose_gather",
+            frames * g.h_b,
+            g.stride * phase_px.div_ceil(wgx),
+        )
+    };
+    let (bias_buf, bias_off) = bias.map_or((w.buf(), 0), |t| (t.buf(), t.off()));
     for row0 in (0..rows).step_by(65535) {
         let n = (rows - row0).min(65535);
         let params = Params::new()
@@ -316,11 +302,11 @@ fn conv_transpose_gather(
             .u(big.off());
         gpu.dispatch(
             "conv_transpose",
-            "conv_transpose_gather",
+            entry,
             &consts,
             &[small.buf(), w.buf(), bias_buf, big.buf()],
             &params,
-            [gx, n as u32, 1],
+            [gx as u32, n as u32, 1],
         )?;
     }
     Ok(Some(big))
